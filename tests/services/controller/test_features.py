@@ -144,3 +144,49 @@ def test_engineered_servo_on_rendered_images_reaches_the_goal():
     assert uvs.stop_reason == "converged"
     assert np.linalg.norm(p2p.measure([render(trace.q[-1])], goal=goal).e) <= 1.5
     assert np.linalg.norm(goal - p2p.features([render(np.zeros(3))])) > 50
+
+
+BLOCKS_XML = """
+<mujoco>
+  <visual><global offwidth="320" offheight="320"/></visual>
+  <worldbody>
+    <light pos="0.3 -0.5 1.5" dir="-0.2 0.3 -1" diffuse="0.8 0.8 0.8"/>
+    <geom type="plane" size="1 1 0.1" rgba="0.55 0.5 0.45 1"/>
+    <geom name="target" type="box" pos="0.1 0.05 0.04" size="0.04 0.04 0.04" rgba="0.15 0.25 0.75 1"/>
+    <geom name="object" type="box" pos="-0.12 -0.05 0.15" size="0.02 0.02 0.02" rgba="0.8 0.15 0.15 1"/>
+    <camera name="main" pos="0 -0.6 0.5" xyaxes="1 0 0 0 0.64 0.77" fovy="45"/>
+  </worldbody>
+</mujoco>"""
+
+
+def test_chroma_blobs_in_a_mujoco_render_sit_on_the_projected_block_centres():
+    """Real lighting shades a block's faces differently: chroma keeps the whole block, rgb a face."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(BLOCKS_XML)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    try:
+        renderer = mujoco.Renderer(model, 320, 320)
+    except Exception as exc:  # no GL on this host: nothing to check the colours against
+        pytest.skip(f"MuJoCo cannot render here: {exc}")
+    renderer.update_scene(data, camera="main")
+    img = renderer.render()
+    renderer.close()
+
+    cam = model.camera("main").id
+    focal = 160 / np.tan(np.deg2rad(45) / 2)
+
+    def projected(name):
+        p = data.cam_xmat[cam].reshape(3, 3).T @ (data.geom(name).xpos - data.cam_xpos[cam])
+        return np.array([160 + focal * p[0] / -p[2], 160 - focal * p[1] / -p[2]])
+
+    for name in ("object", "target"):
+        rgb = tuple(int(round(255 * c)) for c in model.geom(name).rgba[:3])
+        chroma = find_blob(img, rgb)
+        assert np.linalg.norm(np.array([chroma.u, chroma.v]) - projected(name)) < 0.1 * chroma.h
+        top_face = find_blob(img, rgb, ColourMatch(mode="rgb", tol=40))
+        assert top_face.area < 0.6 * chroma.area
