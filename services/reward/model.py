@@ -1,0 +1,293 @@
+"""The task function T(ds) -> R in [-1, 1]^d, its model file, and a runner for raw frames.
+
+Network (the paper's Fig. 3 shape: three convolutions, two fully connected layers, tanh output
+of the task DOF d). Input is a uint8 state change ``ds = (b - a) mod 256`` scaled to [0, 1].
+
+Antisymmetric variant (default): with g the network up to the last linear layer's
+pre-activation, ``T(ds) = tanh(g(ds) - g((-ds) mod 256))``. Since ``(-ds+) mod 256 = ds-``,
+this gives ``T(ds-) = -T(ds+)`` and ``T(0) = 0`` exactly (without it T(0) came out near -1: a
+bias ``R = J dq`` cannot fit), and tanh of the difference keeps the output in [-1, 1] with
+useful gradients (0.5 * (tanh g - tanh g') would halve them and saturate both halves).
+
+Model file: safetensors weights whose header carries the architecture and the whole metadata
+(so the file alone is enough), plus a readable JSON sidecar ``<path>.json`` with the same
+metadata. Loading never unpickles anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from services.reward.preprocess import Preprocess, PreprocessSettings, state_change
+
+FORMAT = "eyehand-task-function"
+FORMAT_VERSION = 1
+
+
+class ModelFileError(ValueError):
+    """A model file or its sidecar is missing, unreadable or does not describe a task function."""
+
+
+class TaskFunction(nn.Module):
+    """T(ds) -> R in [-1, 1]^d from a uint8 state change (N, C, size, size)."""
+
+    def __init__(
+        self,
+        d: int,
+        in_channels: int,
+        size: int,
+        antisymmetric: bool = True,
+        channels: Sequence[int] = (16, 32, 32),
+        hidden: int = 64,
+    ):
+        super().__init__()
+        if not 1 <= d <= 64:
+            raise ValueError(f"d {d} is out of range: use 1..64 task DOF")
+        if in_channels not in (1, 3):
+            raise ValueError(f"in_channels {in_channels} is invalid: use 1 (gray) or 3 (rgb)")
+        if not 16 <= size <= 512:
+            raise ValueError(f"size {size} is out of range: use 16..512 pixels")
+        self.d = d
+        self.in_channels = in_channels
+        self.size = size
+        self.antisymmetric = antisymmetric
+        self.channels = tuple(int(c) for c in channels)
+        self.hidden = int(hidden)
+        c1, c2, c3 = self.channels
+        # A large stride-4 first layer (as in DQN) makes 128-160 px affordable on 2 CPU
+        # cores (~1,400 train samples/s at 128 px vs ~500 with stride 2).
+        self.features = nn.Sequential(
+            nn.Conv2d(in_channels, c1, 8, 4, 2),
+            nn.ReLU(),
+            nn.Conv2d(c1, c2, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(c2, c3, 3, 2, 1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n = self.features(torch.zeros(1, in_channels, size, size)).shape[1]
+        self.fc1 = nn.Linear(n, self.hidden)
+        self.fc2 = nn.Linear(self.hidden, d)
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "d": self.d,
+            "in_channels": self.in_channels,
+            "size": self.size,
+            "antisymmetric": self.antisymmetric,
+            "channels": list(self.channels),
+            "hidden": self.hidden,
+        }
+
+    def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
+        """g(x): float input in [0, 1] -> (N, d) before tanh."""
+        return self.fc2(torch.relu(self.fc1(self.features(x))))
+
+    def forward(self, ds: torch.Tensor) -> torch.Tensor:
+        if ds.dtype != torch.uint8:
+            raise TypeError(f"TaskFunction takes uint8 state changes, got {ds.dtype}")
+        if ds.ndim != 4 or tuple(ds.shape[1:]) != (self.in_channels, self.size, self.size):
+            raise ValueError(
+                f"state change shape {tuple(ds.shape)} is invalid: need (N, {self.in_channels}, "
+                f"{self.size}, {self.size})"
+            )
+        x = ds.float().div_(255.0)
+        if not self.antisymmetric:
+            return torch.tanh(self.pre_activation(x))
+        neg = negate_change(ds).float().div_(255.0)
+        # One batched pass over [ds, -ds] is cheaper than two calls.
+        g = self.pre_activation(torch.cat([x, neg]))
+        n = ds.shape[0]
+        return torch.tanh(g[:n] - g[n:])
+
+
+def negate_change(ds: torch.Tensor) -> torch.Tensor:
+    """(-ds) mod 256 for a uint8 tensor: ds+ -> ds-."""
+    return torch.remainder(-ds.to(torch.int16), 256).to(torch.uint8)
+
+
+# ---------------------------------------------------------------------------- model files
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    return Path(str(path) + ".json")
+
+
+def save_model(path: str | os.PathLike, model: TaskFunction, metadata: dict[str, Any]) -> Path:
+    """Write safetensors weights to ``path`` and the metadata to ``<path>.json``.
+
+    ``metadata`` should hold at least ``input`` (PreprocessSettings fields) and ``task``;
+    the architecture is added here. Written to temporary names first, then renamed, so a
+    crash never leaves a half-written model in place.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(metadata)
+    meta["format"] = FORMAT
+    meta["format_version"] = FORMAT_VERSION
+    meta["architecture"] = model.config()
+    meta.setdefault("d", model.d)
+    meta["torch_version"] = torch.__version__
+    text = json.dumps(meta, indent=2, sort_keys=True, default=_json_default)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata={"eyehand": text})
+    side = sidecar_path(path)
+    side_tmp = side.with_name(side.name + ".tmp")
+    side_tmp.write_text(text + "\n")
+    os.replace(tmp, path)
+    os.replace(side_tmp, side)
+    return path
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
+    """The model's metadata: the sidecar if present (people may annotate it), else the header copy."""
+    path = Path(path)
+    side = sidecar_path(path)
+    if side.exists():
+        try:
+            return json.loads(side.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ModelFileError(f"model sidecar {side} is unreadable: {e}") from e
+    return _header_metadata(path)
+
+
+def _header_metadata(path: Path) -> dict[str, Any]:
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get("eyehand")
+    except (OSError, SafetensorError) as e:
+        raise ModelFileError(f"model file {path} is unreadable: {e}") from e
+    if raw is None:
+        raise ModelFileError(f"model file {path} has no eyehand metadata: not a task function file")
+    return json.loads(raw)
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ModelFileError(f"device {device!r} requested but CUDA is not available: use 'cpu' or 'auto'")
+    return torch.device(device)
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[TaskFunction, dict]:
+    """Load weights (safetensors, no pickle) and metadata; the model is in eval mode."""
+    path = Path(path)
+    if not path.exists():
+        raise ModelFileError(f"model file {path} does not exist")
+    header = _header_metadata(path)
+    if header.get("format") != FORMAT:
+        raise ModelFileError(f"model file {path} has format {header.get('format')!r}, need {FORMAT!r}")
+    arch = header["architecture"]
+    model = TaskFunction(**arch)
+    dev = resolve_device(device)
+    try:
+        state = load_file(str(path), device="cpu")
+    except (OSError, SafetensorError) as e:
+        raise ModelFileError(f"model file {path} is unreadable: {e}") from e
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise ModelFileError(f"model file {path} does not match its architecture {arch}: {e}") from e
+    model.to(dev).eval()
+    meta = read_metadata(path)
+    meta["architecture"] = arch
+    return model, meta
+
+
+# ---------------------------------------------------------------------------- runner
+
+
+class TaskFunctionRunner:
+    """Reward vectors for raw camera frames, with the model's own preprocess settings.
+
+    ``reward(a, b)`` takes two full RGB uint8 frames (H, W, 3) and returns R(a -> b) as a
+    float32 (d,) array. The ``*_prepped`` variants take frames already passed through
+    ``prep`` (a reward service keeps a ring buffer of those and preps each frame once).
+    """
+
+    def __init__(self, model: TaskFunction, metadata: dict[str, Any], device: str | torch.device = "auto"):
+        self.device = resolve_device(device)
+        self.model = model.to(self.device).eval()
+        self.metadata = metadata
+        try:
+            self.settings = PreprocessSettings.model_validate(metadata["input"])
+        except KeyError as e:
+            raise ModelFileError("model metadata has no 'input' preprocess settings") from e
+        if (self.settings.channels, self.settings.size) != (model.in_channels, model.size):
+            raise ModelFileError(
+                f"input settings {self.settings} do not match the network "
+                f"({model.in_channels} channels, {model.size} px)"
+            )
+        self.preprocess = Preprocess(self.settings)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike, device: str | torch.device = "auto") -> TaskFunctionRunner:
+        model, meta = load_model(path, device=resolve_device(device))
+        return cls(model, meta, device=device)
+
+    @property
+    def d(self) -> int:
+        return self.model.d
+
+    def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
+        return self.preprocess.prep(frame_rgb)
+
+    def reward(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self.reward_prepped(self.prep(a), self.prep(b))
+
+    def reward_prepped(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        return self.rewards_changes(state_change(pa, pb)[None])[0]
+
+    def rewards(self, pairs: Iterable[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Many raw frame pairs -> (N, d) float32."""
+        pa, pb = [], []
+        for a, b in pairs:
+            pa.append(self.prep(a))
+            pb.append(self.prep(b))
+        if not pa:
+            return np.zeros((0, self.d), np.float32)
+        return self.rewards_prepped(np.stack(pa), np.stack(pb))
+
+    def rewards_prepped(self, pa: np.ndarray, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        """Prepared frames (N, C, H, W) a and b -> (N, d) float32 rewards of a -> b."""
+        return self.rewards_changes(state_change(pa, pb), batch=batch)
+
+    @torch.inference_mode()
+    def rewards_changes(self, ds: np.ndarray, batch: int = 256) -> np.ndarray:
+        """State changes (N, C, H, W) uint8 -> (N, d) float32."""
+        out = []
+        for i in range(0, len(ds), batch):
+            x = torch.from_numpy(np.ascontiguousarray(ds[i : i + batch])).to(self.device)
+            out.append(self.model(x).float().cpu().numpy())
+        if not out:
+            return np.zeros((0, self.d), np.float32)
+        return np.concatenate(out).astype(np.float32, copy=False)

@@ -1,0 +1,125 @@
+"""Frame preprocessing shared by training and the live reward service.
+
+A camera frame (H, W, 3) RGB uint8 becomes a small (C, size, size) uint8 image: optional fixed
+crop of the workspace, INTER_AREA resize, optional grayscale. Two prepared frames a, b give a
+state change ``(b - a) mod 256`` (uint8 wrap-around, like PIL ``ImageChops.subtract_modulo``).
+
+The same ``Preprocess`` object must be used at training and at run time: a model stores its
+``PreprocessSettings`` in its sidecar and the runner rebuilds them from there.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+
+
+class PreprocessError(ValueError):
+    """A frame or a preprocess setting is unusable; names the bad value and what is allowed."""
+
+
+class PreprocessSettings(BaseModel):
+    """How raw frames become network input."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    size: int = 128
+    """Side of the square network input in pixels (8..512)."""
+    colour: Literal["gray", "rgb"] = "rgb"
+    """gray: one channel; rgb: three channels."""
+    crop: tuple[int, int, int, int] | None = None
+    """Fixed workspace crop (x0, y0, x1, y1) in source pixels, applied before resizing."""
+    gap: int = 2
+    """Frame gap k of the training samples ds+ = s[t+k] - s[t] (1..64)."""
+
+    @field_validator("size")
+    @classmethod
+    def _size_range(cls, v: int) -> int:
+        if not 8 <= v <= 512:
+            raise ValueError(f"size {v} is out of range: use 8..512 pixels")
+        return v
+
+    @field_validator("gap")
+    @classmethod
+    def _gap_range(cls, v: int) -> int:
+        if not 1 <= v <= 64:
+            raise ValueError(f"gap {v} is out of range: use 1..64 frames")
+        return v
+
+    @model_validator(mode="after")
+    def _crop_box(self) -> PreprocessSettings:
+        if self.crop is not None:
+            x0, y0, x1, y1 = self.crop
+            if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
+                raise ValueError(f"crop {self.crop} is invalid: need 0 <= x0 < x1 and 0 <= y0 < y1")
+        return self
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.colour == "gray" else 3
+
+
+class Preprocess:
+    """Turns RGB uint8 camera frames into small (C, size, size) uint8 images."""
+
+    def __init__(self, settings: PreprocessSettings | None = None, **overrides):
+        if settings is None:
+            settings = PreprocessSettings(**overrides)
+        elif overrides:
+            settings = settings.model_copy(update=overrides)
+            settings = PreprocessSettings.model_validate(settings.model_dump())
+        self.settings = settings
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        s = self.settings
+        return (s.channels, s.size, s.size)
+
+    def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
+        """One frame (H, W, 3) uint8 RGB -> (C, size, size) uint8, C-contiguous."""
+        if not isinstance(frame_rgb, np.ndarray) or frame_rgb.dtype != np.uint8:
+            raise PreprocessError(
+                f"frame must be a uint8 numpy array, got {type(frame_rgb).__name__} "
+                f"{getattr(frame_rgb, 'dtype', '')}"
+            )
+        if frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
+            raise PreprocessError(f"frame shape {frame_rgb.shape} is invalid: need (H, W, 3) RGB")
+        s = self.settings
+        img = frame_rgb
+        if s.crop is not None:
+            x0, y0, x1, y1 = s.crop
+            h, w = img.shape[:2]
+            if x1 > w or y1 > h:
+                raise PreprocessError(f"crop {s.crop} does not fit a {w}x{h} frame: need x1 <= {w}, y1 <= {h}")
+            img = img[y0:y1, x0:x1]
+        # INTER_AREA averages the covered source pixels: no aliasing of the fine texture of a
+        # 580 px frame, and it is the fastest good-quality downscale in OpenCV.
+        img = cv2.resize(img, (s.size, s.size), interpolation=cv2.INTER_AREA)
+        if s.colour == "gray":
+            img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)[None]
+        else:
+            img = np.ascontiguousarray(img.transpose(2, 0, 1))
+        return img
+
+    def prep_many(self, frames) -> np.ndarray:
+        """An iterable of frames -> (N, C, size, size) uint8."""
+        out = [self.prep(f) for f in frames]
+        if not out:
+            return np.zeros((0, *self.shape), np.uint8)
+        return np.stack(out)
+
+    def state_change(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return state_change(a, b)
+
+
+def state_change(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(b - a) mod 256 on uint8 images of equal shape (wrap-around subtraction)."""
+    if a.dtype != np.uint8 or b.dtype != np.uint8:
+        raise PreprocessError(f"state_change needs uint8 images, got {a.dtype} and {b.dtype}")
+    if a.shape != b.shape:
+        raise PreprocessError(f"state_change needs equal shapes, got {a.shape} and {b.shape}")
+    # uint8 arithmetic in numpy wraps modulo 256, which is exactly subtract_modulo.
+    return np.subtract(b, a, dtype=np.uint8)

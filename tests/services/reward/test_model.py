@@ -1,0 +1,138 @@
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from services.reward.model import (
+    ModelFileError,
+    TaskFunction,
+    TaskFunctionRunner,
+    load_model,
+    negate_change,
+    save_model,
+    sidecar_path,
+)
+from services.reward.preprocess import Preprocess, PreprocessSettings
+
+
+def changes(n=6, c=3, size=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 256, (n, c, size, size), dtype=torch.uint8, generator=g)
+
+
+def test_output_shape_and_range():
+    m = TaskFunction(3, 3, 32)
+    out = m(changes())
+    assert out.shape == (6, 3)
+    assert out.abs().max() <= 1.0
+
+
+def test_antisymmetric_zero_change_gives_exactly_zero():
+    m = TaskFunction(3, 3, 32, antisymmetric=True)
+    assert torch.equal(m(torch.zeros(2, 3, 32, 32, dtype=torch.uint8)), torch.zeros(2, 3))
+
+
+def test_antisymmetric_reverse_change_negates_the_reward():
+    m = TaskFunction(4, 1, 32, antisymmetric=True)
+    ds = changes(c=1)
+    torch.testing.assert_close(m(negate_change(ds)), -m(ds), atol=1e-6, rtol=0)
+
+
+def test_negate_change_matches_reverse_subtraction():
+    a, b = changes(seed=1), changes(seed=2)
+    assert torch.equal(negate_change(b - a), a - b)
+
+
+def test_plain_network_is_not_antisymmetric():
+    torch.manual_seed(0)
+    m = TaskFunction(3, 3, 32, antisymmetric=False)
+    assert m(torch.zeros(1, 3, 32, 32, dtype=torch.uint8)).abs().sum() > 0
+
+
+def test_wrong_input_is_rejected():
+    m = TaskFunction(3, 3, 32)
+    with pytest.raises(TypeError, match="uint8"):
+        m(torch.zeros(1, 3, 32, 32))
+    with pytest.raises(ValueError, match="shape"):
+        m(torch.zeros(1, 1, 32, 32, dtype=torch.uint8))
+
+
+def _meta(size=32, colour="rgb"):
+    return {"task": "stack_blocks", "input": PreprocessSettings(size=size, colour=colour).model_dump(mode="json")}
+
+
+def test_save_load_round_trip_without_pickle(tmp_path, monkeypatch):
+    torch.manual_seed(1)
+    m = TaskFunction(3, 3, 32, antisymmetric=False, hidden=16)
+    path = save_model(tmp_path / "m.safetensors", m, _meta() | {"epochs": 3})
+    side = json.loads(sidecar_path(path).read_text())
+    assert side["architecture"]["hidden"] == 16 and side["epochs"] == 3 and side["torch_version"]
+
+    def no_pickle(*a, **k):
+        raise AssertionError("loading must not unpickle")
+
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "loads", no_pickle)
+    monkeypatch.setattr(torch, "load", no_pickle)
+    m2, meta = load_model(path)
+    ds = changes()
+    assert torch.equal(m.eval()(ds), m2(ds))
+    assert meta["task"] == "stack_blocks" and not m2.antisymmetric
+
+
+def test_model_file_alone_is_enough(tmp_path):
+    path = save_model(tmp_path / "m.safetensors", TaskFunction(2, 1, 32), _meta(colour="gray"))
+    sidecar_path(path).unlink()
+    _, meta = load_model(path)
+    assert meta["input"]["colour"] == "gray" and meta["d"] == 2
+
+
+def test_missing_or_foreign_files_raise(tmp_path):
+    with pytest.raises(ModelFileError, match="does not exist"):
+        load_model(tmp_path / "nope.safetensors")
+    from safetensors.torch import save_file
+
+    save_file({"w": torch.zeros(2)}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(ModelFileError, match="no eyehand metadata"):
+        load_model(tmp_path / "other.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"not a model")
+    with pytest.raises(ModelFileError):
+        load_model(tmp_path / "junk.safetensors")
+
+
+def test_runner_rewards_raw_frames(tmp_path):
+    torch.manual_seed(2)
+    path = save_model(tmp_path / "m.safetensors", TaskFunction(3, 3, 32), _meta())
+    runner = TaskFunctionRunner.from_file(path, device="cpu")
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    r = runner.reward(a, b)
+    assert r.shape == (3,) and r.dtype == np.float32
+    assert np.array_equal(runner.reward(a, a), np.zeros(3, np.float32))
+    np.testing.assert_allclose(runner.reward(b, a), -r, atol=1e-6)
+    batch = runner.rewards([(a, b), (b, a), (a, a)])
+    assert batch.shape == (3, 3)
+    np.testing.assert_allclose(batch[0], r, atol=1e-6)
+    pre = Preprocess(runner.settings)
+    np.testing.assert_allclose(runner.reward_prepped(pre.prep(a), pre.prep(b)), r, atol=1e-6)
+
+
+def test_runner_rejects_settings_that_do_not_match_the_network():
+    with pytest.raises(ModelFileError, match="do not match"):
+        TaskFunctionRunner(TaskFunction(3, 3, 32), _meta(size=64), device="cpu")
+
+
+@pytest.mark.gpu
+def test_runner_on_cuda(tmp_path):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA")
+    path = save_model(tmp_path / "m.safetensors", TaskFunction(3, 3, 32), _meta())
+    cpu = TaskFunctionRunner.from_file(path, device="cpu")
+    gpu = TaskFunctionRunner.from_file(path, device="cuda")
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    np.testing.assert_allclose(gpu.reward(a, b), cpu.reward(a, b), atol=1e-4)

@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from pydantic import ValidationError
+
+from services.reward.preprocess import Preprocess, PreprocessError, PreprocessSettings, state_change
+
+
+def frame(h=120, w=160, value=(10, 20, 30)):
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:] = value
+    return img
+
+
+def test_prep_shapes_gray_and_rgb():
+    f = frame()
+    assert Preprocess(size=32, colour="rgb").prep(f).shape == (3, 32, 32)
+    out = Preprocess(size=32, colour="gray").prep(f)
+    assert out.shape == (1, 32, 32) and out.dtype == np.uint8 and out.flags.c_contiguous
+
+
+def test_rgb_channel_order_is_kept():
+    out = Preprocess(size=16).prep(frame(value=(200, 100, 50)))
+    assert tuple(out[:, 0, 0]) == (200, 100, 50)
+
+
+def test_crop_takes_the_box_in_source_pixels():
+    f = frame(value=(0, 0, 0))
+    f[20:60, 40:120] = (255, 0, 0)  # the workspace
+    out = Preprocess(size=16, crop=(40, 20, 120, 60)).prep(f)
+    assert np.all(out[0] == 255) and np.all(out[1:] == 0)
+
+
+def test_crop_that_does_not_fit_names_the_frame_size():
+    with pytest.raises(PreprocessError, match="160x120"):
+        Preprocess(size=16, crop=(0, 0, 200, 50)).prep(frame())
+
+
+@pytest.mark.parametrize(
+    "kwargs, text",
+    [({"size": 4}, "size 4"), ({"gap": 0}, "gap 0"), ({"crop": (10, 0, 5, 5)}, "crop"), ({"colour": "hsv"}, "colour")],
+)
+def test_bad_settings_name_the_value(kwargs, text):
+    with pytest.raises(ValidationError, match=text):
+        PreprocessSettings(**kwargs)
+
+
+def test_bad_frames_are_rejected():
+    p = Preprocess(size=16)
+    with pytest.raises(PreprocessError, match="uint8"):
+        p.prep(np.zeros((10, 10, 3), np.float32))
+    with pytest.raises(PreprocessError, match="RGB"):
+        p.prep(np.zeros((10, 10), np.uint8))
+
+
+def test_state_change_wraps_like_subtract_modulo():
+    a = np.array([[[10, 0, 255]]], np.uint8)
+    b = np.array([[[5, 1, 0]]], np.uint8)
+    assert state_change(a, b).tolist() == [[[251, 1, 1]]]
+
+
+@settings(max_examples=50, deadline=None)
+@given(arrays(np.uint8, (2, 3, 4)), arrays(np.uint8, (2, 3, 4)))
+def test_state_change_is_modular_and_reverse_is_its_negation(a, b):
+    ds_pos = state_change(a, b)
+    assert np.array_equal(ds_pos, ((b.astype(int) - a.astype(int)) % 256).astype(np.uint8))
+    ds_neg = state_change(b, a)
+    assert np.array_equal(ds_neg, ((-ds_pos.astype(int)) % 256).astype(np.uint8))
+
+
+@given(st.integers(0, 255))
+def test_no_change_is_zero(v):
+    a = np.full((1, 2, 2), v, np.uint8)
+    assert not state_change(a, a).any()
+
+
+def test_state_change_shape_mismatch():
+    with pytest.raises(PreprocessError, match="equal shapes"):
+        state_change(np.zeros((1, 2, 2), np.uint8), np.zeros((1, 3, 2), np.uint8))
