@@ -1,0 +1,41 @@
+"""Message schemas, wire codec and key names of the eyehand bus."""
+
+from schemas.codec import SCHEMA_VERSION, decode, decode_any, encode, encode_frame
+from schemas.errors import SchemaError
+from schemas.messages import (
+    MESSAGE_TYPES,
+    ControllerStatus,
+    Frame,
+    JointCommand,
+    JointState,
+    Message,
+    RewardPairQuery,
+    RewardPairReply,
+    RewardVector,
+    RobotInfo,
+    SceneRef,
+    ServoGoal,
+    WorldState,
+)
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "SCHEMA_VERSION",
+    "ControllerStatus",
+    "Frame",
+    "JointCommand",
+    "JointState",
+    "Message",
+    "RewardPairQuery",
+    "RewardPairReply",
+    "RewardVector",
+    "RobotInfo",
+    "SceneRef",
+    "SchemaError",
+    "ServoGoal",
+    "WorldState",
+    "decode",
+    "decode_any",
+    "encode",
+    "encode_frame",
+]

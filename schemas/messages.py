@@ -1,0 +1,237 @@
+"""Pydantic v2 models of every message on the eyehand bus.
+
+Every model forbids extra fields, rejects NaN/inf and bounds its sizes, so that a decoded
+message is safe to act on. The codec (``schemas.codec``) adds the schema version, ``seq`` and
+``stamp_ns`` envelope fields, which every message carries.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+MAX_JOINTS = 32
+MAX_REWARD_DIM = 64
+MAX_STATE_VALUES = 8192
+MAX_SIDE_PX = 4096
+MAX_NAME = 64
+
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[A-Za-z0-9_\-.]+$")]
+Text = Annotated[str, Field(max_length=2000)]
+Joints = Annotated[list[float], Field(max_length=MAX_JOINTS)]
+Vector = Annotated[list[float], Field(max_length=MAX_REWARD_DIM)]
+
+
+class Message(BaseModel):
+    """Envelope shared by every message: a per-publisher sequence number and a wall-clock stamp."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+    seq: int = Field(0, ge=0, lt=2**63)
+    stamp_ns: int = Field(0, ge=0, lt=2**63)
+
+
+class FrameHeader(Message):
+    """Everything of a Frame but its pixels (the codec validates this, then checks the buffer size)."""
+
+    camera: Name
+    width: int = Field(gt=0, le=MAX_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_SIDE_PX)
+    channels: Literal[1, 3]
+    encoding: Literal["rgb8", "mono8"]
+    # The world-state seq the image shows (sim source); -1 for real cameras.
+    world_seq: int = Field(-1, ge=-1)
+    capture_ns: int = Field(0, ge=0)
+
+    def expected_size(self) -> int:
+        return self.width * self.height * self.channels
+
+    def check_pixels(self, nbytes: int) -> None:
+        if nbytes != self.expected_size():
+            raise ValueError(
+                f"pixel buffer has {nbytes} bytes, shape {self.height}x{self.width}x{self.channels} needs {self.expected_size()}"
+            )
+        if (self.channels == 3) != (self.encoding == "rgb8"):
+            raise ValueError(f"encoding {self.encoding} does not match {self.channels} channels")
+
+
+class Frame(FrameHeader):
+    """One camera image, raw pixels row-major (H, W, C), uint8. `data` may be a memoryview (zero-copy decode)."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+    data: bytes = Field(max_length=MAX_SIDE_PX * MAX_SIDE_PX * 3)
+
+    @model_validator(mode="after")
+    def _size_matches_shape(self) -> Frame:
+        self.check_pixels(len(self.data))
+        return self
+
+    def image(self) -> np.ndarray:
+        """The pixels as a read-only (H, W, C) uint8 array, without a copy."""
+        return np.frombuffer(self.data, dtype=np.uint8).reshape(self.height, self.width, self.channels)
+
+
+class JointCommand(Message):
+    """Absolute joint targets for one robot; the robot clamps and reports what it applied."""
+
+    robot: Name
+    q: Joints = Field(min_length=1)
+
+
+class JointState(Message):
+    """What the robot actually did: joint positions and the last command applied."""
+
+    robot: Name
+    names: list[Name] = Field(max_length=MAX_JOINTS)
+    q: Joints
+    target: Joints
+    # seq of the last command applied (-1: none yet), and whether its motion has settled.
+    applied_seq: int = Field(-1, ge=-1)
+    settled: bool = True
+    settled_ns: int = Field(0, ge=0)
+    clamped: bool = False
+    holding: bool = False  # watchdog: commands went stale, position is held
+    world_seq: int = Field(-1, ge=-1)
+    rejected: int = Field(0, ge=0)
+    sim_time: float = 0.0
+
+    @model_validator(mode="after")
+    def _lengths(self) -> JointState:
+        if not (len(self.names) == len(self.q) == len(self.target)):
+            raise ValueError(f"names, q and target lengths differ: {len(self.names)}, {len(self.q)}, {len(self.target)}")
+        return self
+
+
+class RobotInfo(Message):
+    """Answer of robot/<id>/info: what a controller needs to drive this robot."""
+
+    robot: Name
+    model: Text
+    dof: int = Field(gt=0, le=MAX_JOINTS)
+    joint_names: list[Name] = Field(max_length=MAX_JOINTS)
+    lower: Joints
+    upper: Joints
+    max_step: Joints
+    # Joints the current task uses (the others are held).
+    task_joints: list[Name] = Field(default_factory=list, max_length=MAX_JOINTS)
+    task: Text = ""
+    task_dof: int = Field(0, ge=0, le=MAX_REWARD_DIM)
+
+    @model_validator(mode="after")
+    def _lengths(self) -> RobotInfo:
+        n = self.dof
+        for name in ("joint_names", "lower", "upper", "max_step"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} entries, dof is {n}")
+        if any(lo > hi for lo, hi in zip(self.lower, self.upper, strict=True)):
+            raise ValueError("lower limit above upper limit")
+        unknown = set(self.task_joints) - set(self.joint_names)
+        if unknown:
+            raise ValueError(f"task joints {sorted(unknown)} are not joints of the robot")
+        return self
+
+
+class SceneRef(BaseModel):
+    """Which scene a world state belongs to; a camera builds its own model from it."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    robot: Text
+    task: Name
+    variation: Name | None = None
+    seed: int = Field(0, ge=0, lt=2**32)
+
+
+class WorldState(Message):
+    """Everything a renderer needs to draw the scene exactly, plus ground truth for evaluation."""
+
+    scene: SceneRef
+    sim_time: float = Field(ge=0)
+    qpos: list[float] = Field(max_length=MAX_STATE_VALUES)
+    mocap_pos: list[float] = Field(default_factory=list, max_length=MAX_STATE_VALUES)
+    mocap_quat: list[float] = Field(default_factory=list, max_length=MAX_STATE_VALUES)
+    # Ground truth (the simulator knows it; a real rig leaves it empty).
+    object_px: list[float] = Field(default_factory=list, max_length=2)
+    goal_px: list[float] = Field(default_factory=list, max_length=2)
+    pixel_error: float | None = Field(None, ge=0)
+    error_3d_m: float | None = Field(None, ge=0)
+
+
+class RewardVector(Message):
+    """The task function's reward vector for a state change between two frames."""
+
+    cameras: list[Name] = Field(min_length=1, max_length=4)
+    seq_a: list[int] = Field(max_length=4)
+    seq_b: list[int] = Field(max_length=4)
+    r: Vector
+    model: Text = ""
+    infer_ms: float = Field(0.0, ge=0)
+
+
+class RewardPairQuery(Message):
+    """Ask the reward service for R(a -> b): frame seqs per camera, in camera order."""
+
+    cameras: list[Name] = Field(min_length=1, max_length=4)
+    seq_a: list[int] = Field(min_length=1, max_length=4)
+    seq_b: list[int] = Field(min_length=1, max_length=4)
+
+    @model_validator(mode="after")
+    def _lengths(self) -> RewardPairQuery:
+        if not (len(self.cameras) == len(self.seq_a) == len(self.seq_b)):
+            raise ValueError("cameras, seq_a and seq_b must have the same length")
+        return self
+
+
+class RewardPairReply(Message):
+    """Reply to RewardPairQuery: the stacked reward vector, or an error that says why."""
+
+    ok: bool
+    r: Vector = Field(default_factory=list)
+    error: Text = ""
+    model: Text = ""
+    infer_ms: float = Field(0.0, ge=0)
+
+
+Phase = Literal["idle", "waiting_robot", "estimating", "servoing", "holding", "done", "error"]
+
+
+class ControllerStatus(Message):
+    """The controller's state, published after every step."""
+
+    phase: Phase
+    robot: Text = ""
+    task_function: Text = ""
+    step: int = Field(0, ge=0)
+    j0_moves: int = Field(0, ge=0)
+    j0_time_s: float = Field(0.0, ge=0)
+    reestimates: int = Field(0, ge=0)
+    J: list[list[float]] = Field(default_factory=list, max_length=MAX_REWARD_DIM)
+    last_reward: Vector = Field(default_factory=list)
+    dq: Joints = Field(default_factory=list)
+    stop_reason: Text = ""
+    message: Text = ""
+
+
+class ServoGoal(Message):
+    """A command to the controller: start a servo run, stop it, or hold position."""
+
+    action: Literal["start", "stop", "hold"]
+    max_steps: int | None = Field(None, gt=0, le=100_000)
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (
+        Frame,
+        JointCommand,
+        JointState,
+        RobotInfo,
+        WorldState,
+        RewardVector,
+        RewardPairQuery,
+        RewardPairReply,
+        ControllerStatus,
+        ServoGoal,
+    )
+}

@@ -1,0 +1,17 @@
+"""The Zenoh bus: sessions from profile files, typed pub/sub/query helpers, liveliness."""
+
+from services.bus.config import BusSettings, add_bus_arguments, bus_settings_from_args
+from services.bus.errors import BusError, QueryTimeout, RemoteError
+from services.bus.session import Bus, Publisher, RejectLog
+
+__all__ = [
+    "Bus",
+    "BusError",
+    "BusSettings",
+    "Publisher",
+    "QueryTimeout",
+    "RejectLog",
+    "RemoteError",
+    "add_bus_arguments",
+    "bus_settings_from_args",
+]

@@ -1,0 +1,75 @@
+"""Bus settings: a Zenoh profile file under deploy/zenoh plus command-line overrides."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from schemas import keys
+
+PROFILE_DIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
+ENDPOINT_PREFIXES = ("tcp/", "udp/", "tls/", "quic/", "ws/", "unixsock-stream/")
+
+
+class BusSettings(BaseModel):
+    """Where and how a process joins the bus."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    profile: str = Field("default", description="name of deploy/zenoh/<name>.json5, or a path to a json5 file")
+    connect: list[str] = Field(default_factory=list, description="endpoints to connect to (replace the profile's)")
+    listen: list[str] = Field(default_factory=list, description="endpoints to listen on (replace the profile's)")
+    mode: str | None = Field(None, description="peer, client or router (overrides the profile)")
+    rig: str = Field("default", description="rig namespace: keys live under eyehand/<rig>/")
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints(cls, value: list[str]) -> list[str]:
+        for ep in value:
+            if not ep.startswith(ENDPOINT_PREFIXES):
+                raise ValueError(f"endpoint {ep!r} must start with one of {', '.join(ENDPOINT_PREFIXES)}")
+        return value
+
+    @field_validator("mode")
+    @classmethod
+    def _mode(cls, value: str | None) -> str | None:
+        if value not in (None, "peer", "client", "router"):
+            raise ValueError(f"mode {value!r} must be peer, client or router")
+        return value
+
+    @field_validator("rig")
+    @classmethod
+    def _rig(cls, value: str) -> str:
+        return keys.check_name("rig", value)
+
+    def profile_path(self) -> Path:
+        candidate = Path(self.profile)
+        if candidate.suffix in (".json5", ".json") or "/" in self.profile:
+            path = candidate
+        else:
+            path = PROFILE_DIR / f"{self.profile}.json5"
+        if not path.is_file():
+            known = sorted(p.stem for p in PROFILE_DIR.glob("*.json5"))
+            raise FileNotFoundError(f"zenoh profile {self.profile!r} not found ({path}); known profiles: {', '.join(known)}")
+        return path
+
+    @classmethod
+    def loopback(cls, port: int, rig: str = "default", **kw) -> BusSettings:
+        """A private loopback bus on `port` (tests, benches): same shape as the default profile."""
+        ep = f"tcp/127.0.0.1:{port}"
+        return cls(listen=[ep, "tcp/127.0.0.1:0"], connect=[ep], rig=rig, **kw)
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("bus (Zenoh)")
+    g.add_argument("--zenoh-profile", default="default", help="deploy/zenoh/<name>.json5 or a path (default: %(default)s)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.5:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448 (repeatable)")
+    g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="override the profile's mode")
+    g.add_argument("--rig", default="default", help="rig namespace (default: %(default)s)")
+
+
+def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
+    return BusSettings(profile=args.zenoh_profile, connect=args.connect, listen=args.listen, mode=args.mode, rig=args.rig)

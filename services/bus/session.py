@@ -1,0 +1,224 @@
+"""Typed access to the Zenoh bus: publish, subscribe, query and liveliness, with clean close.
+
+Callbacks run on Zenoh's threads. Nothing raises out of them: a payload that fails to decode is
+counted per key, logged with the key and the reason (at most once a second per key) and dropped;
+an exception in user code is logged the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import zenoh
+
+from schemas import Message, SchemaError, decode, encode, encode_frame
+from schemas.codec import now_ns
+from services.bus.config import BusSettings
+from services.bus.errors import QueryTimeout, RemoteError
+
+log = logging.getLogger("eyehand.bus")
+M = TypeVar("M", bound=Message)
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    conf = zenoh.Config.from_file(str(settings.profile_path()))
+    if settings.mode:
+        conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    return conf
+
+
+class RejectLog:
+    """Counts rejected messages per key and logs them without flooding."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic):
+        self.counts: dict[str, int] = defaultdict(int)
+        self._last_log: dict[str, float] = {}
+        self._clock = clock
+        self._lock = threading.Lock()
+
+    def reject(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.counts[key] += 1
+            n = self.counts[key]
+            now = self._clock()
+            if now - self._last_log.get(key, -1e9) < 1.0:
+                return
+            self._last_log[key] = now
+        log.warning("rejected message on %s (%d so far): %s", key, n, reason)
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class Publisher:
+    """Publishes messages on one key, numbering them (seq) and stamping them."""
+
+    def __init__(self, zpub: zenoh.Publisher, key: str):
+        self._pub = zpub
+        self.key = key
+        self.seq = 0
+        self._lock = threading.Lock()
+
+    def _next(self) -> int:
+        with self._lock:
+            self.seq += 1
+            return self.seq
+
+    def put(self, msg: Message) -> Message:
+        msg.seq = self._next()
+        msg.stamp_ns = now_ns()
+        self._pub.put(encode(msg))
+        return msg
+
+    def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0) -> int:
+        seq = self._next()
+        self._pub.put(encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns))
+        return seq
+
+    def put_bytes(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+
+class Bus:
+    """One Zenoh session of one process, with typed helpers. Use as a context manager."""
+
+    def __init__(self, settings: BusSettings | None = None, *, service: str = "tool"):
+        self.settings = settings or BusSettings()
+        self.rig = self.settings.rig
+        self.service = service
+        self.rejects = RejectLog()
+        self._decls: list[Any] = []
+        self._tokens: list[Any] = []
+        self._closed = False
+        self.session = zenoh.open(zenoh_config(self.settings))
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (an open session can abort the process at exit)."""
+        if self._closed:
+            return
+        self._closed = True
+        for decl in reversed(self._tokens + self._decls):
+            try:
+                decl.undeclare()
+            except Exception as exc:  # already gone with a dying session: nothing left to undo
+                log.debug("undeclare failed: %s", exc)
+        self.session.close()
+
+    # -- publish / subscribe -------------------------------------------------------------
+    def publisher(self, key: str, *, express: bool = False) -> Publisher:
+        zpub = self.session.declare_publisher(key, express=express)
+        self._decls.append(zpub)
+        return Publisher(zpub, key)
+
+    def subscribe(self, key_expr: str, cls: type[M], callback: Callable[[M, str], None]) -> Any:
+        """Call `callback(msg, key)` for every valid message; count and log the rest."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            try:
+                msg = decode(sample.payload.to_bytes(), cls, key=key)
+            except SchemaError as exc:
+                self.rejects.reject(key, str(exc))
+                return
+            try:
+                callback(msg, key)
+            except Exception as exc:
+                log.exception("handler for %s failed: %s", key, exc)
+
+        sub = self.session.declare_subscriber(key_expr, on_sample)
+        self._decls.append(sub)
+        return sub
+
+    def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> Any:
+        """Undecoded payloads (monitor, record)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception as exc:
+                log.exception("raw handler for %s failed: %s", sample.key_expr, exc)
+
+        sub = self.session.declare_subscriber(key_expr, on_sample)
+        self._decls.append(sub)
+        return sub
+
+    # -- query / queryable ---------------------------------------------------------------
+    def queryable(self, key: str, request_cls: type[Message] | None, handler: Callable[[Any], Message]) -> Any:
+        """Answer queries on `key` with `handler(request) -> Message`; errors become error replies."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                request = None
+                if request_cls is not None:
+                    if query.payload is None:
+                        raise SchemaError(f"query carries no {request_cls.__name__} payload", key=key)
+                    request = decode(query.payload.to_bytes(), request_cls, key=key)
+                reply = handler(request)
+                query.reply(key, encode(reply))
+            except SchemaError as exc:
+                self.rejects.reject(key, str(exc))
+                query.reply_err(str(exc).encode())
+            except Exception as exc:
+                log.exception("queryable %s failed", key)
+                query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+            finally:
+                query.drop()
+
+        q = self.session.declare_queryable(key, on_query)
+        self._decls.append(q)
+        return q
+
+    def query(self, key: str, request: Message | None, reply_cls: type[M], *, timeout: float = 2.0) -> M:
+        """Send one query and return the first reply, decoded; raise QueryTimeout or RemoteError."""
+        payload = encode(request) if request is not None else None
+        replies = self.session.get(key, payload=payload, timeout=timeout)
+        for reply in replies:
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
+            raise RemoteError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        raise QueryTimeout(f"no reply on {key} within {timeout:.1f} s (is the service running?)")
+
+    # -- liveliness ----------------------------------------------------------------------
+    def declare_alive(self, ident: str) -> Any:
+        """Announce this process as eyehand/<rig>/alive/<service>/<ident>; kept until close."""
+        from schemas import keys
+
+        token = self.session.liveliness().declare_token(keys.alive(self.rig, self.service, ident))
+        self._tokens.append(token)
+        return token
+
+    def watch_alive(self, key_expr: str, on_change: Callable[[str, bool], None], *, history: bool = True) -> Any:
+        """Call `on_change(key, alive)` when a liveliness token appears (True) or goes (False)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                log.exception("liveliness handler for %s failed", sample.key_expr)
+
+        sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=history)
+        self._decls.append(sub)
+        return sub
+
+    def alive_now(self, key_expr: str, timeout: float = 1.0) -> list[str]:
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(key_expr, timeout=timeout) if r.ok is not None]

@@ -1,0 +1,1 @@
+"""A Zenoh router in a Python session, for rigs that span several hosts."""

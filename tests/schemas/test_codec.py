@@ -1,0 +1,191 @@
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from schemas import (
+    MESSAGE_TYPES,
+    ControllerStatus,
+    Frame,
+    JointCommand,
+    JointState,
+    RewardPairQuery,
+    RewardPairReply,
+    RewardVector,
+    RobotInfo,
+    SceneRef,
+    SchemaError,
+    ServoGoal,
+    WorldState,
+    decode,
+    decode_any,
+    encode,
+    encode_frame,
+)
+from schemas.codec import MAX_PAYLOAD
+
+names = st.from_regex(r"^[A-Za-z0-9_\-.]{1,12}$", fullmatch=True)
+floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+u63 = st.integers(0, 2**62)
+
+
+@st.composite
+def joint_lists(draw, n=None):
+    n = draw(st.integers(1, 8)) if n is None else n
+    return draw(st.lists(floats, min_size=n, max_size=n))
+
+
+@st.composite
+def messages(draw):
+    kind = draw(st.sampled_from(sorted(MESSAGE_TYPES)))
+    seq, stamp = draw(u63), draw(u63)
+    if kind == "Frame":
+        h, w, c = draw(st.integers(1, 6)), draw(st.integers(1, 6)), draw(st.sampled_from([1, 3]))
+        return Frame(seq=seq, stamp_ns=stamp, camera=draw(names), width=w, height=h, channels=c,
+                     encoding="rgb8" if c == 3 else "mono8", data=draw(st.binary(min_size=h * w * c, max_size=h * w * c)))
+    if kind == "JointCommand":
+        return JointCommand(seq=seq, stamp_ns=stamp, robot=draw(names), q=draw(joint_lists()))
+    if kind == "JointState":
+        n = draw(st.integers(1, 6))
+        return JointState(seq=seq, stamp_ns=stamp, robot=draw(names), names=[f"j{i}" for i in range(n)],
+                          q=draw(joint_lists(n)), target=draw(joint_lists(n)), applied_seq=draw(st.integers(-1, 99)),
+                          settled=draw(st.booleans()), holding=draw(st.booleans()))
+    if kind == "RobotInfo":
+        n = draw(st.integers(1, 6))
+        lo = draw(joint_lists(n))
+        return RobotInfo(seq=seq, stamp_ns=stamp, robot=draw(names), model="m", dof=n, joint_names=[f"j{i}" for i in range(n)],
+                         lower=lo, upper=[x + 1 for x in lo], max_step=[0.1] * n, task_joints=["j0"])
+    if kind == "WorldState":
+        return WorldState(seq=seq, stamp_ns=stamp, scene=SceneRef(robot="arm6", task=draw(names), seed=draw(st.integers(0, 99))),
+                          sim_time=draw(st.floats(0, 1e4)), qpos=draw(joint_lists()), pixel_error=draw(st.floats(0, 1e3)))
+    if kind == "RewardVector":
+        return RewardVector(seq=seq, stamp_ns=stamp, cameras=["main"], seq_a=[1], seq_b=[2], r=draw(joint_lists()))
+    if kind == "RewardPairQuery":
+        return RewardPairQuery(seq=seq, stamp_ns=stamp, cameras=["main", "side"], seq_a=[1, 3], seq_b=[2, 4])
+    if kind == "RewardPairReply":
+        return RewardPairReply(seq=seq, stamp_ns=stamp, ok=draw(st.booleans()), r=draw(joint_lists()), error=draw(st.text(max_size=20)))
+    if kind == "ControllerStatus":
+        return ControllerStatus(seq=seq, stamp_ns=stamp, phase=draw(st.sampled_from(["idle", "servoing", "done"])),
+                                step=draw(st.integers(0, 1000)), J=[draw(joint_lists(3))], dq=draw(joint_lists(3)))
+    return ServoGoal(seq=seq, stamp_ns=stamp, action=draw(st.sampled_from(["start", "stop", "hold"])))
+
+
+@settings(max_examples=400, suppress_health_check=[HealthCheck.too_slow])
+@given(messages())
+def test_every_model_round_trips(msg):
+    back = decode(encode(msg), type(msg))
+    assert back.model_dump() == msg.model_dump()
+    assert decode_any(encode(msg)).model_dump() == msg.model_dump()
+
+
+def test_all_message_types_are_covered():
+    assert set(MESSAGE_TYPES) == {
+        "Frame", "JointCommand", "JointState", "RobotInfo", "WorldState", "RewardVector",
+        "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal",
+    }
+
+
+def test_frame_from_array_round_trips_without_copy_on_decode():
+    img = np.arange(20 * 30 * 3, dtype=np.uint8).reshape(20, 30, 3)
+    payload = encode_frame("main", img, seq=7, world_seq=3)
+    frame = decode(payload, Frame)
+    assert (frame.image() == img).all() and frame.seq == 7 and frame.world_seq == 3
+    assert isinstance(frame.data, memoryview)  # zero-copy view into the payload
+    # a generic msgpack reader sees a plain map, and the pydantic path agrees
+    body = msgpack.unpackb(payload)
+    assert body["data"] == img.tobytes() and body["_t"] == "Frame"
+    gray = encode_frame("main", img[:, :, 0], seq=1)
+    assert decode(gray, Frame).image().shape == (20, 30, 1)
+
+
+def _frame_body(**over):
+    body = {"_v": 1, "_t": "Frame", "seq": 1, "stamp_ns": 1, "camera": "main", "width": 2, "height": 2,
+            "channels": 3, "encoding": "rgb8", "world_seq": -1, "capture_ns": 0, "data": bytes(12)}
+    body.update(over)
+    return msgpack.packb(body)
+
+
+@pytest.mark.parametrize(
+    "payload, field, reason",
+    [
+        (_frame_body(data=bytes(11)), "", "pixel buffer has 11 bytes"),
+        (_frame_body(width="2"), "width", "integer"),
+        (_frame_body(extra=1), "extra", "Extra inputs"),
+        (_frame_body(_v=99), "_v", "unknown schema version 99"),
+        (_frame_body(_t="JointState"), "_t", "where Frame was expected"),
+        (_frame_body()[:-3], None, "malformed or truncated"),
+        (b"\x93\x01\x02\x03", None, "expected a msgpack map"),
+    ],
+)
+def test_bad_frames_name_field_and_reason(payload, field, reason):
+    with pytest.raises(SchemaError) as err:
+        decode(payload, Frame, key="eyehand/r/camera/main/frame")
+    assert reason in str(err.value)
+    assert err.value.key == "eyehand/r/camera/main/frame"
+    if field:
+        assert err.value.field == field
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_floats_rejected(bad):
+    body = {"_v": 1, "_t": "JointCommand", "seq": 1, "stamp_ns": 1, "robot": "arm", "q": [0.0, bad]}
+    with pytest.raises(SchemaError) as err:
+        decode(msgpack.packb(body), JointCommand)
+    assert err.value.field == "q.1" and "finite" in err.value.reason
+
+
+def test_oversized_payload_rejected_before_parsing():
+    with pytest.raises(SchemaError, match="exceeds"):
+        decode(b"\x00" * (MAX_PAYLOAD + 1), JointCommand)
+
+
+def test_lengths_are_cross_checked():
+    with pytest.raises(Exception, match="lengths differ"):
+        JointState(robot="a", names=["j1", "j2"], q=[0.0], target=[0.0])
+    with pytest.raises(Exception, match="dof is 2"):
+        RobotInfo(robot="a", model="m", dof=2, joint_names=["a"], lower=[0, 0], upper=[1, 1], max_step=[1, 1])
+
+
+def test_ten_thousand_random_and_mutated_payloads_raise_only_schema_error():
+    rng = np.random.default_rng(1)
+    seeds = [
+        encode(JointCommand(robot="arm6", q=[0.1, 0.2, 0.3])),
+        encode(ControllerStatus(phase="servoing", J=[[1.0, 2.0]], dq=[0.1])),
+        encode(RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2])),
+        encode_frame("main", np.zeros((4, 4, 3), np.uint8), seq=1),
+        encode(WorldState(scene=SceneRef(robot="arm6", task="stack_blocks"), sim_time=1.0, qpos=[0.0] * 9)),
+    ]
+    classes = [JointCommand, ControllerStatus, RewardPairQuery, Frame, WorldState]
+    accepted = 0
+    for i in range(10_000):
+        k = i % len(seeds)
+        data = bytearray(seeds[k])
+        mode = i % 4
+        if mode == 0:
+            data = bytearray(rng.integers(0, 256, rng.integers(0, 64), dtype=np.uint8).tobytes())
+        elif mode == 1:
+            for _ in range(rng.integers(1, 6)):
+                data[rng.integers(0, len(data))] = rng.integers(0, 256)
+        elif mode == 2:
+            data = data[: rng.integers(0, len(data))]
+        else:
+            pos = rng.integers(0, len(data))
+            data[pos:pos] = rng.integers(0, 256, rng.integers(1, 8), dtype=np.uint8).tobytes()
+        try:
+            decode(bytes(data), classes[k])
+            accepted += 1
+        except SchemaError:
+            pass
+    assert accepted < 10_000  # the mutations did reach the validators
+
+
+@settings(max_examples=1000)
+@given(st.binary(max_size=200), st.sampled_from(sorted(MESSAGE_TYPES)))
+def test_arbitrary_bytes_raise_only_schema_error(data, type_name):
+    try:
+        decode(data, MESSAGE_TYPES[type_name])
+    except SchemaError:
+        pass

@@ -1,0 +1,69 @@
+"""Every CLI command gets a subprocess smoke test; the monitor watches a real publisher."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PEER = Path(__file__).resolve().parents[1] / "services" / "bus" / "peer_process.py"
+
+
+def run_cli(eyehand_cmd, *args, timeout=60, **kw):
+    return subprocess.run([*eyehand_cmd, *args], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def test_help_lists_commands(eyehand_cmd):
+    out = run_cli(eyehand_cmd, "--help")
+    assert out.returncode == 0
+    for cmd in ("run", "monitor", "schemas", "bench"):
+        assert cmd in out.stdout
+
+
+def test_run_unknown_service_lists_known_ones(eyehand_cmd):
+    out = run_cli(eyehand_cmd, "run", "toaster")
+    assert out.returncode == 2
+    assert "unknown service 'toaster'" in out.stderr and "router" in out.stderr
+
+
+def test_schemas_export(eyehand_cmd, tmp_path):
+    out = run_cli(eyehand_cmd, "schemas", "export", str(tmp_path / "s"))
+    assert out.returncode == 0
+    assert len(list(Path(tmp_path / "s").glob("*.schema.json"))) == 10
+
+
+def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):
+    peer = subprocess.Popen([sys.executable, str(PEER), str(free_port), "mon"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert peer.stdout.readline().strip() == "ready"
+        ep = f"tcp/127.0.0.1:{free_port}"
+        mon = subprocess.Popen([*eyehand_cmd, "monitor", "eyehand/**", "--duration", "3", "--listen", "tcp/127.0.0.1:0",
+                                "--connect", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.5)
+        peer.stdin.write("go\n")
+        peer.stdin.flush()
+        out, _ = mon.communicate(timeout=30)
+        assert mon.returncode == 0
+        line = next(ln for ln in out.splitlines() if ln.startswith("eyehand/mon/robot/arm/command"))
+        cols = line.split()
+        assert cols[1] == "JointCommand"
+        assert cols[3] == "20"  # last seq
+        assert cols[-1] == "20"  # 20 garbage payloads rejected
+        assert "peer/p1" in out  # liveliness
+    finally:
+        peer.kill()
+        peer.wait(10)
+
+
+def test_router_starts_and_stops(eyehand_cmd, free_port):
+    proc = subprocess.Popen([*eyehand_cmd, "run", "router", "--listen", f"tcp/127.0.0.1:{free_port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(1.5)
+        assert proc.poll() is None
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+        assert "router up" in out and "router stopped" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()

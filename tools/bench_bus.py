@@ -1,0 +1,149 @@
+"""`eyehand bench bus`: 1 MB frames through our codec and bus helpers vs bare zenoh-python.
+
+Two OS processes on a private loopback port: this one sends, an echo process sends back.
+Targets (issue 2): our round trip at most 1.3x bare, our throughput at least 0.8x bare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from schemas import Frame, encode_frame
+from services.bus import Bus, BusSettings
+from services.bus.session import zenoh_config
+
+PING, PONG, FLOOD, COUNT = "bench/ping", "bench/pong", "bench/flood", "bench/count"
+
+
+def _image(nbytes: int) -> np.ndarray:
+    side = int((nbytes / 3) ** 0.5)
+    return np.random.default_rng(0).integers(0, 256, (side, side, 3), dtype=np.uint8)
+
+
+def echo_main(port: int, mode: str) -> None:
+    """The far end: echo pings, count floods, reply to count queries."""
+    settings = BusSettings.loopback(port)
+    received = {"n": 0, "first": 0.0, "last": 0.0}
+    if mode == "ours":
+        bus = Bus(settings, service="bench-echo")
+        pong = bus.publisher(PONG, express=True)
+        bus.subscribe(PING, Frame, lambda f, _k: pong.put_frame(f.camera, f.image()))
+
+        def on_flood(f: Frame, _k: str) -> None:
+            _count(received)
+
+        bus.subscribe(FLOOD, Frame, on_flood)
+        session = bus.session
+    else:
+        session = zenoh.open(zenoh_config(settings))
+        zpong = session.declare_publisher(PONG, express=True)
+        session.declare_subscriber(PING, lambda s: zpong.put(s.payload.to_bytes()))
+        session.declare_subscriber(FLOOD, lambda s: (s.payload.to_bytes(), _count(received)))
+    session.declare_queryable(COUNT, lambda q: (q.reply(COUNT, json.dumps(received).encode()), q.drop()))
+    print("ready", flush=True)
+    sys.stdin.read()  # parent closes stdin to stop us
+    session.close()
+
+
+def _count(received: dict) -> None:
+    now = time.perf_counter()
+    if received["n"] == 0:
+        received["first"] = now
+    received["n"] += 1
+    received["last"] = now
+
+
+def _measure(port: int, mode: str, image: np.ndarray, n_rtt: int, n_flood: int) -> dict:
+    echo = subprocess.Popen(
+        [sys.executable, "-m", "tools.bench_bus", "--echo", mode, "--port", str(port)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=os.environ.copy(),
+    )
+    try:
+        assert echo.stdout.readline().strip() == "ready"
+        got = threading.Event()
+        with Bus(BusSettings.loopback(port), service="bench") as bus:
+            if mode == "ours":
+                ping = bus.publisher(PING, express=True)
+                flood = bus.publisher(FLOOD)
+                bus.subscribe(PONG, Frame, lambda f, _k: got.set())
+                send_ping = lambda: ping.put_frame("bench", image)  # noqa: E731
+                send_flood = lambda: flood.put_frame("bench", image)  # noqa: E731
+            else:
+                payload = encode_frame("bench", image, seq=1)  # bare zenoh moves ready bytes
+                zping = bus.session.declare_publisher(PING, express=True)
+                zflood = bus.session.declare_publisher(FLOOD)
+                bus.session.declare_subscriber(PONG, lambda s: (s.payload.to_bytes(), got.set()))
+                send_ping = lambda: zping.put(payload)  # noqa: E731
+                send_flood = lambda: zflood.put(payload)  # noqa: E731
+            time.sleep(1.0)  # let the peers link up
+            rtts = []
+            for i in range(n_rtt + 5):
+                got.clear()
+                t0 = time.perf_counter()
+                send_ping()
+                if not got.wait(2.0):
+                    raise RuntimeError("echo did not answer within 2 s")
+                if i >= 5:  # warm-up
+                    rtts.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for _ in range(n_flood):
+                send_flood()
+            time.sleep(0.5)
+            reply = next(iter(bus.session.get(COUNT, timeout=2.0)))
+            counted = json.loads(reply.ok.payload.to_bytes())
+        span = max(counted["last"] - counted["first"], 1e-9)
+        return {
+            "rtt_median_ms": float(np.median(rtts) * 1e3),
+            "rtt_p99_ms": float(np.percentile(rtts, 99) * 1e3),
+            "throughput_fps": counted["n"] / span if counted["n"] > 1 else 0.0,
+            "delivered": counted["n"],
+        }
+    finally:
+        echo.stdin.close()
+        echo.wait(10)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--size", type=int, default=1_000_000, help="frame payload in bytes (default 1 MB)")
+    parser.add_argument("--round-trips", type=int, default=300)
+    parser.add_argument("--flood", type=int, default=1000, help="frames sent back to back for throughput")
+    parser.add_argument("--port", type=int, default=17611)
+    parser.add_argument("--json", type=str, default=None, help="also write the figures to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    image = _image(args.size)
+    bare = _measure(args.port, "bare", image, args.round_trips, args.flood)
+    ours = _measure(args.port + 1, "ours", image, args.round_trips, args.flood)
+    ratios = {
+        "rtt_median": ours["rtt_median_ms"] / bare["rtt_median_ms"],
+        "rtt_p99": ours["rtt_p99_ms"] / bare["rtt_p99_ms"],
+        "throughput": ours["throughput_fps"] / max(bare["throughput_fps"], 1e-9),
+    }
+    print(f"frame {image.nbytes / 1e6:.2f} MB, {args.round_trips} round trips, {args.flood} flood frames, 2 processes on loopback")
+    print(f"{'':14}{'bare zenoh':>12}{'eyehand':>12}{'ratio':>8}  target")
+    print(f"{'rtt median ms':14}{bare['rtt_median_ms']:>12.3f}{ours['rtt_median_ms']:>12.3f}{ratios['rtt_median']:>8.2f}  <= 1.3")
+    print(f"{'rtt p99 ms':14}{bare['rtt_p99_ms']:>12.3f}{ours['rtt_p99_ms']:>12.3f}{ratios['rtt_p99']:>8.2f}")
+    print(f"{'frames/s':14}{bare['throughput_fps']:>12.0f}{ours['throughput_fps']:>12.0f}{ratios['throughput']:>8.2f}  >= 0.8")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"bare": bare, "ours": ours, "ratios": ratios}, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    p.add_argument("--echo", choices=["ours", "bare"])
+    p.add_argument("--port", type=int)
+    a, _ = p.parse_known_args()
+    if a.echo:
+        echo_main(a.port, a.echo)
