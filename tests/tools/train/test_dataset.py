@@ -1,0 +1,84 @@
+import json
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from services.reward.preprocess import PreprocessSettings
+from tools.train.dataset import (
+    DemoError,
+    cache_file,
+    find_demos,
+    load_cached,
+    load_demo,
+    resolve_crop,
+)
+
+
+def test_find_demos_expands_folders_and_sorts(square_demos):
+    found = find_demos([square_demos[0].parent])
+    assert [p.name for p in found] == [f"demo_{i:03d}.mp4" for i in range(6)]
+    assert find_demos([square_demos[1], square_demos[1]]) == [square_demos[1]]
+    with pytest.raises(DemoError, match="does not exist"):
+        find_demos(["/nonexistent/demo.mp4"])
+
+
+def test_video_demo_reads_frames_progress_and_crop(square_demos, tmp_path):
+    pre = PreprocessSettings(size=16, crop=resolve_crop(square_demos, True, None))
+    assert pre.crop == (8, 8, 56, 56)
+    demo = load_demo(square_demos[0], pre, tmp_path)
+    assert demo.frames.shape == (30, 3, 16, 16) and demo.has_truth
+    assert demo.progress[0] == pytest.approx(0.0, abs=0.05) and demo.progress[-1] > 0.9
+    assert demo.source_size == (64, 64)
+    assert resolve_crop(square_demos, False, None) is None
+
+
+def test_cache_is_reused_and_keyed_by_settings(square_demos, tmp_path):
+    pre = PreprocessSettings(size=16)
+    first = load_demo(square_demos[1], pre, tmp_path)
+    entry = cache_file(tmp_path, first.sha256, pre)
+    assert entry.exists()
+    stamp = entry.stat().st_mtime_ns
+    again = load_demo(square_demos[1], pre, tmp_path)
+    assert np.array_equal(again.frames, first.frames) and entry.stat().st_mtime_ns == stamp
+    # the gap does not change frames: same entry; the size does: a new entry
+    assert cache_file(tmp_path, first.sha256, pre.model_copy(update={"gap": 4})) == entry
+    other = PreprocessSettings(size=24)
+    load_demo(square_demos[1], other, tmp_path)
+    assert cache_file(tmp_path, first.sha256, other).exists() and len(list(tmp_path.glob("*.npz"))) == 2
+    # a demo known only by hash comes back from the cache
+    gone = load_cached(first.sha256, pre, tmp_path, "demo_001", "/moved/away.mp4")
+    assert gone is not None and np.array_equal(gone.frames, first.frames)
+
+
+def test_frame_folder_demo_without_sidecar(tmp_path):
+    folder = tmp_path / "webcam_take"
+    folder.mkdir()
+    for i in range(5):
+        img = np.zeros((40, 50, 3), np.uint8)
+        img[:, i * 8 : i * 8 + 8] = 255
+        cv2.imwrite(str(folder / f"{i:04d}.png"), img)
+    assert find_demos([folder]) == [folder]
+    demo = load_demo(folder, PreprocessSettings(size=16), None)
+    assert len(demo) == 5 and not demo.has_truth
+    assert demo.progress.tolist() == pytest.approx([0, 0.25, 0.5, 0.75, 1.0])
+
+
+def test_disagreeing_crops_are_an_error(square_demos, tmp_path):
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    for src, dst, crop in ((square_demos[0], a, [0, 0, 10, 10]), (square_demos[1], b, [0, 0, 20, 20])):
+        os.symlink(src, dst)
+        dst.with_suffix(".json").write_text(json.dumps({"crop": crop}))
+    with pytest.raises(DemoError, match="disagree"):
+        resolve_crop([a, b], True, None)
+    assert resolve_crop([a, b], True, (1, 2, 3, 4)) == (1, 2, 3, 4)
+
+
+def test_too_short_demo(tmp_path):
+    path = tmp_path / "one.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 32))
+    w.write(np.zeros((32, 32, 3), np.uint8))
+    w.release()
+    with pytest.raises(DemoError, match="at least 2"):
+        load_demo(path, PreprocessSettings(size=16), None)

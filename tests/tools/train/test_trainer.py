@@ -1,0 +1,84 @@
+import json
+import shutil
+
+import pytest
+
+from services.reward.model import TaskFunctionRunner, load_model
+from tools.train.trainer import TrainError, TrainSettings, train
+
+
+def tiny(tmp_path, **kw):
+    base = dict(size=32, gap=4, epochs=8, seed=1, batch_size=16, cache_dir=tmp_path / "cache", progress_bar=False)
+    return TrainSettings(**(base | kw))
+
+
+def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_path):
+    res = train(square_demos, tmp_path / "m.safetensors", tiny(tmp_path))
+    m = res.metrics
+    assert m["on"] == "held-out demos" and m["demos"] == 2
+    assert m["rank_share"] > 0.6, m
+    assert m["step_rank"]["8"] > 0.7, m
+    assert m["kendall_direct"] > 0.2, m
+    assert res.curve_path.exists() and res.curve_path.stat().st_size > 1000
+    side = json.loads(res.sidecar_path.read_text())
+    assert side["task"] == "stack_blocks" and side["d"] == 3
+    assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4}
+    assert side["objective"]["name"] == "ranking" and side["objective"]["antisymmetric"]
+    assert len(side["data"]["train"]) == 4 and len(side["data"]["holdout"]) == 2
+    assert all(len(r["sha256"]) == 64 for r in side["data"]["train"])
+    assert side["training"]["epochs"] == 8 and len(side["history"]) == 8
+    assert side["final_cost"] == pytest.approx(res.history[-1]["cost"])
+    assert side["metrics"]["rank_share"] == pytest.approx(m["rank_share"])
+    # the runner uses the model's own preprocess settings on raw 64 px frames
+    runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+    assert runner.settings.crop == (8, 8, 56, 56)
+
+
+def test_paper_objective_is_the_plain_network_with_the_bound(square_demos, tmp_path):
+    res = train(square_demos, tmp_path / "p.safetensors", tiny(tmp_path, objective="paper", epochs=2))
+    model, meta = load_model(res.model_path)
+    assert not model.antisymmetric and not meta["objective"]["progress"]
+    assert meta["objective"]["bound"] == pytest.approx(14.5)
+    assert all(h["cost"] <= 14.5 + 1e-6 for h in res.history)
+
+
+def test_confidence_sets_sigma0(square_demos, tmp_path):
+    s = tiny(tmp_path, objective="paper", confidence=0.9876, epochs=1)
+    assert s.sigma0_sq == pytest.approx(0.16, rel=0.01)
+
+
+def test_resume_adds_new_demos_and_continues(square_demos, tmp_path):
+    first = train(square_demos[:3], tmp_path / "a.safetensors", tiny(tmp_path, epochs=2, holdout=0))
+    assert first.metrics["on"] == "training demos"
+    # an earlier demo whose file moved away still comes back from the cache by its hash
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    gone = shutil.move(str(square_demos[0]), moved / square_demos[0].name)
+    try:
+        res = train(square_demos[3:], tmp_path / "b.safetensors",
+                    TrainSettings(resume=tmp_path / "a.safetensors", epochs=2, cache_dir=tmp_path / "cache",
+                                  progress_bar=False, holdout=0))
+    finally:
+        shutil.move(str(gone), square_demos[0])
+    side = json.loads((tmp_path / "b.safetensors.json").read_text())
+    assert len(side["data"]["train"]) == 6
+    assert side["training"]["epochs_total"] == 4 and [h["epoch"] for h in side["history"]] == [1, 2, 3, 4]
+    assert side["input"]["size"] == 32 and side["input"]["gap"] == 4
+    assert "resumed" in res.notes[0]
+
+
+def test_resume_refuses_other_input_settings(square_demos, tmp_path):
+    train(square_demos[:2], tmp_path / "a.safetensors", tiny(tmp_path, epochs=1, holdout=0))
+    with pytest.raises(TrainError, match="size=32"):
+        train(square_demos[2:3], tmp_path / "b.safetensors",
+              TrainSettings(resume=tmp_path / "a.safetensors", size=64, cache_dir=tmp_path / "cache", progress_bar=False))
+
+
+def test_time_budget_stops_early(square_demos, tmp_path):
+    res = train(square_demos, tmp_path / "t.safetensors", tiny(tmp_path, epochs=1000, time_budget=0.5))
+    assert res.epochs < 1000 and any("time budget" in n for n in res.notes)
+
+
+def test_no_demos_is_an_error(tmp_path):
+    with pytest.raises(TrainError, match="no training demos"):
+        train([], tmp_path / "x.safetensors", tiny(tmp_path))

@@ -1,0 +1,116 @@
+"""`eyehand bench train`: training samples per second and the time of a default training run.
+
+Runs on generated stack_blocks demos when services.scene can make them (or on demos given with
+--demos), else on synthetic square videos. Prints raw network throughput (forward+backward of
+the task function at the chosen size) beside the end-to-end training time, so a slow run can
+be told apart from a slow network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--demos", nargs="+", default=None, help="demo videos or folders (default: generate)")
+    parser.add_argument("--count", type=int, default=11, help="demos to generate (default 11, as the paper)")
+    parser.add_argument("--task", default="stack_blocks", help="task of the generated demos")
+    parser.add_argument("--carrier", default="gripper-tool", help="carrier of generated demos (hand|gripper-tool)")
+    parser.add_argument("--size", type=int, default=128, help="network input size (default 128)")
+    parser.add_argument("--colour", choices=("gray", "rgb"), default="rgb")
+    parser.add_argument("--epochs", type=int, default=20, help="epochs of the timed run (default 20)")
+    parser.add_argument("--objective", choices=("paper", "ranking"), default="ranking")
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--no-train", action="store_true", help="only the network throughput")
+
+
+def _network_throughput(size: int, channels: int, device: str, seconds: float = 3.0) -> dict:
+    import torch
+
+    from services.reward.model import TaskFunction, resolve_device
+
+    dev = resolve_device(device)
+    out = {}
+    for anti in (True, False):
+        m = TaskFunction(3, channels, size, antisymmetric=anti).to(dev)
+        opt = torch.optim.Adam(m.parameters())
+        x = torch.randint(0, 256, (32, channels, size, size), dtype=torch.uint8, device=dev)
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds or n < 64:
+            opt.zero_grad()
+            m(x).mean().backward()
+            opt.step()
+            n += len(x)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        out["antisymmetric" if anti else "plain"] = n / (time.perf_counter() - t0)
+    return out
+
+
+def _demo_paths(args, tmp: Path) -> tuple[list[Path], str]:
+    if args.demos:
+        from tools.train.dataset import find_demos
+
+        return find_demos(args.demos), "given demos"
+    try:
+        from services.scene import generate_demos  # type: ignore[attr-defined]
+    except ImportError:
+        generate_demos = None
+    if generate_demos is not None:
+        paths = generate_demos(args.task, args.count, tmp, seed=0, carrier=args.carrier)
+        return [Path(p) for p in paths], f"{args.count} generated {args.task} demos ({args.carrier})"
+    from tools.train.synthetic import write_square_demos
+
+    return write_square_demos(tmp, count=args.count, frames=100, size=256), f"{args.count} synthetic square demos"
+
+
+def bench_train(args: argparse.Namespace) -> int:
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    channels = 1 if args.colour == "gray" else 3
+    thr = _network_throughput(args.size, channels, args.device)
+    print(
+        f"network {args.size} px {args.colour}, batch 32, forward+backward: "
+        f"antisymmetric {thr['antisymmetric']:.0f} samples/s, plain {thr['plain']:.0f} samples/s "
+        f"(torch threads {torch.get_num_threads()})"
+    )
+    if args.no_train:
+        return 0
+    from tools.train.trainer import TrainSettings, train
+
+    with tempfile.TemporaryDirectory(prefix="eyehand-bench-") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        paths, what = _demo_paths(args, tmp / "demos")
+        t_demos = time.perf_counter() - t0
+        settings = TrainSettings(
+            task=args.task, size=args.size, colour=args.colour, epochs=args.epochs, objective=args.objective,
+            device=args.device, cache_dir=tmp / "cache", threads=args.threads,
+        )
+        t1 = time.perf_counter()
+        result = train(paths, tmp / "bench.safetensors", settings)
+        total = time.perf_counter() - t1
+    print(
+        f"training on {what}: {result.samples} samples x {result.epochs} epochs, "
+        f"{result.samples_per_s:.0f} samples/s, optimisation {result.train_s:.1f} s, "
+        f"{total:.1f} s (incl. preprocessing, diagnostics, writing); demos took {t_demos:.1f} s; "
+        f"held-out ranking {result.metrics['rank_share']:.3f}",
+    )
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return bench_train(args)
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(prog="python -m tools.train.bench")
+    add_arguments(p)
+    sys.exit(run(p.parse_args()))

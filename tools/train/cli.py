@@ -1,0 +1,144 @@
+"""`eyehand train DEMO_DIR_OR_FILES... --task T --out MODEL`: learn a task function (InMaxEnt IRL)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DESCRIPTION = """\
+Learn a task function T(ds) -> R in [-1,1]^d from demonstration videos (mp4/avi or folders of
+frames) by InMaxEnt IRL. Samples are state changes ds+ = (s[t+k] - s[t]) mod 256 and their
+reverse ds-. Defaults are the variant that worked in our trials (DESIGN.md, "Known pitfalls"):
+logistic ranking with an antisymmetric network (T(0) = 0), temporal-progress ranking, colour
+input and the workspace crop from the demo sidecars. `--objective paper` is the paper's
+Algorithm 1 as written (maximise D + D^2/(2 sigma0^2); the network is then not antisymmetric
+unless --antisymmetric). Writes MODEL (safetensors), MODEL.json (metadata and diagnostics) and a
+learning-curve PNG beside it. Diagnostics are printed on held-out demos; select models by
+closed-loop success, not by these figures.
+"""
+
+
+def _box(text: str) -> tuple[int, int, int, int]:
+    parts = [p for p in text.replace(" ", "").split(",") if p]
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(f"crop box {text!r} is invalid: use x0,y0,x1,y1 in source pixels")
+    try:
+        return tuple(int(p) for p in parts)  # type: ignore[return-value]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"crop box {text!r} is invalid: integers x0,y0,x1,y1") from e
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(p) for p in text.split(",") if p.strip())
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from e
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = DESCRIPTION
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("demos", nargs="*", metavar="DEMO_DIR_OR_FILES",
+                        help="demo videos, frame folders, or folders holding them (optional with --resume)")
+    parser.add_argument("--task", default="stack_blocks", help="task name stored in the model (default stack_blocks)")
+    parser.add_argument("--out", required=True, type=Path, help="model file to write, e.g. runs/stack.safetensors")
+    parser.add_argument("--d", type=int, default=3, help="task DOF d: length of the reward vector (default 3)")
+    g = parser.add_argument_group("input")
+    g.add_argument("--size", type=int, default=128, help="network input side in pixels (default 128; ~160 with a crop)")
+    g.add_argument("--colour", "--color", choices=("gray", "rgb"), default="rgb", help="input colour (default rgb)")
+    g.add_argument("--crop", dest="crop", action="store_true", default=True,
+                   help="use the workspace crop box from the demo sidecars (default on; no effect without one)")
+    g.add_argument("--no-crop", dest="crop", action="store_false", help="use whole frames")
+    g.add_argument("--crop-box", type=_box, default=None, metavar="X0,Y0,X1,Y1",
+                   help="explicit crop box in source pixels (e.g. for webcam videos)")
+    g.add_argument("--gap", type=int, default=2, help="frame gap k of the samples (default 2)")
+    o = parser.add_argument_group("objective")
+    o.add_argument("--objective", choices=("paper", "ranking"), default="ranking",
+                   help="ranking: -log sigmoid(D/tau) (default); paper: maximise D + D^2/(2 sigma0^2)")
+    o.add_argument("--antisymmetric", dest="antisymmetric", action="store_true", default=None,
+                   help="T(ds) = tanh(g(ds) - g(-ds mod 256)): T(0) = 0 (default for ranking)")
+    o.add_argument("--no-antisymmetric", dest="antisymmetric", action="store_false",
+                   help="plain tanh network (default for paper)")
+    o.add_argument("--progress", dest="progress", action="store_true", default=True,
+                   help="temporal progress ranking R(t->t+2k) > R(t->t+k) > 0 > R(t->t-k) (default on, ranking only)")
+    o.add_argument("--no-progress", dest="progress", action="store_false", help="plain pair ranking only")
+    o.add_argument("--progress-gaps", type=_ints, default=(1, 2), metavar="1,2[,4]",
+                   help="progress step sizes as multiples of --gap (default 1,2)")
+    o.add_argument("--progress-weight", type=float, default=1.0, help="weight of the progress terms (default 1)")
+    o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
+    o.add_argument("--sigma0-sq", type=float, default=0.16,
+                   help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
+    o.add_argument("--confidence", type=float, default=None, metavar="ALPHA",
+                   help="derive sigma0^2 from a confidence level 0<alpha<1: sigma0 = 1/Phi^-1((1+alpha)/2) "
+                        "(0.9876 gives 0.16)")
+    t = parser.add_argument_group("optimisation")
+    t.add_argument("--epochs", type=int, default=20, help="epochs over all samples (default 20)")
+    t.add_argument("--batch-size", type=int, default=32, help="minibatch size (default 32)")
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
+    t.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                   help="stop optimising after this many seconds (end of a minibatch)")
+    t.add_argument("--holdout", type=int, default=2, help="demos held out for diagnostics (default 2; 0: none)")
+    t.add_argument("--eval-demos", nargs="+", default=[], metavar="DEMO",
+                   help="explicit held-out demos (then --holdout is ignored)")
+    t.add_argument("--resume", type=Path, default=None, metavar="MODEL",
+                   help="continue training MODEL: its earlier samples plus the new demos given here")
+    t.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    t.add_argument("--cache-dir", type=Path, default=None,
+                   help="preprocessed-frame cache (default $EYEHAND_CACHE/prep or ~/.cache/eyehand/prep)")
+    t.add_argument("--no-progress-bar", dest="progress_bar", action="store_false", help="no tqdm bar")
+    t.add_argument("--json", action="store_true", help="print a JSON summary on stdout at the end")
+
+
+def settings_from_args(args: argparse.Namespace):
+    from tools.train.trainer import TrainSettings
+
+    fields = dict(
+        task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box,
+        gap=args.gap, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
+        progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, tau=args.tau,
+        sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
+        lr=args.lr, seed=args.seed, time_budget=args.time_budget, holdout=args.holdout,
+        eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
+        threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar,
+    )
+    if args.resume:
+        # With --resume, input and objective settings come from the model; only options the
+        # user changed from their defaults are passed on (and checked against the model).
+        for name, info in TrainSettings.model_fields.items():
+            if name in fields and name not in ("resume", "eval_demos") and fields[name] == info.default:
+                fields.pop(name)
+    return TrainSettings(**fields)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from services.reward.model import ModelFileError
+    from tools.train.dataset import DemoError
+    from tools.train.trainer import TrainError, summary_json, train
+
+    if not args.demos and not args.resume:
+        print("eyehand train: give demo videos or folders (or --resume MODEL)", file=sys.stderr)
+        return 2
+    try:
+        settings = settings_from_args(args)
+        result = train(args.demos, args.out, settings)
+    except ValidationError as e:
+        print(f"eyehand train: invalid settings: {e}", file=sys.stderr)
+        return 2
+    except (DemoError, TrainError, ModelFileError) as e:
+        print(f"eyehand train: {e}", file=sys.stderr)
+        return 1
+    print(f"model: {result.model_path}\nmetadata: {result.sidecar_path}\ncurve: {result.curve_path}", file=sys.stderr)
+    if args.json:
+        print(summary_json(result))
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(prog="python -m tools.train.cli")
+    add_arguments(p)
+    sys.exit(run(p.parse_args()))

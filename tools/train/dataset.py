@@ -1,0 +1,267 @@
+"""Demonstrations as preprocessed frame stacks, read from videos or frame folders, cached.
+
+A demo is an mp4/avi video or a folder of image files (sorted by name). The demo generator
+writes ``demo_XXX.json`` beside ``demo_XXX.mp4``; it may carry the fixed workspace ``crop``
+box and per-frame ``progress`` in [0, 1]. Real webcam videos have no sidecar: then progress
+is the frame index scaled to [0, 1] and there is no crop unless given explicitly.
+
+Preprocessed frames are cached as ``.npz`` keyed by the demo's content hash and the preprocess
+settings, so re-training with unchanged inputs decodes nothing, and ``--resume`` can find the
+samples of earlier demos by hash even where their files have moved.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from services.reward.preprocess import Preprocess, PreprocessSettings
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+CACHE_VERSION = 1
+
+
+class DemoError(ValueError):
+    """A demonstration cannot be found, decoded or is too short; names the path and the reason."""
+
+
+@dataclass
+class Demo:
+    """One demonstration: prepared frames (N, C, H, W) uint8 and per-frame progress in [0, 1]."""
+
+    name: str
+    path: str
+    sha256: str
+    frames: np.ndarray
+    progress: np.ndarray
+    has_truth: bool
+    """True when progress comes from a sidecar, False when it is the scaled frame index."""
+    source_size: tuple[int, int] | None = None
+    """(width, height) of the source frames."""
+    sidecar: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def record(self) -> dict[str, Any]:
+        """What the model sidecar stores about this demo."""
+        return {"name": self.name, "path": self.path, "sha256": self.sha256, "frames": len(self)}
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("EYEHAND_CACHE")
+    base = Path(env) if env else Path.home() / ".cache" / "eyehand"
+    return base / "prep"
+
+
+# ---------------------------------------------------------------------------- discovery
+
+
+def find_demos(inputs: Iterable[str | os.PathLike]) -> list[Path]:
+    """Expand CLI inputs: a video file, a frame folder, or a folder of videos / frame folders."""
+    found: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if not p.exists():
+            raise DemoError(f"demo {p} does not exist")
+        if p.is_file():
+            if p.suffix.lower() not in VIDEO_SUFFIXES:
+                raise DemoError(f"demo {p} is not a video: use one of {', '.join(VIDEO_SUFFIXES)} or a frame folder")
+            found.append(p)
+            continue
+        videos = sorted(c for c in p.iterdir() if c.is_file() and c.suffix.lower() in VIDEO_SUFFIXES)
+        images = _images_in(p)
+        subdirs = sorted(c for c in p.iterdir() if c.is_dir() and _images_in(c))
+        if videos or subdirs:
+            found.extend(videos)
+            found.extend(subdirs)
+        elif images:
+            found.append(p)
+        else:
+            raise DemoError(f"folder {p} holds no videos and no image frames")
+    seen: set[Path] = set()
+    unique = []
+    for f in found:
+        r = f.resolve()
+        if r not in seen:
+            seen.add(r)
+            unique.append(f)
+    return unique
+
+
+def _images_in(folder: Path) -> list[Path]:
+    return sorted(c for c in folder.iterdir() if c.is_file() and c.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def sidecar_of(path: Path) -> dict[str, Any]:
+    """The demo's JSON sidecar (``demo_XXX.json`` beside ``demo_XXX.mp4`` or ``<folder>.json``)."""
+    side = path.with_suffix(".json") if path.is_file() else path.parent / (path.name + ".json")
+    if not side.exists():
+        return {}
+    try:
+        data = json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DemoError(f"sidecar {side} is unreadable: {e}") from e
+    return data if isinstance(data, dict) else {}
+
+
+def sidecar_crop(side: dict[str, Any]) -> tuple[int, int, int, int] | None:
+    for key in ("crop", "workspace_crop", "crop_box", "workspace_box"):
+        box = side.get(key)
+        if box is not None:
+            if isinstance(box, dict):
+                box = [box[k] for k in ("x0", "y0", "x1", "y1")]
+            return tuple(int(round(v)) for v in box)  # type: ignore[return-value]
+    return None
+
+
+def sidecar_progress(side: dict[str, Any], n: int) -> np.ndarray | None:
+    prog = side.get("progress")
+    if prog is None and isinstance(side.get("frames"), list):
+        frames = side["frames"]
+        if frames and isinstance(frames[0], dict) and "progress" in frames[0]:
+            prog = [f["progress"] for f in frames]
+    if prog is None:
+        return None
+    arr = np.asarray(prog, dtype=np.float32)
+    if arr.ndim != 1 or len(arr) < n:
+        return None
+    return arr[:n]
+
+
+# ---------------------------------------------------------------------------- hashing, decoding
+
+
+def content_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    if path.is_file():
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    else:
+        for img in _images_in(path):
+            h.update(img.name.encode())
+            h.update(hashlib.sha256(img.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def iter_frames(path: Path) -> Iterator[np.ndarray]:
+    """RGB uint8 frames of a video or a frame folder."""
+    if path.is_dir():
+        for img in _images_in(path):
+            bgr = cv2.imread(str(img), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise DemoError(f"frame {img} cannot be decoded")
+            yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise DemoError(f"video {path} cannot be opened by OpenCV")
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    finally:
+        cap.release()
+
+
+def settings_key(settings: PreprocessSettings) -> str:
+    # The gap only decides which frames are paired, not how frames look: leave it out.
+    spec = {"v": CACHE_VERSION, "size": settings.size, "colour": settings.colour, "crop": settings.crop}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def cache_file(cache_dir: Path, sha256: str, settings: PreprocessSettings) -> Path:
+    return cache_dir / f"{sha256[:20]}-{settings_key(settings)}.npz"
+
+
+def resolve_crop(paths: list[Path], use_crop: bool, explicit: tuple[int, int, int, int] | None):
+    """The one crop box for all demos: explicit, else the sidecars' (which must agree), else None."""
+    if not use_crop:
+        return None
+    if explicit is not None:
+        return explicit
+    boxes = {p: sidecar_crop(sidecar_of(p)) for p in paths}
+    distinct = {b for b in boxes.values() if b is not None}
+    if not distinct:
+        return None
+    if len(distinct) > 1:
+        raise DemoError(f"demo sidecars disagree on the workspace crop ({sorted(distinct)}): pass --crop-box")
+    missing = [str(p) for p, b in boxes.items() if b is None]
+    if missing:
+        raise DemoError(
+            f"demos {missing} have no crop in a sidecar while others do: pass --crop-box or --no-crop"
+        )
+    return distinct.pop()
+
+
+def load_demo(
+    path: Path, settings: PreprocessSettings, cache_dir: Path | None = None, sha256: str | None = None
+) -> Demo:
+    """Prepared frames of one demo, from the cache when the file and settings are unchanged."""
+    path = Path(path)
+    digest = sha256 or content_hash(path)
+    side = sidecar_of(path)
+    cached = cache_file(cache_dir, digest, settings) if cache_dir is not None else None
+    frames = None
+    source_size = None
+    if cached is not None and cached.exists():
+        try:
+            with np.load(cached) as z:
+                frames = z["frames"]
+                source_size = tuple(int(v) for v in z["source_size"]) or None
+        except (OSError, KeyError, ValueError):
+            frames = None  # a damaged cache entry is rebuilt below
+    if frames is None:
+        prep = Preprocess(settings)
+        out = []
+        for rgb in iter_frames(path):
+            source_size = (rgb.shape[1], rgb.shape[0])
+            out.append(prep.prep(rgb))
+        frames = np.stack(out) if out else np.zeros((0, *prep.shape), np.uint8)
+        if cached is not None and len(frames):
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_name(cached.stem + ".tmp.npz")
+            np.savez(tmp, frames=frames, source_size=np.asarray(source_size or (), np.int64))
+            os.replace(tmp, cached)
+    n = len(frames)
+    if n < 2:
+        raise DemoError(f"demo {path} has {n} frames: need at least 2")
+    prog = sidecar_progress(side, n)
+    has_truth = prog is not None
+    if prog is None:
+        prog = np.linspace(0.0, 1.0, n, dtype=np.float32)
+    return Demo(
+        name=path.stem if path.is_file() else path.name,
+        path=str(path),
+        sha256=digest,
+        frames=frames,
+        progress=prog,
+        has_truth=has_truth,
+        source_size=source_size,
+        sidecar=side,
+    )
+
+
+def load_cached(sha256: str, settings: PreprocessSettings, cache_dir: Path, name: str, path: str) -> Demo | None:
+    """A demo known only by hash (e.g. from a model sidecar) whose file is gone, if cached."""
+    cached = cache_file(cache_dir, sha256, settings)
+    if not cached.exists():
+        return None
+    with np.load(cached) as z:
+        frames = z["frames"]
+        src = tuple(int(v) for v in z["source_size"]) or None
+    n = len(frames)
+    return Demo(name=name, path=path, sha256=sha256, frames=frames,
+                progress=np.linspace(0.0, 1.0, n, dtype=np.float32), has_truth=False, source_size=src)

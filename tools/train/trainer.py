@@ -1,0 +1,488 @@
+"""InMaxEnt IRL training of the task function (Algorithm 1), faithful and improved variants.
+
+``train(demo_paths, out_path, settings) -> TrainResult``. Samples are pairs of prepared frames
+(t, t+k) of the training demos; the state change ds+ = (s[t+k] - s[t]) mod 256 is formed per
+minibatch from a single uint8 frame tensor (ds- is its negation mod 256), so memory holds each
+frame once whatever the gaps. Adam, shuffled minibatches, optional time budget.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from tqdm import tqdm
+
+from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
+from services.reward.preprocess import PreprocessSettings
+from tools.train import objectives as obj
+from tools.train.curves import plot_learning_curve
+from tools.train.dataset import (
+    Demo,
+    DemoError,
+    content_hash,
+    default_cache_dir,
+    find_demos,
+    load_cached,
+    load_demo,
+    resolve_crop,
+)
+from tools.train.metrics import evaluate, format_metrics
+
+
+class TrainError(ValueError):
+    """Training cannot start or resume: bad settings, too few samples, incompatible model."""
+
+
+class TrainSettings(BaseModel):
+    """Everything that decides a training run. Defaults are the variant that works (DESIGN.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: str = "stack_blocks"
+    d: int = Field(3, description="task DOF: length of the reward vector")
+    size: int = 128
+    colour: Literal["gray", "rgb"] = "rgb"
+    crop: bool = True
+    """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
+    crop_box: tuple[int, int, int, int] | None = None
+    gap: int = 2
+    objective: Literal["paper", "ranking"] = "ranking"
+    antisymmetric: bool | None = None
+    """None: on for ranking, off for the paper objective (the paper's network)."""
+    progress: bool = True
+    """Temporal progress ranking (ranking objective only)."""
+    progress_gaps: tuple[int, ...] = (1, 2)
+    """Step sizes as multiples of gap, increasing; R(t->t+k*m) must grow with m."""
+    progress_weight: float = 1.0
+    sigma0_sq: float = 0.16
+    confidence: float | None = None
+    """If set, sigma0^2 is derived from this confidence level (see objectives.sigma0_sq_from_confidence)."""
+    tau: float = 0.2
+    epochs: int = 20
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    seed: int = 0
+    time_budget: float | None = None
+    """Seconds of optimisation after which training stops at the end of a minibatch."""
+    holdout: int = 2
+    """Demos held out for diagnostics (chosen by seed); 0 trains on all and evaluates on them."""
+    eval_demos: list[str] = Field(default_factory=list)
+    """Explicit held-out demos (then holdout is ignored)."""
+    cache_dir: Path | None = None
+    device: str = "auto"
+    threads: int | None = None
+    resume: Path | None = None
+    progress_bar: bool = True
+    eval_every: int = 1
+    """Held-out ranking share every this many epochs (0: only at the end)."""
+
+    @field_validator("d")
+    @classmethod
+    def _d(cls, v: int) -> int:
+        if not 1 <= v <= 64:
+            raise ValueError(f"d {v} is out of range: use 1..64")
+        return v
+
+    @field_validator("size")
+    @classmethod
+    def _size(cls, v: int) -> int:
+        if not 16 <= v <= 512:
+            raise ValueError(f"size {v} is out of range: use 16..512 pixels")
+        return v
+
+    @field_validator("gap")
+    @classmethod
+    def _gap(cls, v: int) -> int:
+        if not 1 <= v <= 64:
+            raise ValueError(f"gap {v} is out of range: use 1..64 frames")
+        return v
+
+    @field_validator("progress_gaps")
+    @classmethod
+    def _pgaps(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if len(v) < 1 or v[0] != 1 or any(b <= a for a, b in zip(v, v[1:], strict=False)):
+            raise ValueError(f"progress_gaps {v} are invalid: need strictly increasing multiples starting at 1")
+        return v
+
+    @field_validator("sigma0_sq")
+    @classmethod
+    def _sigma(cls, v: float) -> float:
+        if not 1e-3 <= v <= 100:
+            raise ValueError(f"sigma0_sq {v} is out of range: use 0.001..100")
+        return v
+
+    @field_validator("tau", "lr")
+    @classmethod
+    def _positive(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError(f"value {v} must be > 0")
+        return v
+
+    @field_validator("epochs")
+    @classmethod
+    def _epochs(cls, v: int) -> int:
+        if not 1 <= v <= 100000:
+            raise ValueError(f"epochs {v} is out of range: use 1..100000")
+        return v
+
+    @field_validator("batch_size")
+    @classmethod
+    def _batch(cls, v: int) -> int:
+        if not 1 <= v <= 4096:
+            raise ValueError(f"batch_size {v} is out of range: use 1..4096")
+        return v
+
+    @field_validator("holdout")
+    @classmethod
+    def _holdout(cls, v: int) -> int:
+        if v < 0:
+            raise ValueError(f"holdout {v} must be >= 0")
+        return v
+
+    @model_validator(mode="after")
+    def _confidence(self) -> TrainSettings:
+        if self.confidence is not None:
+            self.sigma0_sq = obj.sigma0_sq_from_confidence(self.confidence)
+        return self
+
+    @property
+    def use_antisymmetric(self) -> bool:
+        return self.objective == "ranking" if self.antisymmetric is None else self.antisymmetric
+
+    @property
+    def use_progress(self) -> bool:
+        return self.progress and self.objective == "ranking"
+
+
+@dataclass
+class TrainResult:
+    model_path: Path
+    sidecar_path: Path
+    curve_path: Path
+    metrics: dict
+    history: list[dict]
+    epochs: int
+    time_s: float
+    train_s: float
+    samples_per_s: float
+    samples: int
+    final_cost: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+class _Pool:
+    """All training frames in one uint8 tensor plus anchor indices per gap."""
+
+    def __init__(self, demos: list[Demo], gap: int, gaps: tuple[int, ...], need_back: bool):
+        self.frames = torch.from_numpy(np.concatenate([d.frames for d in demos]))
+        starts, lengths = [], []
+        off = 0
+        for d in demos:
+            starts.append(off)
+            lengths.append(len(d))
+            off += len(d)
+        anchors, max_fwd, back_ok = [], [], []
+        for s, n in zip(starts, lengths, strict=True):
+            t = np.arange(n - gap)
+            anchors.append(s + t)
+            max_fwd.append(n - 1 - t)  # how far forward each anchor may look
+            back_ok.append(t >= gap)
+        self.anchors = np.concatenate(anchors) if anchors else np.zeros(0, np.int64)
+        self.max_fwd = np.concatenate(max_fwd) if max_fwd else np.zeros(0, np.int64)
+        self.back_ok = np.concatenate(back_ok) if back_ok else np.zeros(0, bool)
+        self.gap = gap
+        self.gaps = gaps
+        self.need_back = need_back
+
+    def __len__(self) -> int:
+        return len(self.anchors)
+
+    def change(self, a: np.ndarray, b: np.ndarray) -> torch.Tensor:
+        return self.frames[torch.as_tensor(b)] - self.frames[torch.as_tensor(a)]
+
+
+def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device):
+    """(loss to minimise, reported cost, number of correctly ranked pairs) for one minibatch."""
+    a = pool.anchors[idx]
+    ds = pool.change(a, a + pool.gap).to(device)
+    r_pos = model(ds).mean(1)
+    anti = model.antisymmetric
+    r_neg = -r_pos if anti else model(negate_change(ds)).mean(1)
+    d = r_pos - r_neg
+    hits = int((d > 0).sum())
+    if s.objective == "paper":
+        ll = obj.paper_ll(r_pos, r_neg, s.sigma0_sq)
+        return -ll.mean(), float(ll.mean().detach()), hits
+    loss = obj.ranking_loss(d, s.tau).mean()
+    if s.use_progress and len(s.progress_gaps) > 1:
+        ok = pool.max_fwd[idx] >= pool.gap * s.progress_gaps[-1]
+        if pool.need_back:
+            ok &= pool.back_ok[idx]
+        if ok.any():
+            sel = torch.as_tensor(np.flatnonzero(ok), device=device)
+            aa = a[ok]
+            steps = [r_pos[sel]]
+            for m in s.progress_gaps[1:]:
+                steps.append(model(pool.change(aa, aa + pool.gap * m).to(device)).mean(1))
+            if pool.need_back:
+                r_back = model(pool.change(aa, aa - pool.gap).to(device)).mean(1)
+            else:
+                # antisymmetric: R(t -> t-k) = -R(t-k -> t), another anchor's forward step;
+                # reuse this anchor's own step so no extra pass is needed.
+                r_back = -steps[0]
+            p = obj.progress_loss(steps, r_back, s.tau)
+            loss = loss + s.progress_weight * p.sum() / len(idx)
+    return loss, float(loss.detach()), hits
+
+
+def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
+    demos = []
+    it = tqdm(paths, desc="preprocess", unit="demo", file=sys.stderr, disable=not bar or len(paths) < 2)
+    for p in it:
+        demos.append(load_demo(p, pre, cache_dir))
+    return demos
+
+
+def _old_demos(records: list[dict], pre: PreprocessSettings, cache_dir: Path, notes: list[str]) -> list[Demo]:
+    """Demos named in a model sidecar: from their file when unchanged, else from the cache by hash."""
+    out = []
+    for r in records:
+        p = Path(r["path"])
+        if p.exists() and content_hash(p) == r["sha256"]:
+            out.append(load_demo(p, pre, cache_dir, sha256=r["sha256"]))
+            continue
+        d = load_cached(r["sha256"], pre, cache_dir, r.get("name", p.stem), r["path"])
+        if d is None:
+            notes.append(f"earlier demo {r['path']} (sha256 {r['sha256'][:12]}) is gone and not cached: skipped")
+        else:
+            out.append(d)
+    return out
+
+
+def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
+    """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
+    s = settings or TrainSettings()
+    t_start = time.perf_counter()
+    notes: list[str] = []
+    out_path = Path(out_path)
+    cache_dir = Path(s.cache_dir) if s.cache_dir else default_cache_dir()
+    if s.threads:
+        torch.set_num_threads(s.threads)
+    torch.manual_seed(s.seed)
+    rng = np.random.default_rng(s.seed)
+    device = resolve_device(s.device)
+
+    paths = find_demos(demo_paths) if demo_paths else []
+    eval_paths = find_demos(s.eval_demos) if s.eval_demos else []
+    history: list[dict] = []
+    epochs_before = 0
+    if s.resume:
+        model, meta = load_model(s.resume, device="cpu")
+        pre = PreprocessSettings.model_validate(meta["input"])
+        wanted = {"size": s.size, "colour": s.colour, "gap": s.gap}
+        for k, v in wanted.items():
+            if k in s.model_fields_set and getattr(pre, k) != v:
+                raise TrainError(f"--resume model has {k}={getattr(pre, k)!r}, not {v!r}: drop the option")
+        if "d" in s.model_fields_set and s.d != model.d:
+            raise TrainError(f"--resume model has d={model.d}, not {s.d}")
+        if s.antisymmetric is not None and s.antisymmetric != model.antisymmetric:
+            raise TrainError(f"--resume model has antisymmetric={model.antisymmetric}: drop the option")
+        # Objective settings not given explicitly continue as the model was trained.
+        prev = meta.get("objective", {})
+        carry = {"objective": prev.get("name"), "tau": prev.get("tau"), "sigma0_sq": prev.get("sigma0_sq"),
+                 "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
+                 "progress_weight": prev.get("progress_weight")}
+        update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
+        if "sigma0_sq" in update and "confidence" in s.model_fields_set:
+            update.pop("sigma0_sq")
+        s = s.model_copy(update=update)
+        data = meta.get("data", {})
+        old_train = _old_demos(data.get("train", []), pre, cache_dir, notes)
+        old_hold = _old_demos(data.get("holdout", []), pre, cache_dir, notes)
+        known = {d.sha256 for d in old_train + old_hold}
+        new = [d for d in _load_inputs(paths, pre, cache_dir, s.progress_bar) if d.sha256 not in known]
+        train_demos = old_train + new
+        hold_demos = _load_inputs(eval_paths, pre, cache_dir, s.progress_bar) if eval_paths else old_hold
+        history = list(meta.get("history", []))
+        epochs_before = int(meta.get("training", {}).get("epochs_total", 0))
+        notes.append(f"resumed from {s.resume}: {len(old_train)} earlier + {len(new)} new training demos")
+        task = meta.get("task", s.task)
+    else:
+        crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
+        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap)
+        demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
+        if eval_paths:
+            train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)
+        elif s.holdout and len(demos) > s.holdout:
+            pick = set(rng.choice(len(demos), size=s.holdout, replace=False).tolist())
+            train_demos = [d for i, d in enumerate(demos) if i not in pick]
+            hold_demos = [d for i, d in enumerate(demos) if i in pick]
+        else:
+            if s.holdout:
+                notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
+            train_demos, hold_demos = demos, []
+        model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric)
+        task = s.task
+    if not train_demos:
+        raise TrainError("no training demos: pass demo videos or folders")
+    sizes = {d.source_size for d in train_demos + hold_demos if d.source_size}
+    if len(sizes) > 1:
+        raise TrainError(f"demos have different frame sizes {sorted(sizes)}: a crop box in pixels needs one size")
+
+    model.to(device).train()
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.antisymmetric)
+    if len(pool) < 1:
+        raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
+    opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
+    n_batches = (len(pool) + s.batch_size - 1) // s.batch_size
+    bound = obj.paper_bound(s.sigma0_sq) if s.objective == "paper" else None
+    eval_set = hold_demos or train_demos
+    bound_text = f" (bound {bound:.2f})" if bound else ""
+    _log(
+        f"train: {len(train_demos)} demos, {len(pool)} samples ({pool.frames.shape[0]} frames "
+        f"{tuple(pool.frames.shape[1:])}), held out {len(hold_demos)}; objective {s.objective}"
+        f"{bound_text}, antisymmetric {model.antisymmetric}, "
+        f"progress {s.use_progress}, device {device}"
+    )
+
+    t_opt = time.perf_counter()
+    seen = 0
+    t_eval = 0.0  # per-epoch held-out checks, excluded from samples/s
+    stopped = False
+    epochs_done = 0
+    bar = tqdm(total=s.epochs * n_batches, desc="train", unit="batch", file=sys.stderr, disable=not s.progress_bar)
+    for _epoch in range(s.epochs):
+        order = rng.permutation(len(pool))
+        costs, weights, hits = 0.0, 0, 0
+        for b in range(n_batches):
+            if s.time_budget and time.perf_counter() - t_opt > s.time_budget:
+                stopped = True
+                break
+            idx = order[b * s.batch_size : (b + 1) * s.batch_size]
+            loss, cost, h = _batch_loss(model, pool, idx, s, device)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            costs += cost * len(idx)
+            weights += len(idx)
+            hits += h
+            seen += len(idx)
+            bar.update(1)
+        if weights == 0:  # the budget ran out exactly at an epoch boundary
+            notes.append(f"time budget {s.time_budget:.0f} s reached after epoch {epochs_done} of {s.epochs}")
+            break
+        epochs_done += 1
+        row = {"epoch": epochs_before + epochs_done, "cost": costs / max(weights, 1), "train_rank": hits / max(weights, 1)}
+        if hold_demos and s.eval_every and (epochs_done % s.eval_every == 0):
+            t_e = time.perf_counter()
+            row["holdout_rank"] = evaluate(model, hold_demos, pre.gap, full=False)["rank_share"]
+            t_eval += time.perf_counter() - t_e
+        history.append(row)
+        bar.set_postfix(cost=f"{row['cost']:.3f}", rank=f"{row.get('holdout_rank', row['train_rank']):.2f}")
+        if stopped:
+            notes.append(f"time budget {s.time_budget:.0f} s reached in epoch {epochs_done} of {s.epochs} (partial)")
+            break
+    bar.close()
+    t_train = time.perf_counter() - t_opt
+    sps = seen / (t_train - t_eval) if t_train > t_eval else 0.0
+
+    metrics = evaluate(model, eval_set, pre.gap)
+    metrics["on"] = "held-out demos" if hold_demos else "training demos"
+    if hold_demos and "holdout_rank" not in history[-1]:
+        history[-1]["holdout_rank"] = metrics["rank_share"]
+    total_s = time.perf_counter() - t_start
+    final_cost = history[-1]["cost"]
+    meta = {
+        "task": task,
+        "d": model.d,
+        "input": pre.model_dump(mode="json"),
+        "source_size": next(iter(sizes)) if sizes else None,
+        "objective": {
+            "name": s.objective,
+            "sigma0_sq": s.sigma0_sq,
+            "confidence": obj.confidence_from_sigma0_sq(s.sigma0_sq),
+            "bound": obj.paper_bound(s.sigma0_sq),
+            "tau": s.tau,
+            "antisymmetric": model.antisymmetric,
+            "progress": s.use_progress,
+            "progress_gaps": list(s.progress_gaps),
+            "progress_weight": s.progress_weight,
+        },
+        "training": {
+            "epochs": epochs_done,
+            "epochs_total": epochs_before + epochs_done,
+            "batch_size": s.batch_size,
+            "lr": s.lr,
+            "seed": s.seed,
+            "samples": len(pool),
+            "samples_per_s": sps,
+            "train_time_s": t_train,
+            "total_time_s": total_s,
+            "stopped_by_time_budget": stopped,
+            "device": str(device),
+            "threads": torch.get_num_threads(),
+            "resumed_from": str(s.resume) if s.resume else None,
+        },
+        "data": {"train": [d.record() for d in train_demos], "holdout": [d.record() for d in hold_demos]},
+        "final_cost": final_cost,
+        "history": history,
+        "metrics": metrics,
+        "notes": notes,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    save_model(out_path, model, meta)
+    curve = out_path.with_name(out_path.name.removesuffix(".safetensors") + ".curve.png")
+    plot_learning_curve(
+        history, curve, s.objective, bound=bound,
+        title=f"{task}: {s.objective}, {len(train_demos)} demos, {pre.size} px {pre.colour}",
+    )
+    for n in notes:
+        _log(f"note: {n}")
+    _log(f"done: {epochs_done} epochs in {t_train:.1f} s ({sps:.0f} samples/s), final cost {final_cost:.4f}")
+    _log(f"diagnostics on {metrics['on']}: {format_metrics(metrics)}")
+    return TrainResult(
+        model_path=out_path,
+        sidecar_path=Path(str(out_path) + ".json"),
+        curve_path=curve,
+        metrics=metrics,
+        history=history,
+        epochs=epochs_done,
+        time_s=total_s,
+        train_s=t_train,
+        samples_per_s=sps,
+        samples=len(pool),
+        final_cost=final_cost,
+        notes=notes,
+    )
+
+
+def summary_json(result: TrainResult) -> str:
+    return json.dumps(
+        {
+            "model": str(result.model_path),
+            "curve": str(result.curve_path),
+            "epochs": result.epochs,
+            "time_s": round(result.time_s, 2),
+            "samples_per_s": round(result.samples_per_s, 1),
+            "final_cost": result.final_cost,
+            "metrics": {k: v for k, v in result.metrics.items() if k != "per_demo"},
+        },
+        indent=2,
+    )
+
+
+__all__ = ["TrainSettings", "TrainResult", "TrainError", "train", "DemoError"]
