@@ -1,0 +1,47 @@
+"""Renderer: pixels of a scene snapshot from one of its cameras (its own model, built from the
+spec carried in the snapshot). Create it in the thread that renders (OpenGL contexts are per thread)."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .cameras import CAMERAS  # noqa: E402
+from .errors import SnapshotMismatch  # noqa: E402
+from .scene import Scene  # noqa: E402
+from .spec import SceneSpec  # noqa: E402
+
+
+class Renderer:
+    """Deterministic offscreen rendering of a scene (HxWx3 uint8 RGB). Shadows are off by default:
+    with software OpenGL they cost ~3x the frame time (580x580: ~25 ms without, ~90 ms with)."""
+
+    def __init__(self, spec: SceneSpec | dict, width: int = 580, height: int = 580, shadows: bool = False):
+        self.scene = Scene(spec)
+        self.spec = self.scene.spec
+        self.width, self.height = int(width), int(height)
+        self._r = mujoco.Renderer(self.scene.model, self.height, self.width)
+        self._shadows = shadows
+
+    def render(self, snapshot: dict | None = None, camera: str = "main") -> np.ndarray:
+        """Render `snapshot` (default: the scene's current state) from `camera` (main or side)."""
+        if camera not in CAMERAS:
+            raise SnapshotMismatch(f"camera {camera!r} is not one of {sorted(CAMERAS)}")
+        if snapshot is not None:
+            self.scene.apply(snapshot)
+        self._r.update_scene(self.scene.data, camera)
+        self._r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self._shadows
+        return self._r.render().copy()
+
+    def close(self) -> None:
+        self._r.close()
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
