@@ -88,6 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     t.add_argument("--cache-dir", type=Path, default=None,
                    help="preprocessed-frame cache (default $EYEHAND_CACHE/prep or ~/.cache/eyehand/prep)")
+    t.add_argument("--no-probe", dest="probe", action="store_false",
+                   help="skip the robot probe (reward of 1 cm moves of the robot-carried object, incl. the depth cue)")
     t.add_argument("--no-progress-bar", dest="progress_bar", action="store_false", help="no tqdm bar")
     t.add_argument("--json", action="store_true", help="print a JSON summary on stdout at the end")
 
@@ -102,7 +104,7 @@ def settings_from_args(args: argparse.Namespace):
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, seed=args.seed, time_budget=args.time_budget, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
-        threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar,
+        threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe,
     )
     if args.resume:
         # With --resume, input and objective settings come from the model; only options the

@@ -85,6 +85,9 @@ class TrainSettings(BaseModel):
     progress_bar: bool = True
     eval_every: int = 1
     """Held-out ranking share every this many epochs (0: only at the end)."""
+    probe: bool = True
+    """After training, the robot probe (tools.train.probe) when services.scene knows the task."""
+    probe_starts: int = 5
 
     @field_validator("d")
     @classmethod
@@ -273,6 +276,31 @@ def _old_demos(records: list[dict], pre: PreprocessSettings, cache_dir: Path, no
     return out
 
 
+def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) -> dict | None:
+    if not s.probe or s.probe_starts < 1:
+        return None
+    try:
+        from services.scene import TASKS
+    except ImportError:
+        return None
+    if task not in TASKS:
+        return None
+    from services.reward.model import TaskFunctionRunner
+    from tools.train.probe import format_probe, robot_probe
+
+    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
+    try:
+        runner = TaskFunctionRunner(model, meta, device=next(model.parameters()).device)
+        result = robot_probe(runner, task, starts=s.probe_starts, seed=s.seed)
+    except Exception as e:  # a diagnostic must not lose a trained model; say why it is missing
+        notes.append(f"robot probe failed: {type(e).__name__}: {e}")
+        return None
+    finally:
+        model.train()
+    _log(format_probe(result))
+    return result
+
+
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
     s = settings or TrainSettings()
@@ -404,6 +432,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     metrics["on"] = "held-out demos" if hold_demos else "training demos"
     if hold_demos and "holdout_rank" not in history[-1]:
         history[-1]["holdout_rank"] = metrics["rank_share"]
+    probe = _robot_probe(model, pre, task, sizes, s, notes)
+    if probe is not None:
+        metrics["robot_probe"] = probe
     total_s = time.perf_counter() - t_start
     final_cost = history[-1]["cost"]
     meta = {

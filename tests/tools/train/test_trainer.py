@@ -8,7 +8,8 @@ from tools.train.trainer import TrainError, TrainSettings, train
 
 
 def tiny(tmp_path, **kw):
-    base = dict(size=32, gap=4, epochs=8, seed=1, batch_size=16, cache_dir=tmp_path / "cache", progress_bar=False)
+    base = dict(size=32, gap=4, epochs=8, seed=1, batch_size=16, cache_dir=tmp_path / "cache", progress_bar=False,
+                probe=False)
     return TrainSettings(**(base | kw))
 
 
@@ -57,7 +58,7 @@ def test_resume_adds_new_demos_and_continues(square_demos, tmp_path):
     try:
         res = train(square_demos[3:], tmp_path / "b.safetensors",
                     TrainSettings(resume=tmp_path / "a.safetensors", epochs=2, cache_dir=tmp_path / "cache",
-                                  progress_bar=False, holdout=0))
+                                  progress_bar=False, holdout=0, probe=False))
     finally:
         shutil.move(str(gone), square_demos[0])
     side = json.loads((tmp_path / "b.safetensors.json").read_text())
