@@ -61,6 +61,17 @@ class BusSettings(BaseModel):
         ep = f"tcp/127.0.0.1:{port}"
         return cls(listen=[ep, "tcp/127.0.0.1:0"], connect=[ep], rig=rig, **kw)
 
+    def cli_args(self) -> list[str]:
+        """These settings as command-line options of any eyehand service (to start children)."""
+        out = ["--zenoh-profile", self.profile, "--rig", self.rig]
+        for ep in self.connect:
+            out += ["--connect", ep]
+        for ep in self.listen:
+            out += ["--listen", ep]
+        if self.mode:
+            out += ["--mode", self.mode]
+        return out
+
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("bus (Zenoh)")
@@ -68,8 +79,17 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.5:7447 (repeatable)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448 (repeatable)")
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None, help="override the profile's mode")
+    g.add_argument("--port", type=int, default=None, metavar="P",
+                   help="private loopback bus on port P (like the default profile's 7447): listen on P and a random "
+                        "port, connect to P. Note --listen replaces the listeners: a peer with none cannot be reached directly")
     g.add_argument("--rig", default="default", help="rig namespace (default: %(default)s)")
 
 
 def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
+    if args.port is not None:
+        if not 1 <= args.port <= 65535:
+            raise ValueError(f"--port {args.port} is out of range 1..65535")
+        ep = f"tcp/127.0.0.1:{args.port}"
+        return BusSettings(profile=args.zenoh_profile, connect=[ep, *args.connect], listen=[ep, "tcp/127.0.0.1:0", *args.listen],
+                           mode=args.mode, rig=args.rig)
     return BusSettings(profile=args.zenoh_profile, connect=args.connect, listen=args.listen, mode=args.mode, rig=args.rig)

@@ -1,0 +1,51 @@
+"""`eyehand run controller [--robot ID] [--task-function learned|engineered] [--step transpose|pinv]`"""
+
+from __future__ import annotations
+
+import argparse
+
+from services.bus import add_bus_arguments, bus_settings_from_args
+from services.controller.config import ControllerSettings
+from services.controller.uvs import UVSSettings
+from services.runtime import run_until_signal
+
+
+def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("servo (UVS)")
+    g.add_argument("--step", choices=["transpose", "pinv"], default="transpose",
+                   help="transpose: gradient step J^T R_max (default, measured best); pinv: the paper's J^+ R_max")
+    g.add_argument("--max-step", type=float, default=0.05, help="trust region on ||dq|| per step (rad or m)")
+    g.add_argument("--probe", type=float, default=0.02, help="J0 exploration amplitude (rad or m)")
+    g.add_argument("--max-steps", type=int, default=60, help="servo steps before stopping")
+    g.add_argument("--patience", type=int, default=15, help="steps without improvement before stopping")
+    g.add_argument("--max-reestimates", type=int, default=3, help="cap on J0 re-estimates")
+    g.add_argument("--tolerance", type=float, default=2.0, help="engineered: converged below this error (px)")
+
+
+def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
+    return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, max_steps=args.max_steps,
+                       patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="eyehand run controller", description="Uncalibrated visual servoing driven by "
+                                "a learned task function (reward service) or the engineered colour-blob baseline.")
+    p.add_argument("--robot", default=None, help="robot id to drive (default: the first robot that appears)")
+    p.add_argument("--camera", action="append", default=None, help="camera(s) to use; give twice for two views")
+    p.add_argument("--task-function", choices=["learned", "engineered"], default="learned")
+    p.add_argument("--task", default="stack_blocks", help="engineered: the task whose colours to track")
+    p.add_argument("--no-autostart", action="store_true", help="wait for a start goal on controller/goal")
+    p.add_argument("--once", action="store_true", help="exit after one finished servo run")
+    add_uvs_arguments(p)
+    add_bus_arguments(p)
+    args = p.parse_args(argv)
+    settings = ControllerSettings(robot=args.robot, cameras=args.camera or ["main"], task_function=args.task_function,
+                                  task=args.task, uvs=uvs_settings_from_args(args), autostart=not args.no_autostart,
+                                  once=args.once)
+    from services.controller.node import serve
+
+    return run_until_signal(lambda stop: serve(settings, bus_settings_from_args(args), stop))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

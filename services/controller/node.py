@@ -1,0 +1,266 @@
+"""The controller on the bus: UVS over Zenoh, with hot swap of the robot.
+
+The servo runs in the main thread (services/controller/servo.py, the exact step protocol).
+Zenoh callbacks only record what arrives: joint states, frame seqs (and images for the
+engineered task function), liveliness and goals.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+
+import numpy as np
+
+from schemas import (
+    ControllerStatus,
+    Frame,
+    JointCommand,
+    JointState,
+    RewardPairQuery,
+    RewardPairReply,
+    RobotInfo,
+    ServoGoal,
+    WorldState,
+)
+from schemas import keys as K
+from services.bus import Bus, BusSettings, QueryTimeout, RemoteError
+from services.controller.config import ControllerSettings
+from services.controller.servo import (
+    Capture,
+    EngineeredTaskFunction,
+    LearnedTaskFunction,
+    RobotDesc,
+    RobotLost,
+    ServoError,
+    ServoResult,
+    Settled,
+    Truth,
+    point_to_point_for,
+    run_servo,
+)
+
+log = logging.getLogger("eyehand.controller")
+
+
+def rgb255(rgb) -> tuple[int, int, int]:
+    return tuple(int(round(255 * c)) for c in rgb)
+
+
+class BusRig:
+    """The Rig protocol over Zenoh for one robot id."""
+
+    def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event):
+        self.bus, self.s, self.id, self.alive = bus, settings, robot_id, alive
+        rig = bus.rig
+        self.cond = threading.Condition()
+        self.state: JointState | None = None
+        self.frames: dict[str, Frame] = {}
+        self.world: WorldState | None = None
+        self.cmd = bus.publisher(K.robot_command(rig, robot_id))
+        self.desc = self._query_info()
+        self._subs = [bus.subscribe(K.robot_state(rig, robot_id), JointState, self._on_state),
+                      bus.subscribe(K.world_state(rig), WorldState, self._on_world)]
+        self._subs += [bus.subscribe(K.camera_frame(rig, cam), Frame, self._on_frame) for cam in settings.cameras]
+        self._wait(lambda: self.state is not None, 5.0, "first joint state")
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+            self.bus._decls.remove(sub)
+
+    def _query_info(self) -> RobotDesc:
+        info = self.bus.query(K.robot_info(self.bus.rig, self.id), None, RobotInfo, timeout=3.0)
+        return RobotDesc(robot=info.robot, joint_names=tuple(info.joint_names), lower=np.array(info.lower),
+                         upper=np.array(info.upper), max_step=np.array(info.max_step), task_joints=tuple(info.task_joints))
+
+    def _on_state(self, msg: JointState, _k: str) -> None:
+        with self.cond:
+            self.state = msg
+            self.cond.notify_all()
+
+    def _on_frame(self, msg: Frame, _k: str) -> None:
+        with self.cond:
+            self.frames[msg.camera] = msg
+            self.cond.notify_all()
+
+    def _on_world(self, msg: WorldState, _k: str) -> None:
+        self.world = msg
+
+    def _wait(self, pred, timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        with self.cond:
+            while not pred():
+                if not self.alive.is_set():
+                    raise RobotLost(f"robot {self.id} went away while waiting for {what}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise ServoError(f"timed out after {timeout:.1f} s waiting for {what}")
+                self.cond.wait(min(left, 0.05))
+
+    # -- Rig protocol ----------------------------------------------------------------------
+    def robot(self) -> RobotDesc:
+        return self.desc
+
+    def q(self) -> np.ndarray:
+        return np.array(self.state.q)
+
+    def move(self, q_target: np.ndarray) -> Settled:
+        if not self.alive.is_set():
+            raise RobotLost(f"robot {self.id} is gone")
+        t0 = self.state.sim_time
+        sent = self.cmd.put(JointCommand(robot=self.id, q=[float(x) for x in q_target]))
+        self._wait(lambda: self.state.applied_seq >= sent.seq and self.state.settled, self.s.move_timeout_s,
+                   f"command {sent.seq} to settle")
+        if self.state.applied_seq != sent.seq:
+            raise ServoError(f"robot applied command {self.state.applied_seq}, expected {sent.seq}")
+        return Settled(q=np.array(self.state.q), settle_s=max(self.state.sim_time - t0, 0.0))
+
+    def capture(self, with_images: bool) -> Capture:
+        st = self.state
+
+        def shows_settled(f: Frame | None) -> bool:
+            if f is None:
+                return False
+            return f.world_seq >= st.world_seq if f.world_seq >= 0 else f.capture_ns > st.settled_ns
+
+        seen = {c: (f.seq, f.world_seq) for c, f in self.frames.items()}
+        self._wait(lambda: all(shows_settled(self.frames.get(c)) for c in self.s.cameras), self.s.frame_timeout_s,
+                   f"frames showing world state {st.world_seq} (cameras {self.s.cameras}; at the start of the wait "
+                   f"(frame seq, world seq) {seen})")
+        frames = [self.frames[c] for c in self.s.cameras]
+        images = [np.array(f.image()) for f in frames] if with_images else None
+        return Capture(seqs=[f.seq for f in frames], images=images)
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
+        try:
+            reply = self.bus.query(K.reward_pair(self.bus.rig), q, RewardPairReply, timeout=self.s.reward_timeout_s)
+        except (QueryTimeout, RemoteError) as exc:
+            raise ServoError(f"reward service: {exc}") from exc
+        if not reply.ok:
+            raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
+        return np.array(reply.r)
+
+    def truth(self) -> Truth | None:
+        w = self.world  # ground truth, for reporting only (a real rig has none); never used for control
+        if w is None or w.pixel_error is None:
+            return None
+        return Truth(pixel_error=w.pixel_error, error_3d_m=w.error_3d_m)
+
+
+class ControllerNode:
+    def __init__(self, settings: ControllerSettings, bus: Bus):
+        self.s, self.bus = settings, bus
+        rig = bus.rig
+        self.status_pub = bus.publisher(K.controller_status(rig))
+        self.robots: dict[str, bool] = {}
+        self.robots_changed = threading.Condition()
+        self.alive = {}  # robot id -> Event
+        self.goal = "start" if settings.autostart else "hold"
+        self.results: list[ServoResult] = []
+        bus.watch_alive(K.alive_of(rig, "robot"), self._on_robot)
+        bus.subscribe(K.controller_goal(rig), ServoGoal, self._on_goal)
+        bus.queryable(K.controller_goal(rig), ServoGoal, self._on_goal_query)
+
+    def _on_robot(self, key: str, alive: bool) -> None:
+        rid = key.rsplit("/", 1)[-1]
+        with self.robots_changed:
+            self.robots[rid] = alive
+            self.alive.setdefault(rid, threading.Event())
+            (self.alive[rid].set if alive else self.alive[rid].clear)()
+            self.robots_changed.notify_all()
+        log.info("robot %s %s", rid, "appeared" if alive else "went away")
+
+    def _on_goal(self, goal: ServoGoal, _k: str) -> None:
+        self.goal = goal.action
+        if goal.max_steps:
+            self.s = self.s.model_copy(update={"uvs": self.s.uvs.model_copy(update={"max_steps": goal.max_steps})})
+        with self.robots_changed:
+            self.robots_changed.notify_all()
+
+    def _on_goal_query(self, goal: ServoGoal) -> ControllerStatus:
+        self._on_goal(goal, "")
+        return ControllerStatus(phase="idle", message=f"goal {goal.action} accepted")
+
+    def publish(self, phase: str, robot: str = "", message: str = "", status: dict | None = None, stop_reason: str = "") -> None:
+        st = status or {}
+        self.status_pub.put(ControllerStatus(
+            phase=phase, robot=robot, task_function=self.s.task_function, step=st.get("step", 0),
+            j0_moves=st.get("j0_moves", 0), j0_time_s=st.get("j0_time_s", 0.0), reestimates=st.get("reestimates", 0),
+            J=st.get("J", []), last_reward=st.get("last_reward") or [], dq=st.get("dq") or [],
+            stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:2000]))
+
+    def _pick_robot(self) -> str | None:
+        with self.robots_changed:
+            live = [r for r, a in self.robots.items() if a]
+        if self.s.robot is not None:
+            return self.s.robot if self.s.robot in live else None
+        return live[0] if live else None
+
+    def task_function(self):
+        if self.s.task_function == "learned":
+            return LearnedTaskFunction()
+        from services.scene import TASKS
+
+        t = TASKS[self.s.task]
+        return EngineeredTaskFunction(point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb)))
+
+    def run(self, stop: threading.Event) -> None:
+        self.bus.declare_alive("controller")
+        self.publish("waiting_robot", message="waiting for a robot")
+        while not stop.is_set():
+            rid = self._pick_robot()
+            if rid is None or self.goal != "start":
+                with self.robots_changed:
+                    self.robots_changed.wait(0.2)
+                continue
+            try:
+                self._servo(rid, stop)
+            except RobotLost as exc:
+                log.warning("%s: holding until a robot is back", exc)
+                self.publish("holding", robot=rid, message=str(exc), stop_reason="robot_lost")
+                continue
+            except ServoError as exc:
+                log.error("servo failed: %s", exc)
+                self.publish("error", robot=rid, message=str(exc))
+                if self.s.once:
+                    return
+                self.goal = "hold"
+                continue
+            if self.s.once:
+                return
+            self.goal = "hold"
+
+    def _servo(self, rid: str, stop: threading.Event) -> None:
+        alive = self.alive[rid]
+        task_function = self.task_function()
+        rig = BusRig(self.bus, self.s, rid, alive)
+        try:
+            log.info("servoing robot %s (%d task joints) with the %s task function", rid, len(rig.desc.task_index), self.s.task_function)
+            self.publish("estimating", robot=rid)
+
+            def on_move(uvs, rec) -> None:
+                phase = {"estimating": "estimating", "servoing": "servoing", "done": "done"}[uvs.phase]
+                self.publish(phase, robot=rid, status=uvs.status(),
+                             message=f"px {rec.pixel_error:.1f} 3d {rec.error_3d_m * 100:.1f} cm" if rec.pixel_error is not None else "")
+
+            result = run_servo(rig, task_function, self.s.uvs,
+                               should_stop=lambda: stop.is_set() or self.goal != "start" or not alive.is_set(),
+                               on_move=on_move)
+            if not alive.is_set():
+                raise RobotLost(f"robot {rid} went away mid-servo")
+            self.results.append(result)
+            summary = result.summary()
+            log.info("servo done: %s", summary)
+            self.publish("done", robot=rid, stop_reason=result.stop_reason, message=json.dumps(summary))
+        finally:
+            rig.close()
+
+
+def serve(settings: ControllerSettings, bus_settings: BusSettings, stop: threading.Event) -> None:
+    with Bus(bus_settings, service="controller") as bus:
+        ControllerNode(settings, bus).run(stop)
+    log.info("controller stopped")

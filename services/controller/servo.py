@@ -1,0 +1,235 @@
+"""One servo run: the exact step protocol of DESIGN.md, over any rig (bus, or in-process).
+
+The step: note frames a (shown after the last settle), command, wait until the robot reports
+the command settled, take the first frames showing that settled state (b), observe r(a -> b),
+feed the UVS. The same code drives the Zenoh rig (services/controller/node.py) and the
+in-process rig used for fast research, so what is measured is what ships.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from services.controller.features import PointToPoint
+from services.controller.uvs import UVS, UVSSettings
+
+log = logging.getLogger("eyehand.controller")
+
+
+class ServoError(RuntimeError):
+    """The servo cannot go on (robot gone, reward service failing, no frames)."""
+
+
+class RobotLost(ServoError):
+    """The robot disappeared (liveliness token gone) during the run."""
+
+
+@dataclass(frozen=True)
+class RobotDesc:
+    """What the controller needs of a robot (from robot/<id>/info)."""
+
+    robot: str
+    joint_names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    max_step: np.ndarray
+    task_joints: tuple[str, ...]
+
+    @property
+    def task_index(self) -> np.ndarray:
+        names = self.task_joints or self.joint_names
+        return np.array([self.joint_names.index(n) for n in names])
+
+
+@dataclass
+class Capture:
+    """Frames (one per camera) showing one settled state."""
+
+    seqs: list[int]
+    images: list[np.ndarray] | None = None
+
+
+@dataclass
+class Settled:
+    q: np.ndarray
+    settle_s: float  # robot time the motion took
+
+
+@dataclass
+class Truth:
+    pixel_error: float
+    error_3d_m: float
+
+
+class Rig(Protocol):
+    def robot(self) -> RobotDesc: ...
+    def q(self) -> np.ndarray: ...
+    def move(self, q_target: np.ndarray) -> Settled: ...
+    def capture(self, with_images: bool) -> Capture: ...
+    def reward(self, a: Capture, b: Capture) -> np.ndarray: ...
+    def truth(self) -> Truth | None: ...
+
+
+class TaskFunction(Protocol):
+    target: str  # "reward" or "error"
+    needs_images: bool
+
+    def start(self, rig: Rig, first: Capture) -> int: ...  # -> d
+    def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray: ...
+    def desired(self, b: Capture) -> np.ndarray | None: ...
+
+
+class LearnedTaskFunction:
+    """The learned reward: r = R(a -> b) from the reward service."""
+
+    target = "reward"
+    needs_images = False
+
+    def start(self, rig: Rig, first: Capture) -> int:
+        # R(a -> a) must be zero (T(0) = 0): also tells d.
+        r0 = rig.reward(first, first)
+        if np.max(np.abs(r0)) > 0.05:
+            log.warning("task function gives %s for no change; UVS assumes R(0) = 0", np.round(r0, 3))
+        return len(r0)
+
+    def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
+        return rig.reward(a, b)
+
+    def desired(self, b: Capture) -> np.ndarray | None:
+        return None
+
+
+class EngineeredTaskFunction:
+    """The classic baseline: colour-blob point-to-point features, f* measured once at the start."""
+
+    target = "error"
+    needs_images = True
+
+    def __init__(self, p2p: PointToPoint):
+        self.p2p = p2p
+        self.f_star: np.ndarray | None = None
+
+    def start(self, rig: Rig, first: Capture) -> int:
+        m = self.p2p.measure(first.images)
+        self.f_star = m.f_star
+        return len(m.f)
+
+    def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
+        return self.p2p.features(b.images) - self.p2p.features(a.images)
+
+    def desired(self, b: Capture) -> np.ndarray | None:
+        return self.p2p.measure(b.images, goal=self.f_star).e
+
+
+@dataclass
+class StepRecord:
+    move: int
+    kind: str
+    phase: str
+    dq: list[float]
+    r: list[float]
+    accumulated_reward: float
+    pixel_error: float | None = None
+    error_3d_m: float | None = None
+
+
+@dataclass
+class ServoResult:
+    stop_reason: str
+    steps: int
+    moves: int
+    j0_moves: int
+    j0_time_s: float
+    reestimates: int
+    records: list[StepRecord] = field(default_factory=list)
+    start: Truth | None = None
+    end: Truth | None = None
+    wall_s: float = 0.0
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "stop_reason": self.stop_reason, "steps": self.steps, "moves": self.moves, "j0_moves": self.j0_moves,
+            "j0_time_s": self.j0_time_s, "reestimates": self.reestimates, "wall_s": self.wall_s,
+            "start_pixel_error": None if self.start is None else self.start.pixel_error,
+            "start_error_3d_m": None if self.start is None else self.start.error_3d_m,
+            "pixel_error": None if self.end is None else self.end.pixel_error,
+            "error_3d_m": None if self.end is None else self.end.error_3d_m,
+        }
+
+
+class RobotClock:
+    """Robot time: the sum of settle times so far (J0 time is reported in it, as the paper does)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def run_servo(
+    rig: Rig,
+    task_function: TaskFunction,
+    settings: UVSSettings,
+    *,
+    should_stop: Callable[[], bool] = lambda: False,
+    on_move: Callable[[UVS, StepRecord], None] | None = None,
+) -> ServoResult:
+    """Servo until the UVS stops (converged, no progress, max steps) or `should_stop()`."""
+    t_wall = time.perf_counter()
+    desc = rig.robot()
+    idx = desc.task_index
+    a = rig.capture(task_function.needs_images)
+    d = task_function.start(rig, a)
+    settings = settings.model_copy(update={"target": task_function.target})
+    clock = RobotClock()
+    uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock)
+    desired = task_function.desired(a)
+    if desired is not None:
+        uvs.set_desired(desired)
+    start = rig.truth()
+    records: list[StepRecord] = []
+    moves = 0
+    while not should_stop():
+        move = uvs.next_move()
+        if move is None:
+            break
+        q0 = rig.q()
+        q_target = q0.copy()
+        q_target[idx] += move.dq
+        settled = rig.move(q_target)
+        clock.t += settled.settle_s
+        b = rig.capture(task_function.needs_images)
+        r = task_function.observe(rig, a, b)
+        uvs.observe(settled.q[idx] - q0[idx], r)
+        desired = task_function.desired(b)
+        if desired is not None and uvs.phase != "done":
+            uvs.set_desired(desired)
+        moves += 1
+        truth = rig.truth()
+        status = uvs.status()
+        rec = StepRecord(move=moves, kind=move.kind, phase=uvs.phase, dq=[float(x) for x in settled.q[idx] - q0[idx]],
+                         r=[float(x) for x in r], accumulated_reward=float(status.get("accumulated_reward", 0.0)),
+                         pixel_error=None if truth is None else truth.pixel_error,
+                         error_3d_m=None if truth is None else truth.error_3d_m)
+        records.append(rec)
+        if on_move is not None:
+            on_move(uvs, rec)
+        a = b
+    if uvs.phase != "done":
+        uvs.stop("stopped")
+    return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
+                       j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records, start=start,
+                       end=rig.truth(), wall_s=time.perf_counter() - t_wall)
+
+
+def point_to_point_for(object_rgb: Sequence[int], target_rgb: Sequence[int]) -> PointToPoint:
+    from services.controller.features import PointToPointSettings
+
+    return PointToPoint(PointToPointSettings(object_rgb=tuple(object_rgb), target_rgb=tuple(target_rgb)))

@@ -1,0 +1,33 @@
+"""`eyehand run reward --model M [--camera main] [--device auto]`: the task function as a service."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from services.bus import add_bus_arguments, bus_settings_from_args
+from services.reward.config import RewardSettings, parse_model_args
+from services.runtime import run_until_signal
+
+log = logging.getLogger("eyehand.reward")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="eyehand run reward", description=__doc__)
+    p.add_argument("--model", action="append", required=True, metavar="[CAMERA=]PATH",
+                   help="task-function model (safetensors); CAMERA=PATH for one camera (repeatable)")
+    p.add_argument("--camera", action="append", default=None, help="camera to serve (repeatable; default: main)")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:N")
+    p.add_argument("--buffer", type=int, default=64, help="frames kept per camera (default: %(default)s)")
+    p.add_argument("--id", default="reward", help="liveliness id")
+    add_bus_arguments(p)
+    args = p.parse_args(argv)
+    settings = RewardSettings(cameras=args.camera or ["main"], models=parse_model_args(args.model),
+                              device=args.device, buffer=args.buffer)
+    from services.reward.node import serve
+
+    return run_until_signal(lambda stop: serve(settings, bus_settings_from_args(args), stop, ident=args.id))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

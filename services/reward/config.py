@@ -1,0 +1,46 @@
+"""Settings of the reward service."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class RewardSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    cameras: list[str] = Field(default_factory=lambda: ["main"], min_length=1, max_length=4)
+    # camera -> model file; "*" applies to every camera without its own.
+    models: dict[str, Path]
+    device: str = "auto"
+    buffer: int = Field(64, ge=2, le=10_000, description="frames kept per camera")
+    stream_gap: int = Field(2, ge=1, le=64, description="monitoring vector: R(frame seq-k -> seq)")
+    wait_s: float = Field(0.5, ge=0, le=10, description="how long a query waits for a frame still in flight")
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        if v not in ("auto", "cpu") and not v.startswith("cuda"):
+            raise ValueError(f"device {v!r} is invalid: use auto, cpu, cuda or cuda:N")
+        return v
+
+    def model_for(self, camera: str) -> Path:
+        path = self.models.get(camera) or self.models.get("*")
+        if path is None:
+            raise ValueError(f"no model for camera {camera!r}: give --model PATH or --model {camera}=PATH")
+        if not path.is_file():
+            raise FileNotFoundError(f"model file {path} for camera {camera!r} does not exist (train one with `eyehand train`)")
+        return path
+
+
+def parse_model_args(values: list[str]) -> dict[str, Path]:
+    """`PATH` (all cameras) or `CAMERA=PATH`."""
+    out: dict[str, Path] = {}
+    for v in values:
+        cam, sep, path = v.partition("=")
+        if sep and "/" not in cam:
+            out[cam] = Path(path)
+        else:
+            out["*"] = Path(v)
+    return out

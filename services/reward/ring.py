@@ -1,0 +1,52 @@
+"""A bounded buffer of recent preprocessed frames per camera, looked up by frame seq."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import numpy as np
+
+
+class FrameLookupError(LookupError):
+    """A frame seq asked for is not (or no longer) in the buffer."""
+
+
+class FrameRing:
+    """Thread-safe: frames arrive on Zenoh threads, queries on others."""
+
+    def __init__(self, camera: str, capacity: int = 64):
+        if not 2 <= capacity <= 10_000:
+            raise ValueError(f"ring capacity {capacity} is out of range: use 2..10000 frames")
+        self.camera = camera
+        self.capacity = capacity
+        self._frames: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cond = threading.Condition()
+
+    def add(self, seq: int, prepped: np.ndarray) -> None:
+        with self._cond:
+            if self._frames and seq <= next(reversed(self._frames)):
+                # A restarted camera counts from 1 again: older seqs describe another stream.
+                self._frames.clear()
+            self._frames[seq] = prepped
+            while len(self._frames) > self.capacity:
+                self._frames.popitem(last=False)
+            self._cond.notify_all()
+
+    def newest(self) -> int | None:
+        with self._cond:
+            return next(reversed(self._frames)) if self._frames else None
+
+    def get(self, seq: int, wait_s: float = 0.0) -> np.ndarray:
+        """The frame `seq`; waits up to `wait_s` for a frame not yet arrived (it may be in flight)."""
+        with self._cond:
+            if seq not in self._frames and wait_s > 0 and (not self._frames or seq > next(reversed(self._frames))):
+                self._cond.wait_for(lambda: seq in self._frames or (self._frames and next(reversed(self._frames)) > seq), wait_s)
+            if seq in self._frames:
+                return self._frames[seq]
+            if not self._frames:
+                raise FrameLookupError(f"camera {self.camera}: frame {seq} unknown, no frames received yet")
+            lo, hi = next(iter(self._frames)), next(reversed(self._frames))
+            if seq < lo:
+                raise FrameLookupError(f"camera {self.camera}: frame {seq} expired, buffer holds {lo}..{hi}")
+            raise FrameLookupError(f"camera {self.camera}: frame {seq} unknown, buffer holds {lo}..{hi}")

@@ -1,0 +1,165 @@
+"""robot-sim on the bus: commands in; joint state, world state, info and liveliness out.
+
+One thread owns the MuJoCo world (the main loop); Zenoh callbacks only queue commands.
+Clocks: `lockstep` settles each command at once and reports it (evaluation, as fast as the
+machine allows); `realtime` steps physics at wall speed and publishes at fixed rates.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+import numpy as np
+
+from schemas import JointCommand, JointState, RobotInfo, SceneRef, WorldState
+from schemas import keys as K
+from schemas.codec import now_ns
+from services.bus import Bus, BusSettings
+from services.robot_sim.config import RobotSimSettings
+from services.robot_sim.safety import CommandGate, CommandRejected
+
+log = logging.getLogger("eyehand.robot_sim")
+SETTLE_TOL = 2e-4
+SETTLE_VEL = 5e-3
+
+
+class RobotSimNode:
+    def __init__(self, settings: RobotSimSettings, bus: Bus):
+        from services.scene import SceneSpec, World
+
+        self.s = settings
+        self.bus = bus
+        self.world = World(SceneSpec(robot=settings.robot, task=settings.task, variation=settings.variation,
+                                     seed=settings.seed))
+        self.id = settings.robot_id()
+        self.gate = CommandGate(self.world.lower, self.world.upper, settings.max_step, settings.max_command_age_s,
+                                settings.watchdog_s, clock_ns=now_ns)
+        self.commands: queue.Queue[JointCommand] = queue.Queue(maxsize=1000)
+        rig = bus.rig
+        self.pub_state = bus.publisher(K.robot_state(rig, self.id))
+        self.pub_world = bus.publisher(K.world_state(rig))
+        self.applied_seq = -1
+        self.clamped = False
+        self.holding = False
+        self.settled = True
+        self.settled_ns = now_ns()
+        self.world_seq = -1
+        self.max_step = [settings.max_step] * self.world.dof
+        bus.subscribe(K.robot_command(rig, self.id), JointCommand, self._on_command)
+        bus.queryable(K.robot_info(rig, self.id), None, lambda _req: self.info())
+
+    # -- callbacks (Zenoh threads) ---------------------------------------------------------
+    def _on_command(self, cmd: JointCommand, key: str) -> None:
+        try:
+            self.commands.put_nowait(cmd)
+        except queue.Full:
+            self.bus.rejects.reject(key, "command queue full (1000): robot loop is not keeping up")
+
+    def info(self) -> RobotInfo:
+        w = self.world
+        return RobotInfo(robot=self.id, model=w.robot.name, dof=w.dof, joint_names=list(w.joint_names),
+                         lower=w.lower.tolist(), upper=w.upper.tolist(), max_step=self.max_step,
+                         task_joints=list(w.task.controlled_joints), task=self.s.task, task_dof=w.task.dof)
+
+    # -- publishing ------------------------------------------------------------------------
+    def publish_world(self) -> None:
+        snap = self.world.snapshot()
+        err = self.world.errors()
+        msg = WorldState(scene=SceneRef(robot=self.s.robot, task=self.s.task, variation=self.s.variation, seed=self.s.seed),
+                         sim_time=max(snap["time"], 0.0), qpos=snap["qpos"], mocap_pos=[x for p in snap["mocap_pos"] for x in p],
+                         mocap_quat=[x for p in snap["mocap_quat"] for x in p], object_px=list(err.object_px),
+                         goal_px=list(err.goal_px), pixel_error=err.pixel, error_3d_m=err.metric_m)
+        self.world_seq = self.pub_world.put(msg).seq
+
+    def publish_state(self) -> None:
+        w = self.world
+        self.pub_state.put(JointState(robot=self.id, names=list(w.joint_names), q=w.q.tolist(), target=w.target.tolist(),
+                                      applied_seq=self.applied_seq, settled=self.settled, settled_ns=self.settled_ns,
+                                      clamped=self.clamped, holding=self.holding, world_seq=self.world_seq,
+                                      rejected=self.gate.rejected, sim_time=w.time))
+
+    def _apply(self, cmd: JointCommand) -> bool:
+        try:
+            gated = self.gate.admit(cmd.q, cmd.seq, cmd.stamp_ns, self.world.target)
+        except CommandRejected as exc:
+            log.warning("%s", exc)
+            return False
+        self.world.set_target(gated.target)
+        self.applied_seq = cmd.seq
+        self.clamped = gated.clamped
+        self.holding = False
+        self.settled = False
+        return True
+
+    def _is_settled(self) -> bool:
+        w = self.world
+        return bool(np.max(np.abs(w.q - w.target)) < SETTLE_TOL and np.max(np.abs(w.qd)) < SETTLE_VEL)
+
+    # -- loops -----------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        self.bus.declare_alive(self.id)
+        self.publish_world()
+        self.publish_state()
+        log.info("robot %s (%s, %d joints) in %s%s, %s clock", self.id, self.world.robot.name, self.world.dof,
+                 self.s.task, f" / {self.s.variation}" if self.s.variation else "", self.s.clock)
+        if self.s.clock == "lockstep":
+            self._lockstep(stop)
+        else:
+            self._realtime(stop)
+
+    def _lockstep(self, stop: threading.Event) -> None:
+        last_beat = time.monotonic()
+        while not stop.is_set():
+            try:
+                cmd = self.commands.get(timeout=0.1)
+            except queue.Empty:
+                if time.monotonic() - last_beat > 0.5:  # heartbeat, so late joiners (cameras too) see the state
+                    self.publish_world()
+                    self.publish_state()
+                    last_beat = time.monotonic()
+                continue
+            if self._apply(cmd):
+                self.world.settle(self.s.settle_timeout_s, SETTLE_TOL, SETTLE_VEL)
+                self.settled = True
+                self.settled_ns = now_ns()
+                self.publish_world()
+            self.publish_state()
+            last_beat = time.monotonic()
+
+    def _realtime(self, stop: threading.Event) -> None:
+        dt = self.world.model.opt.timestep
+        t_sim0, t_wall0 = self.world.time, time.monotonic()
+        next_state = next_world = 0.0
+        while not stop.is_set():
+            while True:
+                try:
+                    self._apply(self.commands.get_nowait())
+                except queue.Empty:
+                    break
+            if not self.settled and not self.holding and self.gate.stale():
+                self.world.set_target(self.world.q)  # watchdog: hold where we are
+                self.holding = True
+                log.warning("commands stale for %.2f s while moving: holding position", self.s.watchdog_s)
+            behind = (time.monotonic() - t_wall0) - (self.world.time - t_sim0)
+            if behind > 0:
+                self.world.step(min(int(behind / dt) + 1, 2000))
+            now = time.monotonic()
+            changed = False
+            if not self.settled and self._is_settled():
+                self.settled, self.settled_ns, changed = True, now_ns(), True
+            if changed or now >= next_world:
+                self.publish_world()
+                next_world = now + 1 / self.s.world_hz
+            if changed or now >= next_state:
+                self.publish_state()
+                next_state = now + 1 / self.s.state_hz
+            time.sleep(0.002)
+
+
+def serve(settings: RobotSimSettings, bus_settings: BusSettings, stop: threading.Event) -> None:
+    with Bus(bus_settings, service="robot") as bus:
+        RobotSimNode(settings, bus).run(stop)
+    log.info("robot-sim stopped")

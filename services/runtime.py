@@ -1,0 +1,23 @@
+"""Shared process plumbing of services: run until SIGINT/SIGTERM, clear one-line errors."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Callable
+
+log = logging.getLogger("eyehand")
+
+
+def run_until_signal(body: Callable[[threading.Event], None]) -> int:
+    """Run `body(stop)` until a signal sets `stop`; a bad setting or file is one clear line, exit 2."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        body(stop)
+    except (ValueError, FileNotFoundError) as exc:
+        log.error("%s", exc)
+        return 2
+    return 0
