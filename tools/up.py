@@ -1,0 +1,408 @@
+"""`eyehand up STACK [--host H]`: start the services a stack file assigns to this host and supervise them.
+
+A stack (deploy/stacks/*.yaml) lists services: a name, a host label, the `eyehand run` arguments
+(or a raw command), optional environment. `up` starts the ones for --host as child processes,
+prefixes and streams their output (`[robot-sim] ...`), restarts crashed ones with exponential
+backoff up to a cap (tools.supervisor), says clearly when one keeps dying, and on Ctrl-C/SIGTERM
+stops them all: the stop signal, then SIGKILL after a grace period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from schemas.keys import check_name
+from tools.supervisor import RestartPolicy, State, Supervisor
+
+STACK_DIR = Path(__file__).resolve().parents[1] / "deploy" / "stacks"
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
+ALL_HOSTS = "all"
+STOP_SIGNALS = ("SIGTERM", "SIGINT")
+
+
+class StackError(ValueError):
+    """A stack file is missing, malformed, or asks for something that does not exist."""
+
+
+class ServiceSpec(BaseModel):
+    """One supervised process of a stack."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(description="log prefix and identity; 1-64 of A-Z a-z 0-9 _ - .")
+    host: str = Field("local", description="host label: `eyehand up --host LABEL` starts it")
+    run: list[str] | str | None = Field(None, description="`eyehand run` arguments: service name and its options")
+    command: list[str] | str | None = Field(None, description="a raw command instead of `run` (first word: executable)")
+    env: dict[str, str] = Field(default_factory=dict, description="extra environment variables")
+    supervise: dict[str, Any] = Field(default_factory=dict, description="RestartPolicy fields overriding the stack's")
+
+    @field_validator("name", "host")
+    @classmethod
+    def _names(cls, value: str, info) -> str:
+        return check_name(info.field_name, value)
+
+    @field_validator("run", "command", mode="before")
+    @classmethod
+    def _argv(cls, value: Any) -> list[str] | None:
+        if value is None:
+            return None
+        if not isinstance(value, str | list):
+            raise ValueError(f"must be a list of words or one command line, got {value!r}")
+        # YAML reads bare true/1 as bool/int: every word of a command line is a string.
+        argv = shlex.split(value) if isinstance(value, str) else [str(v) for v in value]
+        if not argv:
+            raise ValueError("is empty")
+        return argv
+
+    @field_validator("env", mode="before")
+    @classmethod
+    def _env(cls, value: Any) -> Any:
+        # YAML reads 0, true, 1.5 as numbers and booleans: environment values are strings.
+        return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else value
+
+    @model_validator(mode="after")
+    def _one_of(self) -> ServiceSpec:
+        if (self.run is None) == (self.command is None):
+            raise ValueError(f"service {self.name!r} needs exactly one of `run` (eyehand run ARGS) or `command`")
+        return self
+
+
+class Stack(BaseModel):
+    """A stack file: services, the hosts they belong to, variables and supervision defaults."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    description: str = ""
+    vars: dict[str, str] = Field(default_factory=dict, description="${name} in run/command/env; override with --set")
+    env: dict[str, str] = Field(default_factory=dict, description="environment for every service")
+    supervise: RestartPolicy = Field(default_factory=RestartPolicy)
+    stop_signal: str = Field("SIGTERM", description="sent first on shutdown: SIGTERM or SIGINT")
+    stop_grace: float = Field(5.0, gt=0, le=120, description="seconds from the stop signal to SIGKILL")
+    services: list[ServiceSpec] = Field(min_length=1)
+
+    @field_validator("vars", "env", mode="before")
+    @classmethod
+    def _strings(cls, value: Any) -> Any:
+        return {str(k): "" if v is None else str(v) for k, v in value.items()} if isinstance(value, dict) else value
+
+    @field_validator("stop_signal")
+    @classmethod
+    def _signal(cls, value: str) -> str:
+        if value not in STOP_SIGNALS:
+            raise ValueError(f"stop_signal {value!r} must be one of {', '.join(STOP_SIGNALS)}")
+        return value
+
+    @model_validator(mode="after")
+    def _unique(self) -> Stack:
+        names = [s.name for s in self.services]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"service names must be unique: {', '.join(dup)} repeated")
+        return self
+
+    def hosts(self) -> list[str]:
+        return list(dict.fromkeys(s.host for s in self.services))
+
+
+@dataclass
+class Planned:
+    """A service resolved for this host: what to execute, with which environment and restart policy."""
+
+    name: str
+    host: str
+    argv: list[str]
+    env: dict[str, str]
+    policy: RestartPolicy
+
+
+def stack_path(ref: str) -> Path:
+    """A path to a YAML file, or a bare stack name found in deploy/stacks/."""
+    path = Path(ref)
+    if path.suffix not in (".yaml", ".yml") and "/" not in ref:
+        path = STACK_DIR / f"{ref}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in STACK_DIR.glob("*.yaml"))
+        raise StackError(f"stack {ref!r} not found ({path}); stacks in {STACK_DIR}: {', '.join(known)}")
+    return path
+
+
+def load_stack(path: Path) -> Stack:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise StackError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise StackError(f"{path}: a stack is a mapping with `name` and `services`, got {type(data).__name__}")
+    try:
+        return Stack.model_validate(data)
+    except ValidationError as exc:
+        raise StackError(f"{path}: {brief(exc)}") from None
+
+
+def brief(exc: ValidationError) -> str:
+    """One line per problem: where in the file, what is wrong, and the value found."""
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"]) or "top level"
+        found = f" (got {err['input']!r})" if err["type"] not in ("value_error", "missing") else ""
+        parts.append(f"{where}: {err['msg'].removeprefix('Value error, ')}{found}")
+    return "; ".join(parts)
+
+
+def parse_sets(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        if not eq or not _VAR.fullmatch(f"${{{name}}}"):
+            raise StackError(f"--set {item!r}: expected NAME=VALUE")
+        out[name] = value
+    return out
+
+
+def substitute(text: str, variables: dict[str, str], where: str) -> str:
+    def one(m: re.Match) -> str:
+        if m.group(1) not in variables:
+            known = ", ".join(sorted(variables)) or "none"
+            raise StackError(f"{where}: unknown variable ${{{m.group(1)}}} (stack vars: {known}; add it or use --set)")
+        return variables[m.group(1)]
+
+    return _VAR.sub(one, text)
+
+
+def eyehand_argv(run_args: list[str]) -> list[str]:
+    """How `up` starts `eyehand run ...`: this interpreter, so a venv is kept without activating it."""
+    return [sys.executable, "-m", "tools.cli", "run", *run_args]
+
+
+def plan(stack: Stack, host: str | None, sets: dict[str, str] | None = None) -> list[Planned]:
+    """The services to start on `host` (all of them for 'all'), with variables filled in."""
+    hosts = stack.hosts()
+    if host is None:
+        if len(hosts) > 1:
+            raise StackError(f"stack {stack.name!r} spans hosts {', '.join(hosts)}: pick one with --host (or --host all)")
+        host = hosts[0]
+    if host != ALL_HOSTS and host not in hosts:
+        raise StackError(f"host {host!r} has no services in stack {stack.name!r}; its hosts: {', '.join(hosts)}, all")
+    unknown = set(sets or {}) - set(stack.vars)
+    if unknown:
+        raise StackError(f"--set {', '.join(sorted(unknown))}: not a variable of stack {stack.name!r} "
+                         f"(its vars: {', '.join(sorted(stack.vars)) or 'none'})")
+    variables = {**stack.vars, **(sets or {})}
+    out = []
+    for svc in stack.services:
+        if host != ALL_HOSTS and svc.host != host:
+            continue
+        where = f"service {svc.name}"
+        words = [substitute(w, variables, where) for w in (svc.run or svc.command or [])]
+        argv = eyehand_argv(words) if svc.run is not None else words
+        env = {k: substitute(v, variables, where) for k, v in {**stack.env, **svc.env}.items()}
+        try:
+            policy = RestartPolicy.model_validate({**stack.supervise.model_dump(), **svc.supervise})
+        except ValidationError as exc:
+            raise StackError(f"{where}: supervise: {brief(exc)}") from None
+        out.append(Planned(svc.name, svc.host, argv, env, policy))
+    return out
+
+
+def display(argv: list[str]) -> str:
+    """The command as a user would type it (`eyehand run ...` instead of the interpreter path)."""
+    if argv[:3] == [sys.executable, "-m", "tools.cli"]:
+        argv = ["eyehand", *argv[3:]]
+    return shlex.join(argv)
+
+
+# -- running ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Child:
+    spec: Planned
+    proc: subprocess.Popen | None = None
+    reader: threading.Thread | None = None
+    tail: deque = field(default_factory=lambda: deque(maxlen=8))
+
+
+class LogMux:
+    """Writes every child's lines with a `[name]` prefix, one whole line at a time."""
+
+    COLOURS = (36, 33, 35, 32, 34, 91, 96, 93)
+
+    def __init__(self, names: list[str], out: IO[str], colour: bool):
+        self._width = max([len(n) for n in names] + [2])
+        self._out = out
+        self._lock = threading.Lock()
+        self._colour = {n: self.COLOURS[i % len(self.COLOURS)] for i, n in enumerate(names)} if colour else {}
+
+    def line(self, name: str, text: str) -> None:
+        prefix = f"[{name}]".ljust(self._width + 2)
+        if name in self._colour:
+            prefix = f"\x1b[{self._colour[name]}m{prefix}\x1b[0m"
+        with self._lock:
+            self._out.write(f"{prefix} {text}\n")
+            self._out.flush()
+
+    def say(self, text: str) -> None:
+        self.line("up", text)
+
+
+class StackRunner:
+    """Starts, watches, restarts and stops the planned children. `run(stop)` returns the exit code."""
+
+    def __init__(self, planned: list[Planned], *, stop_signal: str = "SIGTERM", stop_grace: float = 5.0,
+                 out: IO[str] | None = None, clock: Callable[[], float] = time.monotonic, poll: float = 0.05):
+        self.children = {p.name: _Child(p) for p in planned}
+        self.supervisor = Supervisor({p.name: p.policy for p in planned}, clock=clock)
+        self.stop_signal = getattr(signal, stop_signal)
+        self.stop_grace = stop_grace
+        out = out or sys.stdout
+        self.log = LogMux([*self.children, "up"], out, colour=out.isatty() and not os.environ.get("NO_COLOR"))
+        self.poll = poll
+
+    def _pump(self, child: _Child) -> None:
+        assert child.proc is not None and child.proc.stdout is not None
+        for raw in child.proc.stdout:
+            text = raw.decode(errors="replace").rstrip("\r\n")
+            child.tail.append(text)
+            self.log.line(child.spec.name, text)
+
+    def _start(self, child: _Child) -> None:
+        spec = child.spec
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **spec.env}
+        self.supervisor.started(spec.name)
+        n = self.supervisor.starts(spec.name)
+        self.log.say(f"starting {spec.name}{f' (start {n})' if n > 1 else ''}: {display(spec.argv)}")
+        try:
+            # Own session: a Ctrl-C in the terminal reaches `up` only, which then stops children in order.
+            child.proc = subprocess.Popen(spec.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                          stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        except OSError as exc:
+            child.proc = None
+            self.log.say(f"{spec.name}: cannot execute {spec.argv[0]!r}: {exc.strerror or exc}")
+            self._exited(child, 127)
+            return
+        child.tail.clear()
+        child.reader = threading.Thread(target=self._pump, args=(child,), name=f"log-{spec.name}", daemon=True)
+        child.reader.start()
+
+    def _exited(self, child: _Child, code: int) -> None:
+        if child.reader is not None:
+            child.reader.join(timeout=1.0)  # print its last words before the verdict
+        verdict = self.supervisor.exited(child.spec.name, code)
+        self.log.say(verdict.message)
+        if verdict.state is State.FAILED and child.tail:
+            self.log.say(f"last output of {child.spec.name}:")
+            for text in list(child.tail)[-3:]:
+                self.log.say(f"  | {text}")
+        child.proc = None
+
+    def _signal_all(self, sig: int, children: list[_Child]) -> None:
+        for child in children:
+            try:
+                os.killpg(child.proc.pid, sig)  # the whole group: a service's own helpers go too
+            except ProcessLookupError:
+                pass
+
+    def shutdown(self) -> None:
+        """Stop signal to every running child, newest service first; SIGKILL whoever outlives the grace."""
+        running = [c for c in reversed(self.children.values()) if c.proc is not None and c.proc.poll() is None]
+        for c in self.children.values():
+            if self.supervisor.state(c.spec.name) in (State.PENDING, State.RUNNING):
+                self.supervisor.stopped(c.spec.name)
+        if not running:
+            return
+        self.log.say(f"stopping {', '.join(c.spec.name for c in running)} ({signal.Signals(self.stop_signal).name}, "
+                     f"SIGKILL after {self.stop_grace:.0f} s)")
+        self._signal_all(self.stop_signal, running)
+        deadline = time.monotonic() + self.stop_grace
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in running):
+            time.sleep(0.05)
+        stubborn = [c for c in running if c.proc.poll() is None]
+        if stubborn:
+            self.log.say(f"killing {', '.join(c.spec.name for c in stubborn)}: still running after {self.stop_grace:.0f} s")
+            self._signal_all(signal.SIGKILL, stubborn)
+        for c in running:
+            code = c.proc.wait()
+            if c.reader is not None:
+                c.reader.join(timeout=1.0)
+            self.log.say(f"{c.spec.name} stopped ({'ok' if code in (0, -self.stop_signal) else f'exit code {code}'})")
+
+    def run(self, stop: threading.Event) -> int:
+        try:
+            while not stop.is_set():
+                for name in self.supervisor.due():
+                    self._start(self.children[name])
+                for child in self.children.values():
+                    if child.proc is not None and (code := child.proc.poll()) is not None:
+                        self._exited(child, code)
+                if not self.supervisor.active():
+                    break
+                stop.wait(self.poll)
+        finally:
+            self.shutdown()
+        failed = self.supervisor.failed()
+        if failed:
+            self.log.say(f"gave up on {', '.join(failed)}")
+            return 1
+        return 0
+
+
+# -- command ---------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = __doc__.split("\n\n")[0]
+    parser.epilog = ("examples: eyehand up local | eyehand up deploy/stacks/split.yaml --host arm --set router=10.0.0.5 "
+                     "| eyehand up split --host all (the whole split stack on one machine) | eyehand up split --list")
+    parser.add_argument("stack", help="a stack file (deploy/stacks/NAME.yaml) or a bare NAME from deploy/stacks")
+    parser.add_argument("--host", default=None,
+                        help="start the services of this host label; 'all' starts every service here "
+                             "(default: the stack's only host)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override a stack variable, e.g. --set router=10.0.0.5 (repeatable)")
+    parser.add_argument("--list", action="store_true", help="print what would start on this host and exit")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        stack = load_stack(stack_path(args.stack))
+        planned = plan(stack, args.host, parse_sets(args.set))
+    except StackError as exc:
+        print(f"eyehand up: {exc}", file=sys.stderr)
+        return 2
+    if args.list:
+        for p in planned:
+            env = " ".join(f"{k}={shlex.quote(v)}" for k, v in p.env.items())
+            print(f"{p.host:>8}  {p.name:<12} {env + ' ' if env else ''}{display(p.argv)}")
+        return 0
+    if not planned:
+        print(f"eyehand up: nothing to start for host {args.host!r}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    runner = StackRunner(planned, stop_signal=stack.stop_signal, stop_grace=stack.stop_grace)
+    runner.log.say(f"stack {stack.name}: {len(planned)} service(s) on host {args.host or planned[0].host}; Ctrl-C stops them")
+    return runner.run(stop)
+
+
+if __name__ == "__main__":
+    _p = argparse.ArgumentParser(prog="eyehand up")
+    add_arguments(_p)
+    raise SystemExit(run(_p.parse_args()))
