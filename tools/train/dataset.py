@@ -78,7 +78,10 @@ def find_demos(inputs: Iterable[str | os.PathLike]) -> list[Path]:
                 raise DemoError(f"demo {p} is not a video: use one of {', '.join(VIDEO_SUFFIXES)} or a frame folder")
             found.append(p)
             continue
-        videos = sorted(c for c in p.iterdir() if c.is_file() and c.suffix.lower() in VIDEO_SUFFIXES)
+        videos = sorted(
+            c for c in p.iterdir()
+            if c.is_file() and c.suffix.lower() in VIDEO_SUFFIXES and not is_secondary_view(c)
+        )
         images = _images_in(p)
         subdirs = sorted(c for c in p.iterdir() if c.is_dir() and _images_in(c))
         if videos or subdirs:
@@ -103,24 +106,56 @@ def _images_in(folder: Path) -> list[Path]:
 
 
 def sidecar_of(path: Path) -> dict[str, Any]:
-    """The demo's JSON sidecar (``demo_XXX.json`` beside ``demo_XXX.mp4`` or ``<folder>.json``)."""
-    side = path.with_suffix(".json") if path.is_file() else path.parent / (path.name + ".json")
-    if not side.exists():
-        return {}
-    try:
-        data = json.loads(side.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise DemoError(f"sidecar {side} is unreadable: {e}") from e
-    return data if isinstance(data, dict) else {}
+    """The demo's JSON sidecar, with ``_camera`` set to the camera this video shows.
+
+    ``demo_XXX.json`` beside ``demo_XXX.mp4`` (or ``<folder>.json`` for a frame folder); a
+    second camera's ``demo_XXX_side.mp4`` shares ``demo_XXX.json``, which names it in ``videos``.
+    """
+    path = Path(path)
+    own = path.with_suffix(".json") if path.is_file() else path.parent / (path.name + ".json")
+    candidates = [own]
+    if "_" in path.stem:
+        candidates.append(path.with_name(path.stem.rsplit("_", 1)[0] + ".json"))
+    for side_path in candidates:
+        if not side_path.exists():
+            continue
+        try:
+            data = json.loads(side_path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise DemoError(f"sidecar {side_path} is unreadable: {e}") from e
+        if not isinstance(data, dict):
+            continue
+        videos = data.get("videos") if isinstance(data.get("videos"), dict) else {}
+        if side_path == own:
+            cams = data.get("cameras") or []
+            data["_camera"] = next((c for c, v in videos.items() if v == path.name), cams[0] if cams else None)
+            return data
+        cam = next((c for c, v in videos.items() if v == path.name), None)
+        if cam is not None:
+            data["_camera"] = cam
+            return data
+    return {}
+
+
+def is_secondary_view(path: Path) -> bool:
+    """A second camera's video of a demo whose main video is elsewhere (skipped in folder scans)."""
+    side = sidecar_of(path)
+    cams = side.get("cameras") or []
+    return bool(cams) and side.get("_camera") not in (None, cams[0])
 
 
 def sidecar_crop(side: dict[str, Any]) -> tuple[int, int, int, int] | None:
-    for key in ("crop", "workspace_crop", "crop_box", "workspace_box"):
+    for key in ("crop", "workspace_box", "workspace_crop", "crop_box"):
         box = side.get(key)
-        if box is not None:
-            if isinstance(box, dict):
-                box = [box[k] for k in ("x0", "y0", "x1", "y1")]
-            return tuple(int(round(v)) for v in box)  # type: ignore[return-value]
+        if box is None:
+            continue
+        if isinstance(box, dict) and not {"x0", "y0", "x1", "y1"} <= box.keys():
+            box = box.get(side.get("_camera") or "main")  # per-camera boxes
+            if box is None:
+                continue
+        if isinstance(box, dict):
+            box = [box[k] for k in ("x0", "y0", "x1", "y1")]
+        return tuple(int(round(v)) for v in box)  # type: ignore[return-value]
     return None
 
 

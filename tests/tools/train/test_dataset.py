@@ -82,3 +82,20 @@ def test_too_short_demo(tmp_path):
     w.release()
     with pytest.raises(DemoError, match="at least 2"):
         load_demo(path, PreprocessSettings(size=16), None)
+
+
+def test_scene_generator_sidecar_shape(square_demos, tmp_path):
+    """The scene generator's sidecar: per-camera workspace boxes, per-frame records, side videos."""
+    main, side = tmp_path / "demo_000.mp4", tmp_path / "demo_000_side.mp4"
+    os.symlink(square_demos[0], main)
+    os.symlink(square_demos[1], side)
+    frames = [{"frame": k, "progress": k / 29} for k in range(30)]
+    (tmp_path / "demo_000.json").write_text(json.dumps({
+        "cameras": ["main", "side"], "videos": {"main": main.name, "side": side.name},
+        "workspace_box": {"main": [4, 4, 60, 60], "side": [0, 0, 32, 32]}, "frames": frames,
+    }))
+    assert find_demos([tmp_path]) == [main]  # the side view is not a demo of its own
+    assert resolve_crop([main], True, None) == (4, 4, 60, 60)
+    assert resolve_crop([side], True, None) == (0, 0, 32, 32)
+    demo = load_demo(main, PreprocessSettings(size=16, crop=(4, 4, 60, 60)), None)
+    assert demo.has_truth and demo.progress[-1] == pytest.approx(1.0)
