@@ -105,8 +105,9 @@ def build_spec(spec: SceneSpec) -> tuple[mujoco.MjSpec, BuildInfo]:
     w.add_light(name="key", pos=[-0.35, -0.45, 1.3], dir=[0.27, 0.35, -1.0], diffuse=[0.62, 0.62, 0.60],
                 specular=[0.15, 0.15, 0.15], castshadow=True, cutoff=60, exponent=1)
     if var.extra_light:
-        w.add_light(name="opposite", pos=[0.05, 0.85, 0.45], dir=[-0.05, -0.85, -0.4], diffuse=[1.0, 0.92, 0.75],
-                    specular=[0.4, 0.4, 0.35], castshadow=False, cutoff=70, exponent=1)
+        # from behind the scene, facing the camera: brightens and tints every upward face, glints
+        w.add_light(name="opposite", pos=[0.0, 0.6, 0.8], dir=[0.0, -0.6, -0.75], diffuse=[1.0, 0.9, 0.7],
+                    specular=[0.6, 0.6, 0.5], castshadow=False, cutoff=75, exponent=1)
     for cam in CAMERAS.values():
         w.add_camera(name=cam.name, pos=list(cam.pos), xyaxes=cam.xyaxes(), fovy=cam.fovy_deg)
 

@@ -54,6 +54,8 @@ class Scene:
         self.model, self.info = build_model(self.spec)
         self.data = mujoco.MjData(self.model)
         self.task = BoundTask(self.info.task, ())
+        if self.info.robot is not None and self.model.nkey:  # robot's home pose, not all joints at 0
+            mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
         self._object_ref = self.model.site("object_ref").id
         self._goal = self.model.site("goal").id
         self._kinematics()

@@ -12,7 +12,7 @@ import numpy as np
 
 from .build import ROBOT_PREFIX
 from .errors import IKError, InvalidCommand, NoRobot, UnsupportedTask
-from .geom import quat_mul, quat_to_mat
+from .geom import mat_to_quat, quat_axis_angle, quat_mul, quat_to_mat
 from .ik import solve_ik as _solve_ik
 from .scene import BoundTask, Scene
 from .spec import SceneSpec
@@ -123,33 +123,51 @@ class World(Scene):
                  q0: np.ndarray | None = None, tol_m: float = 1e-4) -> np.ndarray:
         """Joint vector (all joints) putting the object reference point at `target_pos` (and the
         object frame at `target_quat`, w x y z), moving only `joints` (default: the task's).
-        Joints not moved keep their values from `q0` (default: current). Raises IKError."""
+        Joints not moved keep their values from `q0` (default: current); the search starts at `q0`
+        and, failing that, at the goal pose. Raises IKError."""
         joints = self.task.controlled_joints if joints is None else tuple(joints)
         idx = np.array([self.joint_names.index(j) for j in joints])
         base = self.q if q0 is None else np.asarray(q0, float)
         self._scratch.qpos[:] = self.data.qpos
         self._scratch.qpos[self._qadr] = base
         mat = None if target_quat is None else quat_to_mat(target_quat)
-        sol, _, _ = _solve_ik(self.model, self._scratch, self._object_ref, self._qadr[idx], self._dadr[idx],
-                              self.lower[idx], self.upper[idx], np.asarray(target_pos, float), mat, base[idx],
-                              tol_m=tol_m)
+        args = (self.model, self._scratch, self._object_ref, self._qadr[idx], self._dadr[idx], self.lower[idx],
+                self.upper[idx], np.asarray(target_pos, float), mat)
+        try:
+            sol, _, _ = _solve_ik(*args, base[idx], tol_m=tol_m)
+        except IKError:
+            seed = getattr(self, "_goal_q", self.robot.home)
+            if np.allclose(seed[idx], base[idx]):
+                raise
+            sol, _, _ = _solve_ik(*args, seed[idx], tol_m=tol_m)  # from far away: retry from the goal pose
         out = base.copy()
         out[idx] = sol
         return out
 
     def _solve_goal_pose(self) -> np.ndarray:
-        # 3-DOF tasks: object upright (gripper down); 6-DOF: the goal frame.
-        quat = None
+        # 3-DOF tasks: object upright (gripper down); 6-DOF: the goal frame, or for objects that
+        # look the same turned 180 deg, whichever of the two frames is closer to the home pose
+        goals = [None]
         if self.task.dof == 6:
-            from .geom import mat_to_quat
-
-            quat = mat_to_quat(self._goal_mat)
+            goals = [self._goal_mat]
+            if self.task.yaw_symmetric:
+                goals.append(self._goal_mat @ quat_to_mat(quat_axis_angle([0, 0, 1], np.pi)))
         elif self.dof > 3:
-            quat = np.array([1.0, 0.0, 0.0, 0.0])
-        try:
-            return self.solve_ik(self._goal_pos, self.joint_names, quat, q0=self.robot.home)
-        except IKError as exc:
-            raise UnsupportedTask(f"robot {self.robot.name} cannot reach the goal of {self.spec.task}: {exc}") from exc
+            goals = [np.eye(3)]
+        best, err = None, None
+        for mat in goals:
+            quat = None if mat is None else mat_to_quat(mat)
+            try:
+                q = self.solve_ik(self._goal_pos, self.joint_names, quat, q0=self.robot.home)
+            except IKError as exc:
+                err = exc
+                continue
+            if best is None or np.linalg.norm(q - self.robot.home) < np.linalg.norm(best[0] - self.robot.home):
+                best = (q, mat)
+        if best is None:
+            raise UnsupportedTask(f"robot {self.robot.name} cannot reach the goal of {self.spec.task}: {err}")
+        self._goal_frame = best[1] if best[1] is not None else self._goal_mat
+        return best[0]
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Random start (seeded; default the spec's seed): object in the gripper 8-17 cm from the
@@ -161,9 +179,7 @@ class World(Scene):
             pos = nominal_goal + sample_start_offset(defn, rng)
             quat = None
             if defn.dof == 6:
-                from .geom import mat_to_quat
-
-                quat = quat_mul(sample_start_rotation(defn, rng), mat_to_quat(self._goal_mat))
+                quat = quat_mul(sample_start_rotation(defn, rng), mat_to_quat(self._goal_frame))
             try:
                 q = self.solve_ik(pos, self.task.controlled_joints, quat, q0=self._goal_q, tol_m=5e-4)
             except IKError:
