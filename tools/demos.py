@@ -2,6 +2,7 @@
 
   eyehand demos generate --task stack_blocks --count 11 --out runs/demos/stack [--carrier gripper-tool]
   eyehand demos sheet runs/demos/stack/demo_000.mp4 [--out sheet.png]
+  eyehand demos record ...   (when tools/demos_record.py exists: add_arguments(parser), run(args))
 """
 
 from __future__ import annotations
@@ -52,6 +53,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--frames", type=int, default=12, help="number of frames on the sheet")
     s.add_argument("--cols", type=int, default=4, help="columns")
     s.set_defaults(func=_sheet)
+
+    # `demos record` needs the bus, so it lives in its own module; wired here when present
+    import importlib.util
+
+    if importlib.util.find_spec("tools.demos_record") is not None:
+        import importlib
+
+        rec_mod = importlib.import_module("tools.demos_record")
+        rec = sub.add_parser("record", help="record a live camera key to a video",
+                             description=(rec_mod.__doc__ or "").strip() or None)
+        rec_mod.add_arguments(rec)
+        rec.set_defaults(func=rec_mod.run)
 
 
 def _generate(args: argparse.Namespace) -> int:
