@@ -55,7 +55,7 @@ class ServiceSpec(BaseModel):
     @field_validator("name", "host")
     @classmethod
     def _names(cls, value: str, info) -> str:
-        return check_name(info.field_name, value)
+        return check_name("service" if info.field_name == "name" else "host", value)
 
     @field_validator("run", "command", mode="before")
     @classmethod
