@@ -21,3 +21,13 @@ def free_port() -> int:
 def eyehand_cmd() -> list[str]:
     """The CLI as a subprocess command (same interpreter as the tests)."""
     return [sys.executable, "-m", "tools.cli"]
+
+
+@pytest.fixture
+def procs(free_port, tmp_path):
+    """Services as OS processes on a private bus; `procs.port`, `procs.rig`; logs under tmp_path."""
+    from procs import Procs
+
+    p = Procs(free_port, "test", tmp_path)
+    yield p
+    p.stop_all()

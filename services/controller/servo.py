@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from services.controller.features import PointToPoint
+from services.controller.features import FeatureError, PointToPoint
 from services.controller.uvs import UVS, UVSSettings
 
 log = logging.getLogger("eyehand.controller")
@@ -106,19 +106,34 @@ class LearnedTaskFunction:
 
 
 class EngineeredTaskFunction:
-    """The classic baseline: colour-blob point-to-point features, f* measured once at the start."""
+    """The classic baseline: colour-blob point-to-point features, f* fixed once at the start.
+
+    f* = target centroid + the object-minus-target offset seen in a goal image (for instance the
+    last frame of a demonstration: "teaching by showing" the desired feature configuration), one
+    offset per camera; without goal images, the feature module's geometric guess is used.
+    """
 
     target = "error"
     needs_images = True
 
-    def __init__(self, p2p: PointToPoint):
+    def __init__(self, p2p: PointToPoint, goal_offsets: list[np.ndarray] | None = None):
         self.p2p = p2p
+        self.goal_offsets = goal_offsets
         self.f_star: np.ndarray | None = None
 
+    @staticmethod
+    def offsets_from_goal_images(p2p: PointToPoint, images: Sequence[np.ndarray]) -> list[np.ndarray]:
+        f = p2p.features(images)
+        t = np.array([c for i, img in enumerate(images) for c in p2p._centre(p2p._blob(img, "target", i))])
+        return list((f - t).reshape(-1, 2))
+
     def start(self, rig: Rig, first: Capture) -> int:
-        m = self.p2p.measure(first.images)
-        self.f_star = m.f_star
-        return len(m.f)
+        if self.goal_offsets is None:
+            self.f_star = self.p2p.measure(first.images).f_star
+        else:
+            t = np.array([c for i, img in enumerate(first.images) for c in self.p2p._centre(self.p2p._blob(img, "target", i))])
+            self.f_star = t + np.concatenate(self.goal_offsets)
+        return len(self.f_star)
 
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
         return self.p2p.features(b.images) - self.p2p.features(a.images)
@@ -196,6 +211,7 @@ def run_servo(
     start = rig.truth()
     records: list[StepRecord] = []
     moves = 0
+    lost = ""
     while not should_stop():
         move = uvs.next_move()
         if move is None:
@@ -206,12 +222,18 @@ def run_servo(
         settled = rig.move(q_target)
         clock.t += settled.settle_s
         b = rig.capture(task_function.needs_images)
-        r = task_function.observe(rig, a, b)
-        uvs.observe(settled.q[idx] - q0[idx], r)
-        desired = task_function.desired(b)
+        moves += 1
+        try:
+            r = task_function.observe(rig, a, b)
+            uvs.observe(settled.q[idx] - q0[idx], r)
+            desired = task_function.desired(b)
+        except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
+            log.warning("servo stops: %s", exc)
+            uvs.stop("stopped")
+            lost = str(exc)
+            break
         if desired is not None and uvs.phase != "done":
             uvs.set_desired(desired)
-        moves += 1
         truth = rig.truth()
         status = uvs.status()
         rec = StepRecord(move=moves, kind=move.kind, phase=uvs.phase, dq=[float(x) for x in settled.q[idx] - q0[idx]],
@@ -224,7 +246,7 @@ def run_servo(
         a = b
     if uvs.phase != "done":
         uvs.stop("stopped")
-    return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
+    return ServoResult(stop_reason="features_lost" if lost else (uvs.stop_reason or "stopped"), steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records, start=start,
                        end=rig.truth(), wall_s=time.perf_counter() - t_wall)
 

@@ -1,0 +1,56 @@
+"""The camera as a process: renders world state exactly, plays video files, fails clearly."""
+
+import cv2
+import numpy as np
+from procs import wait_for
+
+from schemas import Frame, SceneRef, WorldState
+from schemas import keys as K
+from services.bus import Bus, BusSettings
+
+
+def test_sim_camera_renders_the_world_state_it_is_sent(procs):
+    from services.scene import Renderer, SceneSpec, World
+
+    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0", "--size", "96", "96")
+    world = World(SceneSpec(robot="gantry3", task="stack_blocks", seed=3))
+    snap = world.snapshot()
+    got: list[Frame] = []
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda f, k: got.append(f))
+        assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "camera")), 30), procs.log("camera")
+        pub = bus.publisher(K.world_state(bus.rig))
+        ws = pub.put(WorldState(scene=SceneRef(robot="gantry3", task="stack_blocks", seed=3), sim_time=0.0, qpos=snap["qpos"],
+                                mocap_pos=[x for p in snap["mocap_pos"] for x in p], mocap_quat=[x for p in snap["mocap_quat"] for x in p]))
+        assert wait_for(lambda: got, 30), procs.log("camera")
+    frame = got[-1]
+    assert frame.world_seq == ws.seq and (frame.width, frame.height) == (96, 96)
+    expected = Renderer(SceneSpec(robot="gantry3", task="stack_blocks", seed=3), width=96, height=96).render(snap)
+    assert np.abs(frame.image().astype(int) - expected.astype(int)).mean() < 1.0
+
+
+def test_video_source_plays_a_file(procs, tmp_path):
+    path = tmp_path / "clip.avi"
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (64, 48))
+    for i in range(12):
+        img = np.zeros((48, 64, 3), np.uint8)
+        img[:, : 4 * i + 4] = (0, 0, 255)  # BGR red bar growing
+        out.write(img)
+    out.release()
+    got: list[Frame] = []
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda f, k: got.append(f))
+        import time
+
+        time.sleep(0.5)
+        procs.start("camera", "run", "camera", "--source", f"video:{path}", "--fps", "60")
+        assert wait_for(lambda: len(got) >= 10, 30), procs.log("camera")
+    img = got[-1].image()
+    assert img.shape == (48, 64, 3) and img[24, 2, 0] > 200 and img[24, 2, 2] < 60  # RGB on the wire
+
+
+def test_bad_sources_fail_with_a_clear_message(procs, tmp_path):
+    p = procs.start("cam1", "run", "camera", "--source", f"video:{tmp_path}/missing.mp4")
+    assert p.wait(60) == 2 and "does not exist" in procs.log("cam1")
+    p = procs.start("cam2", "run", "camera", "--source", "webcam")
+    assert p.wait(60) == 2 and "invalid" in procs.log("cam2")

@@ -1,0 +1,67 @@
+"""The reward service as a process: pair queries, stacked cameras, clear errors, never a crash."""
+
+import numpy as np
+import pytest
+from procs import wait_for
+
+from schemas import JointCommand, RewardPairQuery, RewardPairReply, RewardVector
+from schemas import keys as K
+from services.bus import Bus, BusSettings, RemoteError
+from services.reward.model import TaskFunction, TaskFunctionRunner, save_model
+
+
+@pytest.fixture
+def model_file(tmp_path):
+    import torch
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.safetensors"
+    save_model(path, TaskFunction(d=3, in_channels=3, size=32),
+               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
+    return path
+
+
+def frames(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, (60, 80, 3), dtype=np.uint8) for _ in range(n)]
+
+
+def test_pair_queries_match_the_model_and_errors_say_why(procs, model_file):
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--camera", "main", "--camera", "side",
+                "--buffer", "8", "--device", "cpu")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        stream: list[RewardVector] = []
+        bus.subscribe(K.reward_vector(bus.rig), RewardVector, lambda m, k: stream.append(m))
+        assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "reward")), 30), procs.log("reward")
+        pubs = {c: bus.publisher(K.camera_frame(bus.rig, c)) for c in ("main", "side")}
+        imgs = {"main": frames(6, 1), "side": frames(6, 2)}
+        for i in range(6):
+            for c in ("main", "side"):
+                pubs[c].put_frame(c, imgs[c][i])
+        q = RewardPairQuery(cameras=["main", "side"], seq_a=[1, 2], seq_b=[5, 6])
+        reply = bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
+        assert reply.ok, reply.error
+        local = TaskFunctionRunner.from_file(model_file, device="cpu")
+        expected = np.concatenate([local.reward(imgs["main"][0], imgs["main"][4]), local.reward(imgs["side"][1], imgs["side"][5])])
+        assert np.allclose(reply.r, expected, atol=1e-5)  # stacked: main's 3 then side's 3
+        # unknown, expired, unserved camera: error replies that say so
+        bad = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[999]), RewardPairReply)
+        assert not bad.ok and "frame 999 unknown" in bad.error
+        for _ in range(10):
+            pubs["main"].put_frame("main", imgs["main"][0])
+        assert wait_for(lambda: bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2]),
+                                          RewardPairReply).error.find("expired") >= 0, 5)
+        nocam = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]), RewardPairReply)
+        assert not nocam.ok and "not served" in nocam.error
+        with pytest.raises(RemoteError, match="where RewardPairQuery was expected"):
+            bus.query(K.reward_pair(bus.rig), JointCommand(robot="x", q=[1.0]), RewardPairReply)
+        # still serving after all that
+        ok = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[14], seq_b=[16]), RewardPairReply)
+        assert ok.ok and len(ok.r) == 3
+        assert wait_for(lambda: len(stream) > 0, 3) and len(stream[-1].r) == 3
+
+
+def test_missing_model_is_a_clear_error(procs, tmp_path):
+    proc = procs.start("reward", "run", "reward", "--model", str(tmp_path / "nope.safetensors"))
+    assert proc.wait(60) == 2
+    assert "does not exist" in procs.log("reward")
