@@ -117,6 +117,10 @@ class Supervisor:
     def starts(self, name: str) -> int:
         return self._get(name).starts
 
+    def last_code(self, name: str) -> int | None:
+        """Exit code of its last run (None: never exited)."""
+        return self._get(name).last_code
+
     def due(self) -> list[str]:
         """Services to start now, in the order they were given."""
         now = self._clock()

@@ -266,8 +266,13 @@ class StackRunner:
     """Starts, watches, restarts and stops the planned children. `run(stop)` returns the exit code."""
 
     def __init__(self, planned: list[Planned], *, stop_signal: str = "SIGTERM", stop_grace: float = 5.0,
-                 out: IO[str] | None = None, clock: Callable[[], float] = time.monotonic, poll: float = 0.05):
+                 out: IO[str] | None = None, clock: Callable[[], float] = time.monotonic, poll: float = 0.05,
+                 exit_with: str | None = None):
         self.children = {p.name: _Child(p) for p in planned}
+        if exit_with is not None and exit_with not in self.children:
+            raise StackError(f"--exit-with {exit_with!r} is not started here; services: {', '.join(self.children)}")
+        self.exit_with = exit_with
+        self.hurry = threading.Event()  # a second Ctrl-C: skip the grace period
         self.supervisor = Supervisor({p.name: p.policy for p in planned}, clock=clock)
         self.stop_signal = getattr(signal, stop_signal)
         self.stop_grace = stop_grace
@@ -331,11 +336,12 @@ class StackRunner:
                      f"SIGKILL after {self.stop_grace:.0f} s)")
         self._signal_all(self.stop_signal, running)
         deadline = time.monotonic() + self.stop_grace
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in running):
+        while time.monotonic() < deadline and not self.hurry.is_set() and any(c.proc.poll() is None for c in running):
             time.sleep(0.05)
         stubborn = [c for c in running if c.proc.poll() is None]
         if stubborn:
-            self.log.say(f"killing {', '.join(c.spec.name for c in stubborn)}: still running after {self.stop_grace:.0f} s")
+            why = "asked twice" if self.hurry.is_set() else f"still running after {self.stop_grace:.0f} s"
+            self.log.say(f"killing {', '.join(c.spec.name for c in stubborn)}: {why}")
             self._signal_all(signal.SIGKILL, stubborn)
         for c in running:
             code = c.proc.wait()
@@ -353,9 +359,15 @@ class StackRunner:
                         self._exited(child, code)
                 if not self.supervisor.active():
                     break
+                if self.exit_with and self.supervisor.state(self.exit_with) in (State.DONE, State.FAILED):
+                    break
                 stop.wait(self.poll)
         finally:
             self.shutdown()
+        if self.exit_with and self.supervisor.state(self.exit_with) in (State.DONE, State.FAILED):
+            code = self.supervisor.last_code(self.exit_with)
+            self.log.say(f"{self.exit_with} finished: the stack exits with its code {code}")
+            return 1 if code is None else (code if code >= 0 else 128 - code)
         failed = self.supervisor.failed()
         if failed:
             self.log.say(f"gave up on {', '.join(failed)}")
@@ -376,6 +388,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: the stack's only host)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a stack variable, e.g. --set router=10.0.0.5 (repeatable)")
+    parser.add_argument("--exit-with", default=None, metavar="SERVICE",
+                        help="when SERVICE finishes (or is given up), stop the rest and exit with its exit code "
+                             "(e.g. a controller started with --once)")
     parser.add_argument("--list", action="store_true", help="print what would start on this host and exit")
 
 
@@ -394,11 +409,21 @@ def run(args: argparse.Namespace) -> int:
     if not planned:
         print(f"eyehand up: nothing to start for host {args.host!r}", file=sys.stderr)
         return 2
+    try:
+        runner = StackRunner(planned, stop_signal=stack.stop_signal, stop_grace=stack.stop_grace, exit_with=args.exit_with)
+    except StackError as exc:
+        print(f"eyehand up: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
+
+    def on_signal(*_):
+        if stop.is_set():
+            runner.hurry.set()
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    runner = StackRunner(planned, stop_signal=stack.stop_signal, stop_grace=stack.stop_grace)
-    runner.log.say(f"stack {stack.name}: {len(planned)} service(s) on host {args.host or planned[0].host}; Ctrl-C stops them")
+        signal.signal(sig, on_signal)
+    runner.log.say(f"stack {stack.name}: {len(planned)} service(s) on host {args.host or planned[0].host}; Ctrl-C stops them (twice: at once)")
     return runner.run(stop)
 
 

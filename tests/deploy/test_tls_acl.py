@@ -4,7 +4,6 @@ deploy/zenoh/make-certs.sh, a router process on a loopback port, clients in thei
 Every process starts in a directory holding ./certs, as the profiles expect.
 """
 
-import shutil
 import subprocess
 import sys
 import threading
@@ -18,22 +17,8 @@ from schemas import ControllerStatus, JointCommand
 from services.bus import Bus, BusSettings
 
 ROOT = Path(__file__).resolve().parents[2]
-MAKE_CERTS = ROOT / "deploy" / "zenoh" / "make-certs.sh"
 PUBLISHER = Path(__file__).with_name("tls_publisher.py")
 N = 10
-
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI to make certificates")
-
-
-@pytest.fixture(scope="module")
-def workdir(tmp_path_factory) -> Path:
-    work = tmp_path_factory.mktemp("tls")
-    out = subprocess.run(["bash", str(MAKE_CERTS), str(work / "certs")], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    for name in ("ca", "router", "client", "controller"):
-        assert (work / "certs" / f"{name}.pem").is_file() and (work / "certs" / f"{name}-key.pem").is_file()
-    return work
-
 
 def start_router(eyehand_cmd, workdir: Path, profile: str, port: int) -> subprocess.Popen:
     proc = subprocess.Popen([*eyehand_cmd, "run", "router", "--zenoh-profile", profile, "--listen", f"tls/127.0.0.1:{port}"],
