@@ -181,3 +181,23 @@ def test_up_list_and_usage_errors(eyehand_cmd):
     assert "eyehand run controller --robot arm6" in out.stdout and "tcp/10.1.2.3:7447" in out.stdout
     out = subprocess.run([*eyehand_cmd, "up", "split"], capture_output=True, text=True, timeout=30, cwd=ROOT)
     assert out.returncode == 2 and "pick one with --host" in out.stderr
+
+
+def test_exit_with_stops_the_rest_and_passes_the_exit_code_on(eyehand_cmd, tmp_path):
+    stack = write_stack(tmp_path, f"""
+        name: job
+        services:
+          - {{name: server, command: [{sys.executable}, -c, "import time; time.sleep(60)"]}}
+          - name: job
+            command: [{sys.executable}, -c, "import time, sys; time.sleep(0.5); sys.exit(3)"]
+            supervise: {{restart: never}}
+    """)
+    t0 = time.monotonic()
+    out = subprocess.run([*eyehand_cmd, "up", str(stack), "--exit-with", "job"], capture_output=True, text=True,
+                         timeout=30, cwd=ROOT)
+    assert out.returncode == 3, out.stdout + out.stderr
+    assert "job finished: the stack exits with its code 3" in out.stdout and "server stopped (ok)" in out.stdout
+    assert time.monotonic() - t0 < 10
+    bad = subprocess.run([*eyehand_cmd, "up", str(stack), "--exit-with", "nobody"], capture_output=True, text=True,
+                         timeout=30, cwd=ROOT)
+    assert bad.returncode == 2 and "--exit-with 'nobody' is not started here" in bad.stderr
