@@ -71,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     # --rig (from the bus options) means "move the recording to this rig"; unset keeps the recorded keys.
     parser.set_defaults(rig=None)
+    for action in parser._actions:
+        if action.dest == "rig":
+            action.help = "move the recording to this rig: eyehand/<recorded rig>/... becomes eyehand/RIG/... (default: keep)"
 
 
 def run(args: argparse.Namespace) -> int:

@@ -381,7 +381,7 @@ class StackRunner:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = __doc__.split("\n\n")[0]
     parser.epilog = ("examples: eyehand up local | eyehand up deploy/stacks/split.yaml --host arm --set router=10.0.0.5 "
-                     "| eyehand up split --host all (the whole split stack on one machine) | eyehand up split --list")
+                     "| eyehand up split --host all (the whole split stack on one machine) | eyehand up split --host all --list")
     parser.add_argument("stack", help="a stack file (deploy/stacks/NAME.yaml) or a bare NAME from deploy/stacks")
     parser.add_argument("--host", default=None,
                         help="start the services of this host label; 'all' starts every service here "
