@@ -15,6 +15,7 @@ from schemas.messages import (
     RobotInfo,
     SceneRef,
     ServoGoal,
+    SimReset,
     WorldState,
 )
 
@@ -33,6 +34,7 @@ __all__ = [
     "SceneRef",
     "SchemaError",
     "ServoGoal",
+    "SimReset",
     "WorldState",
     "decode",
     "decode_any",

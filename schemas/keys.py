@@ -45,6 +45,11 @@ def robot_info(rig: str, robot: str) -> str:
     return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/info"
 
 
+def robot_reset(rig: str, robot: str) -> str:
+    """Queryable of simulated robots: SimReset -> JointState (evaluation)."""
+    return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/reset"
+
+
 def world_state(rig: str) -> str:
     return f"{rig_root(rig)}/world/state"
 
@@ -87,6 +92,7 @@ _KEY_TYPES = [
     (re.compile(r"^eyehand/[^/]+/robot/[^/]+/state$"), "JointState"),
     (re.compile(r"^eyehand/[^/]+/robot/[^/]+/command$"), "JointCommand"),
     (re.compile(r"^eyehand/[^/]+/robot/[^/]+/info$"), "RobotInfo"),
+    (re.compile(r"^eyehand/[^/]+/robot/[^/]+/reset$"), "SimReset"),
     (re.compile(r"^eyehand/[^/]+/world/state$"), "WorldState"),
     (re.compile(r"^eyehand/[^/]+/reward/vector$"), "RewardVector"),
     (re.compile(r"^eyehand/[^/]+/reward/pair$"), "RewardPairQuery"),

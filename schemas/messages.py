@@ -220,6 +220,12 @@ class ServoGoal(Message):
     max_steps: int | None = Field(None, gt=0, le=100_000)
 
 
+class SimReset(Message):
+    """Ask a simulated robot to start over from the seeded start pose (evaluation; sim only)."""
+
+    seed: int = Field(ge=0, lt=2**31)
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
     for cls in (
@@ -233,5 +239,6 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         RewardPairReply,
         ControllerStatus,
         ServoGoal,
+        SimReset,
     )
 }

@@ -26,7 +26,7 @@ from schemas import (
     WorldState,
 )
 from schemas import keys as K
-from services.bus import Bus, BusSettings, QueryTimeout, RemoteError
+from services.bus import Bus, BusSettings, Publisher, QueryTimeout, RemoteError
 from services.controller.config import ControllerSettings
 from services.controller.servo import (
     Capture,
@@ -52,14 +52,14 @@ def rgb255(rgb) -> tuple[int, int, int]:
 class BusRig:
     """The Rig protocol over Zenoh for one robot id."""
 
-    def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event):
+    def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event, cmd: Publisher):
         self.bus, self.s, self.id, self.alive = bus, settings, robot_id, alive
         rig = bus.rig
         self.cond = threading.Condition()
         self.state: JointState | None = None
         self.frames: dict[str, Frame] = {}
         self.world: WorldState | None = None
-        self.cmd = bus.publisher(K.robot_command(rig, robot_id))
+        self.cmd = cmd  # one publisher per robot for the node's life: its seqs must keep growing
         self.desc = self._query_info()
         self._subs = [bus.subscribe(K.robot_state(rig, robot_id), JointState, self._on_state),
                       bus.subscribe(K.world_state(rig), WorldState, self._on_world)]
@@ -161,6 +161,7 @@ class ControllerNode:
         self.alive = {}  # robot id -> Event
         self.goal = "start" if settings.autostart else "hold"
         self.results: list[ServoResult] = []
+        self.cmd_pubs: dict[str, Publisher] = {}
         bus.watch_alive(K.alive_of(rig, "robot"), self._on_robot)
         bus.subscribe(K.controller_goal(rig), ServoGoal, self._on_goal)
         bus.queryable(K.controller_goal(rig), ServoGoal, self._on_goal_query)
@@ -237,7 +238,9 @@ class ControllerNode:
     def _servo(self, rid: str, stop: threading.Event) -> None:
         alive = self.alive[rid]
         task_function = self.task_function()
-        rig = BusRig(self.bus, self.s, rid, alive)
+        if rid not in self.cmd_pubs:
+            self.cmd_pubs[rid] = self.bus.publisher(K.robot_command(self.bus.rig, rid))
+        rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid])
         try:
             log.info("servoing robot %s (%d task joints) with the %s task function", rid, len(rig.desc.task_index), self.s.task_function)
             self.publish("estimating", robot=rid)

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from schemas import JointCommand, JointState, RobotInfo, SceneRef, WorldState
+from schemas import JointCommand, JointState, RobotInfo, SceneRef, SimReset, WorldState
 from schemas import keys as K
 from schemas.codec import now_ns
 from services.bus import Bus, BusSettings
@@ -37,7 +37,9 @@ class RobotSimNode:
         self.id = settings.robot_id()
         self.gate = CommandGate(self.world.lower, self.world.upper, settings.max_step, settings.max_command_age_s,
                                 settings.watchdog_s, clock_ns=now_ns)
-        self.commands: queue.Queue[JointCommand] = queue.Queue(maxsize=1000)
+        self.commands: queue.Queue[JointCommand | SimReset] = queue.Queue(maxsize=1000)
+        self.reset_done = threading.Condition()
+        self.resets = 0
         rig = bus.rig
         self.pub_state = bus.publisher(K.robot_state(rig, self.id))
         self.pub_world = bus.publisher(K.world_state(rig))
@@ -50,6 +52,7 @@ class RobotSimNode:
         self.max_step = [settings.max_step] * self.world.dof
         bus.subscribe(K.robot_command(rig, self.id), JointCommand, self._on_command)
         bus.queryable(K.robot_info(rig, self.id), None, lambda _req: self.info())
+        bus.queryable(K.robot_reset(rig, self.id), SimReset, self._on_reset)
 
     # -- callbacks (Zenoh threads) ---------------------------------------------------------
     def _on_command(self, cmd: JointCommand, key: str) -> None:
@@ -57,6 +60,28 @@ class RobotSimNode:
             self.commands.put_nowait(cmd)
         except queue.Full:
             self.bus.rejects.reject(key, "command queue full (1000): robot loop is not keeping up")
+
+    def _on_reset(self, req: SimReset) -> JointState:
+        """Queued like a command (the main loop owns the world); answered once it is done."""
+        with self.reset_done:
+            target = self.resets + 1
+            self.commands.put(req)
+            if not self.reset_done.wait_for(lambda: self.resets >= target, timeout=10):
+                raise TimeoutError("robot loop did not perform the reset within 10 s")
+        return self._state_msg()
+
+    def _reset(self, req: SimReset) -> None:
+        self.world.reset(req.seed)
+        self.applied_seq = -1
+        self.gate.last_seq = -1
+        self.gate.last_accept_ns = None  # no motion before the next valid command
+        self.clamped = self.holding = False
+        self.settled, self.settled_ns = True, now_ns()
+        self.publish_world()
+        self.publish_state()
+        with self.reset_done:
+            self.resets += 1
+            self.reset_done.notify_all()
 
     def info(self) -> RobotInfo:
         w = self.world
@@ -74,14 +99,20 @@ class RobotSimNode:
                          goal_px=list(err.goal_px), pixel_error=err.pixel, error_3d_m=err.metric_m)
         self.world_seq = self.pub_world.put(msg).seq
 
-    def publish_state(self) -> None:
+    def _state_msg(self) -> JointState:
         w = self.world
-        self.pub_state.put(JointState(robot=self.id, names=list(w.joint_names), q=w.q.tolist(), target=w.target.tolist(),
-                                      applied_seq=self.applied_seq, settled=self.settled, settled_ns=self.settled_ns,
-                                      clamped=self.clamped, holding=self.holding, world_seq=self.world_seq,
-                                      rejected=self.gate.rejected, sim_time=w.time))
+        return JointState(robot=self.id, names=list(w.joint_names), q=w.q.tolist(), target=w.target.tolist(),
+                          applied_seq=self.applied_seq, settled=self.settled, settled_ns=self.settled_ns,
+                          clamped=self.clamped, holding=self.holding, world_seq=self.world_seq,
+                          rejected=self.gate.rejected, sim_time=w.time)
 
-    def _apply(self, cmd: JointCommand) -> bool:
+    def publish_state(self) -> None:
+        self.pub_state.put(self._state_msg())
+
+    def _apply(self, cmd: JointCommand | SimReset) -> bool:
+        if isinstance(cmd, SimReset):
+            self._reset(cmd)
+            return False
         try:
             gated = self.gate.admit(cmd.q, cmd.seq, cmd.stamp_ns, self.world.target)
         except CommandRejected as exc:
@@ -121,12 +152,16 @@ class RobotSimNode:
                     self.publish_state()
                     last_beat = time.monotonic()
                 continue
-            if self._apply(cmd):
+            if isinstance(cmd, SimReset):
+                self._reset(cmd)
+            elif self._apply(cmd):
                 self.world.settle(self.s.settle_timeout_s, SETTLE_TOL, SETTLE_VEL)
                 self.settled = True
                 self.settled_ns = now_ns()
                 self.publish_world()
-            self.publish_state()
+                self.publish_state()
+            else:
+                self.publish_state()
             last_beat = time.monotonic()
 
     def _realtime(self, stop: threading.Event) -> None:

@@ -19,6 +19,7 @@ from schemas import (
     SceneRef,
     SchemaError,
     ServoGoal,
+    SimReset,
     WorldState,
     decode,
     decode_any,
@@ -70,6 +71,8 @@ def messages(draw):
     if kind == "ControllerStatus":
         return ControllerStatus(seq=seq, stamp_ns=stamp, phase=draw(st.sampled_from(["idle", "servoing", "done"])),
                                 step=draw(st.integers(0, 1000)), J=[draw(joint_lists(3))], dq=draw(joint_lists(3)))
+    if kind == "SimReset":
+        return SimReset(seq=seq, stamp_ns=stamp, seed=draw(st.integers(0, 2**31 - 1)))
     return ServoGoal(seq=seq, stamp_ns=stamp, action=draw(st.sampled_from(["start", "stop", "hold"])))
 
 
@@ -84,7 +87,7 @@ def test_every_model_round_trips(msg):
 def test_all_message_types_are_covered():
     assert set(MESSAGE_TYPES) == {
         "Frame", "JointCommand", "JointState", "RobotInfo", "WorldState", "RewardVector",
-        "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal",
+        "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal", "SimReset",
     }
 
 

@@ -22,7 +22,7 @@ def test_names_that_would_break_keys_are_refused(bad):
 
 def test_export_writes_one_schema_per_message(tmp_path):
     paths = export_all(tmp_path)
-    assert len(paths) == 10
+    assert len(paths) == 11
     frame = json.loads((tmp_path / "Frame.schema.json").read_text())
     assert {"_v", "_t", "data", "width"} <= set(frame["properties"])
     assert frame["additionalProperties"] is False

@@ -28,7 +28,7 @@ def test_run_unknown_service_lists_known_ones(eyehand_cmd):
 def test_schemas_export(eyehand_cmd, tmp_path):
     out = run_cli(eyehand_cmd, "schemas", "export", str(tmp_path / "s"))
     assert out.returncode == 0
-    assert len(list(Path(tmp_path / "s").glob("*.schema.json"))) == 10
+    assert len(list(Path(tmp_path / "s").glob("*.schema.json"))) == 11
 
 
 def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):

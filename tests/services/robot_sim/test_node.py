@@ -96,3 +96,21 @@ def test_watchdog_holds_when_commands_stop_mid_motion(procs):
         time.sleep(0.5)
         assert abs(w.last().q[0] - held[0]) < 0.02  # and stays
         assert "holding position" in procs.log("robot")
+
+
+def test_reset_starts_over_from_the_seeded_pose(lockstep_robot):
+    from schemas import SimReset
+
+    bus, w = lockstep_robot
+    a = bus.query(K.robot_reset(bus.rig, "arm6"), SimReset(seed=5), JointState, timeout=10)
+    pub = bus.publisher(K.robot_command(bus.rig, "arm6"))
+    moved = np.array(a.q) + 0.05
+    sent = pub.put(JointCommand(robot="arm6", q=moved.tolist()))
+    assert wait_for(lambda: w.last().applied_seq == sent.seq and w.last().settled, 10)
+    b = bus.query(K.robot_reset(bus.rig, "arm6"), SimReset(seed=5), JointState, timeout=10)
+    assert np.allclose(a.q, b.q) and b.applied_seq == -1
+    c = bus.query(K.robot_reset(bus.rig, "arm6"), SimReset(seed=6), JointState, timeout=10)
+    assert not np.allclose(a.q, c.q)
+    # command seqs start over after a reset (a new controller run counts from 1 again)
+    sent = bus.publisher(K.robot_command(bus.rig, "arm6")).put(JointCommand(robot="arm6", q=moved.tolist()))
+    assert sent.seq == 1 and wait_for(lambda: w.last().applied_seq == 1 and w.last().settled, 10)
