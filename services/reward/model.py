@@ -49,6 +49,7 @@ class TaskFunction(nn.Module):
         antisymmetric: bool = True,
         channels: Sequence[int] = (16, 32, 32),
         hidden: int = 64,
+        dropout: float = 0.0,
     ):
         super().__init__()
         if not 1 <= d <= 64:
@@ -63,6 +64,9 @@ class TaskFunction(nn.Module):
         self.antisymmetric = antisymmetric
         self.channels = tuple(int(c) for c in channels)
         self.hidden = int(hidden)
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout {dropout} is out of range: use 0 <= dropout < 1")
+        self.dropout = float(dropout)
         c1, c2, c3 = self.channels
         # A large stride-4 first layer (as in DQN) makes 128-160 px affordable on 2 CPU
         # cores (~1,400 train samples/s at 128 px vs ~500 with stride 2).
@@ -78,6 +82,7 @@ class TaskFunction(nn.Module):
         with torch.no_grad():
             n = self.features(torch.zeros(1, in_channels, size, size)).shape[1]
         self.fc1 = nn.Linear(n, self.hidden)
+        self.drop = nn.Dropout(self.dropout)
         self.fc2 = nn.Linear(self.hidden, d)
 
     def config(self) -> dict[str, Any]:
@@ -88,11 +93,12 @@ class TaskFunction(nn.Module):
             "antisymmetric": self.antisymmetric,
             "channels": list(self.channels),
             "hidden": self.hidden,
+            "dropout": self.dropout,
         }
 
     def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
         """g(x): float input in [0, 1] -> (N, d) before tanh."""
-        return self.fc2(torch.relu(self.fc1(self.features(x))))
+        return self.fc2(self.drop(torch.relu(self.fc1(self.features(x)))))
 
     def forward(self, ds: torch.Tensor) -> torch.Tensor:
         if ds.dtype != torch.uint8:

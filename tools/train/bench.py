@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--carrier", default="gripper-tool", help="carrier of generated demos (hand|gripper-tool)")
     parser.add_argument("--size", type=int, default=128, help="network input size (default 128)")
     parser.add_argument("--colour", choices=("gray", "rgb"), default="rgb")
-    parser.add_argument("--epochs", type=int, default=20, help="epochs of the timed run (default 20)")
+    parser.add_argument("--epochs", type=int, default=10, help="epochs of the timed run (default 10, as train)")
     parser.add_argument("--objective", choices=("paper", "ranking"), default="ranking")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="auto")

@@ -73,12 +73,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="derive sigma0^2 from a confidence level 0<alpha<1: sigma0 = 1/Phi^-1((1+alpha)/2) "
                         "(0.9876 gives 0.16)")
     t = parser.add_argument_group("optimisation")
-    t.add_argument("--epochs", type=int, default=20, help="epochs over all samples (default 20)")
+    t.add_argument("--epochs", type=int, default=10, help="epochs over all samples (default 10)")
     t.add_argument("--batch-size", type=int, default=32, help="minibatch size (default 32)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    t.add_argument("--weight-decay", type=float, default=1e-3, help="Adam weight decay (default 1e-3)")
+    t.add_argument("--dropout", type=float, default=0.3, help="dropout before the last layer (default 0.3)")
+    t.add_argument("--shift", type=int, default=4, metavar="PX",
+                   help="augmentation: random shift of each state change by up to PX input pixels (default 4; 0 off)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
-    t.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="stop optimising after this many seconds (end of a minibatch)")
+    t.add_argument("--time-budget", type=float, default=150.0, metavar="SECONDS",
+                   help="stop optimising after this many seconds (default 150; 0: no limit)")
     t.add_argument("--holdout", type=int, default=2, help="demos held out for diagnostics (default 2; 0: none)")
     t.add_argument("--eval-demos", nargs="+", default=[], metavar="DEMO",
                    help="explicit held-out demos (then --holdout is ignored)")
@@ -102,7 +106,8 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
-        lr=args.lr, seed=args.seed, time_budget=args.time_budget, holdout=args.holdout,
+        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, shift=args.shift,
+        seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe,
     )

@@ -4,6 +4,8 @@ These are diagnostics, not a quality measure: the trials in DESIGN.md found that
 figures do not predict closed-loop success. Reported per set of demos:
 
 rank_share          share of gap-k transitions with R+ > R- (R = mean of the reward vector)
+rank_share_moving   the same on transitions whose true progress grows (sidecar only): leaves
+                    out the still start, hesitations and the still end, where no order exists
 step_rank[s]        the same for forward steps of s = 1, 2, 4, 8 frames
 graded_in_order     share of anchors t with R(t->t+1) < R(t->t+2) < R(t->t+4) < R(t->t+8)
 kendall_direct      Kendall's tau-b between the reward-to-go R(s_t -> s_last) and the remaining
@@ -23,6 +25,8 @@ from services.reward.model import TaskFunction
 from tools.train.dataset import Demo
 
 STEPS = (1, 2, 4, 8)
+MOVING = 0.005
+"""Progress gain over a gap-k pair above which the pair counts as a move toward the goal."""
 
 
 def kendall_tau_b(x: np.ndarray, y: np.ndarray) -> float:
@@ -68,8 +72,13 @@ def demo_metrics(
     if len(t):
         fwd = reward_vectors(model, frames, t, t + gap)
         bwd = reward_vectors(model, frames, t + gap, t)
-        out["rank_hits"] = int(np.sum(fwd.mean(1) > bwd.mean(1)))
+        good = fwd.mean(1) > bwd.mean(1)
+        out["rank_hits"] = int(np.sum(good))
         out["rank_n"] = len(t)
+        if demo.has_truth:
+            moving = demo.progress[t + gap] - demo.progress[t] > MOVING
+            out["moving_hits"] = int(np.sum(good & moving))
+            out["moving_n"] = int(np.sum(moving))
         comps = np.concatenate([fwd, bwd]).ravel()
         out["sat_hits"] = int(np.sum(np.abs(comps) > 0.99))
         out["sat_n"] = comps.size
@@ -129,6 +138,7 @@ def evaluate(
         "demos": len(rows),
         "gap": gap,
         "rank_share": _share(rows, "rank"),
+        "rank_share_moving": _share(rows, "moving"),
         "step_rank": {str(s): _share(rows, f"step{s}") for s in steps},
         "graded_in_order": _share(rows, "graded"),
         "kendall_direct": _mean(rows, "kendall_direct"),
@@ -151,7 +161,7 @@ def format_metrics(m: dict) -> str:
 
     steps = " ".join(f"{s}:{f(v)}" for s, v in m["step_rank"].items())
     return (
-        f"ranking R+>R- {f(m['rank_share'])} | steps {steps} | graded {f(m['graded_in_order'])} | "
+        f"ranking R+>R- {f(m['rank_share'])} (moving {f(m['rank_share_moving'])}) | steps {steps} | graded {f(m['graded_in_order'])} | "
         f"kendall direct {f(m['kendall_direct'])} cumulative {f(m['kendall_cumulative'])} "
         f"({m['truth']}) | saturation {f(m['saturation'])} | on {m['demos']} demos"
     )

@@ -67,13 +67,19 @@ class TrainSettings(BaseModel):
     confidence: float | None = None
     """If set, sigma0^2 is derived from this confidence level (see objectives.sigma0_sq_from_confidence)."""
     tau: float = 0.2
-    epochs: int = 20
+    epochs: int = 10
     batch_size: int = 32
     lr: float = 1e-3
-    weight_decay: float = 0.0
+    weight_decay: float = 1e-3
+    dropout: float = 0.3
+    """Dropout before the last layer (training only)."""
+    shift: int = 4
+    """Augmentation: shift each state change by up to this many input pixels (same shift for a
+    sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
     seed: int = 0
-    time_budget: float | None = None
-    """Seconds of optimisation after which training stops at the end of a minibatch."""
+    time_budget: float | None = 150.0
+    """Seconds of optimisation after which training stops at the end of a minibatch (None: no
+    limit). The default keeps a default run on 11 demos under 3 minutes on 2 busy CPU cores."""
     holdout: int = 2
     """Demos held out for diagnostics (chosen by seed); 0 trains on all and evaluates on them."""
     eval_demos: list[str] = Field(default_factory=list)
@@ -218,10 +224,25 @@ class _Pool:
         return self.frames[torch.as_tensor(b)] - self.frames[torch.as_tensor(a)]
 
 
-def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device):
+def _shifter(n: int, max_shift: int, rng: np.random.Generator):
+    """A function that rolls a batch of state changes by per-sample random offsets (or identity)."""
+    if max_shift <= 0:
+        return lambda x, sel=None: x
+    offs = rng.integers(-max_shift, max_shift + 1, size=(n, 2))
+
+    def shift(x: torch.Tensor, sel: np.ndarray | None = None) -> torch.Tensor:
+        o = offs if sel is None else offs[sel]
+        # rolling a difference equals the difference of the rolled frames (wrapped edges aside)
+        return torch.stack([torch.roll(x[i], (int(dy), int(dx)), dims=(1, 2)) for i, (dy, dx) in enumerate(o)])
+
+    return shift
+
+
+def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device, rng=None):
     """(loss to minimise, reported cost, number of correctly ranked pairs) for one minibatch."""
     a = pool.anchors[idx]
-    ds = pool.change(a, a + pool.gap).to(device)
+    shift = _shifter(len(idx), s.shift, rng or np.random.default_rng())
+    ds = shift(pool.change(a, a + pool.gap)).to(device)
     r_pos = model(ds).mean(1)
     anti = model.antisymmetric
     r_neg = -r_pos if anti else model(negate_change(ds)).mean(1)
@@ -240,9 +261,9 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             aa = a[ok]
             steps = [r_pos[sel]]
             for m in s.progress_gaps[1:]:
-                steps.append(model(pool.change(aa, aa + pool.gap * m).to(device)).mean(1))
+                steps.append(model(shift(pool.change(aa, aa + pool.gap * m), ok).to(device)).mean(1))
             if pool.need_back:
-                r_back = model(pool.change(aa, aa - pool.gap).to(device)).mean(1)
+                r_back = model(shift(pool.change(aa, aa - pool.gap), ok).to(device)).mean(1)
             else:
                 # antisymmetric: R(t -> t-k) = -R(t-k -> t), another anchor's forward step;
                 # reuse this anchor's own step so no extra pass is needed.
@@ -363,7 +384,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             if s.holdout:
                 notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
             train_demos, hold_demos = demos, []
-        model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric)
+        model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout)
         task = s.task
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")
@@ -401,7 +422,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 stopped = True
                 break
             idx = order[b * s.batch_size : (b + 1) * s.batch_size]
-            loss, cost, h = _batch_loss(model, pool, idx, s, device)
+            loss, cost, h = _batch_loss(model, pool, idx, s, device, rng)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -458,6 +479,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "epochs_total": epochs_before + epochs_done,
             "batch_size": s.batch_size,
             "lr": s.lr,
+            "weight_decay": s.weight_decay,
+            "dropout": model.dropout,
+            "shift": s.shift,
             "seed": s.seed,
             "samples": len(pool),
             "samples_per_s": sps,

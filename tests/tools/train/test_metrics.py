@@ -27,7 +27,7 @@ def test_evaluate_reports_every_diagnostic(square_demos, tmp_path):
     torch.manual_seed(0)
     m = evaluate(TaskFunction(3, 3, 32), demos, gap=2)
     assert m["demos"] == 2 and m["truth"] == "sidecar progress"
-    for key in ("rank_share", "graded_in_order", "kendall_direct", "kendall_cumulative", "saturation"):
+    for key in ("rank_share", "rank_share_moving", "graded_in_order", "kendall_direct", "kendall_cumulative", "saturation"):
         assert m[key] is not None and -1.0 <= m[key] <= 1.0
     assert set(m["step_rank"]) == {"1", "2", "4", "8"}
     assert len(m["per_demo"]) == 2

@@ -83,3 +83,22 @@ def test_time_budget_stops_early(square_demos, tmp_path):
 def test_no_demos_is_an_error(tmp_path):
     with pytest.raises(TrainError, match="no training demos"):
         train([], tmp_path / "x.safetensors", tiny(tmp_path))
+
+
+def test_shift_rolls_every_view_of_a_sample_alike():
+    import numpy as np
+    import torch
+
+    from tools.train.trainer import _shifter
+
+    x = torch.arange(2 * 1 * 4 * 4, dtype=torch.uint8).reshape(2, 1, 4, 4)
+    shift = _shifter(2, 1, np.random.default_rng(3))
+    a, b = shift(x), shift(x[[1]], np.array([False, True]))
+    assert torch.equal(a[1], b[0])
+    assert torch.equal(_shifter(2, 0, np.random.default_rng(0))(x), x)
+
+
+def test_augmented_dropout_training_runs(square_demos, tmp_path):
+    res = train(square_demos, tmp_path / "a.safetensors", tiny(tmp_path, epochs=1, shift=2, dropout=0.2))
+    model, meta = load_model(res.model_path)
+    assert model.dropout == 0.2 and meta["training"]["shift"] == 2
