@@ -211,6 +211,10 @@ class ControllerStatus(Message):
     dq: Joints = Field(default_factory=list)
     stop_reason: Text = ""
     message: Text = ""
+    accumulated_reward: float = 0.0
+    # Ground truth from world state when the rig is simulated: for monitoring and reports only.
+    pixel_error: float | None = Field(None, ge=0)
+    error_3d_m: float | None = Field(None, ge=0)
 
 
 class ServoGoal(Message):

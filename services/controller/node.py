@@ -186,13 +186,16 @@ class ControllerNode:
         self._on_goal(goal, "")
         return ControllerStatus(phase="idle", message=f"goal {goal.action} accepted")
 
-    def publish(self, phase: str, robot: str = "", message: str = "", status: dict | None = None, stop_reason: str = "") -> None:
+    def publish(self, phase: str, robot: str = "", message: str = "", status: dict | None = None, stop_reason: str = "",
+                truth: Truth | None = None) -> None:
         st = status or {}
         self.status_pub.put(ControllerStatus(
             phase=phase, robot=robot, task_function=self.s.task_function, step=st.get("step", 0),
             j0_moves=st.get("j0_moves", 0), j0_time_s=st.get("j0_time_s", 0.0), reestimates=st.get("reestimates", 0),
             J=st.get("J", []), last_reward=st.get("last_reward") or [], dq=st.get("dq") or [],
-            stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:2000]))
+            stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:2000],
+            accumulated_reward=float(st.get("accumulated_reward", 0.0)),
+            pixel_error=None if truth is None else truth.pixel_error, error_3d_m=None if truth is None else truth.error_3d_m))
 
     def _pick_robot(self) -> str | None:
         with self.robots_changed:
@@ -246,9 +249,9 @@ class ControllerNode:
             self.publish("estimating", robot=rid)
 
             def on_move(uvs, rec) -> None:
-                phase = {"estimating": "estimating", "servoing": "servoing", "done": "done"}[uvs.phase]
-                self.publish(phase, robot=rid, status=uvs.status(),
-                             message=f"px {rec.pixel_error:.1f} 3d {rec.error_3d_m * 100:.1f} cm" if rec.pixel_error is not None else "")
+                # "done" is published once, with the summary, after the run
+                phase = "servoing" if uvs.phase == "done" else uvs.phase
+                self.publish(phase, robot=rid, status=uvs.status(), truth=rig.truth())
 
             result = run_servo(rig, task_function, self.s.uvs,
                                should_stop=lambda: stop.is_set() or self.goal != "start" or not alive.is_set(),
@@ -258,7 +261,7 @@ class ControllerNode:
             self.results.append(result)
             summary = result.summary()
             log.info("servo done: %s", summary)
-            self.publish("done", robot=rid, stop_reason=result.stop_reason, message=json.dumps(summary))
+            self.publish("done", robot=rid, stop_reason=result.stop_reason, message=json.dumps(summary), truth=result.end)
         finally:
             rig.close()
 
