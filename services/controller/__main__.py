@@ -34,13 +34,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--camera", action="append", default=None, help="camera(s) to use; give twice for two views")
     p.add_argument("--task-function", choices=["learned", "engineered"], default="learned")
     p.add_argument("--task", default="stack_blocks", help="engineered: the task whose colours to track")
+    p.add_argument("--goal-image", action="append", default=[], metavar="FILE",
+                   help="engineered: image of the goal state per camera (PNG/JPG or a demo video: its last frame)")
     p.add_argument("--no-autostart", action="store_true", help="wait for a start goal on controller/goal")
     p.add_argument("--once", action="store_true", help="exit after one finished servo run")
     add_uvs_arguments(p)
     add_bus_arguments(p)
     args = p.parse_args(argv)
     settings = ControllerSettings(robot=args.robot, cameras=args.camera or ["main"], task_function=args.task_function,
-                                  task=args.task, uvs=uvs_settings_from_args(args), autostart=not args.no_autostart,
+                                  task=args.task, goal_images=args.goal_image, uvs=uvs_settings_from_args(args), autostart=not args.no_autostart,
                                   once=args.once)
     from services.controller.node import serve
 

@@ -11,6 +11,7 @@ import json
 import logging
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -43,6 +44,24 @@ from services.controller.servo import (
 )
 
 log = logging.getLogger("eyehand.controller")
+
+
+def load_goal_image(path) -> np.ndarray:
+    """RGB image from a PNG/JPG, or the last frame of a video (a demonstration ends at the goal)."""
+    import cv2
+
+    if not Path(path).is_file():
+        raise ServoError(f"goal image {path} does not exist")
+    img = cv2.imread(str(path))
+    if img is None:
+        cap = cv2.VideoCapture(str(path))
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        cap.set(cv2.CAP_PROP_POS_FRAMES, max(n - 1, 0))
+        ok, img = cap.read()
+        cap.release()
+        if not ok:
+            raise ServoError(f"goal image {path} is neither an image nor a readable video")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def rgb255(rgb) -> tuple[int, int, int]:
@@ -210,7 +229,13 @@ class ControllerNode:
         from services.scene import TASKS
 
         t = TASKS[self.s.task]
-        return EngineeredTaskFunction(point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb)))
+        p2p = point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb))
+        offsets = None
+        if self.s.goal_images:
+            if len(self.s.goal_images) != len(self.s.cameras):
+                raise ServoError(f"{len(self.s.goal_images)} goal images for {len(self.s.cameras)} cameras: give one per camera")
+            offsets = EngineeredTaskFunction.offsets_from_goal_images(p2p, [load_goal_image(p) for p in self.s.goal_images])
+        return EngineeredTaskFunction(p2p, offsets)
 
     def run(self, stop: threading.Event) -> None:
         self.bus.declare_alive("controller")
