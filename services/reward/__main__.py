@@ -1,4 +1,4 @@
-"""`eyehand run reward --model M [--camera main] [--device auto]`: the task function as a service."""
+"""`eyehand run reward --model M [--camera main] [--device auto] [--rigs R1,R2,...]`: the task function as a service."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import logging
 
 from services.bus import add_bus_arguments, bus_settings_from_args
-from services.reward.config import RewardSettings, parse_model_args
+from services.reward.config import RewardSettings, parse_model_args, parse_rigs
 from services.runtime import run_until_signal
 
 log = logging.getLogger("eyehand.reward")
@@ -20,10 +20,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:N")
     p.add_argument("--buffer", type=int, default=64, help="frames kept per camera (default: %(default)s)")
     p.add_argument("--id", default="reward", help="liveliness id")
+    p.add_argument("--rigs", default=None, metavar="R1,R2,...",
+                   help="serve a fleet: these rigs' namespaces at once, each with its own frame rings, models shared "
+                        "(replaces --rig for the service's keys)")
     add_bus_arguments(p)
     args = p.parse_args(argv)
-    settings = RewardSettings(cameras=args.camera or ["main"], models=parse_model_args(args.model),
-                              device=args.device, buffer=args.buffer)
+    try:
+        settings = RewardSettings(cameras=args.camera or ["main"], models=parse_model_args(args.model),
+                                  device=args.device, buffer=args.buffer, rigs=parse_rigs(args.rigs))
+    except ValueError as exc:
+        p.error(str(exc))
     from services.reward.node import serve
 
     return run_until_signal(lambda stop: serve(settings, bus_settings_from_args(args), stop, ident=args.id))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from schemas import keys
+
 
 class RewardSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -17,12 +19,25 @@ class RewardSettings(BaseModel):
     buffer: int = Field(64, ge=2, le=10_000, description="frames kept per camera")
     stream_gap: int = Field(2, ge=1, le=64, description="monitoring vector: R(frame seq-k -> seq)")
     wait_s: float = Field(0.5, ge=0, le=10, description="how long a query waits for a frame still in flight")
+    # A fleet: serve these rigs' namespaces at once, one frame ring per rig and camera, the
+    # models loaded once. Empty: the bus's own rig (--rig).
+    rigs: list[str] = Field(default_factory=list, max_length=64)
 
     @field_validator("device")
     @classmethod
     def _device(cls, v: str) -> str:
         if v not in ("auto", "cpu") and not v.startswith("cuda"):
             raise ValueError(f"device {v!r} is invalid: use auto, cpu, cuda or cuda:N")
+        return v
+
+    @field_validator("rigs")
+    @classmethod
+    def _rigs(cls, v: list[str]) -> list[str]:
+        for rig in v:
+            keys.check_name("rig", rig)
+        dupes = sorted({r for r in v if v.count(r) > 1})
+        if dupes:
+            raise ValueError(f"rigs {', '.join(dupes)} given more than once")
         return v
 
     def model_for(self, camera: str) -> Path:
@@ -44,3 +59,8 @@ def parse_model_args(values: list[str]) -> dict[str, Path]:
         else:
             out["*"] = Path(v)
     return out
+
+
+def parse_rigs(value: str | None) -> list[str]:
+    """`rig1,rig2,rig3` -> names (blanks dropped); None or empty -> [] (the bus's own rig)."""
+    return [r.strip() for r in (value or "").split(",") if r.strip()]

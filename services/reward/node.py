@@ -1,4 +1,8 @@
-"""The reward service on the bus: frames in, `reward/pair` answers and a monitoring stream out."""
+"""The reward service on the bus: frames in, `reward/pair` answers and a monitoring stream out.
+
+One process can serve a fleet: several rigs, each in its own key namespace with its own frame
+rings, sharing the loaded models (one GPU host for many robot cells).
+"""
 
 from __future__ import annotations
 
@@ -15,34 +19,55 @@ from services.reward.model import TaskFunctionRunner
 log = logging.getLogger("eyehand.reward")
 
 
-def build_engine(settings: RewardSettings) -> RewardEngine:
+def load_runners(settings: RewardSettings) -> dict[str, TaskFunctionRunner]:
     runners = {cam: TaskFunctionRunner.from_file(settings.model_for(cam), device=settings.device) for cam in settings.cameras}
     for cam, r in runners.items():
         log.info("camera %s: model %s (task %s, d=%d) on %s", cam, settings.model_for(cam), r.metadata.get("task"), r.d, r.device)
-    return RewardEngine(runners, capacity=settings.buffer, wait_s=settings.wait_s)
+    return runners
+
+
+def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None) -> RewardEngine:
+    """One rig's engine; pass `runners` to share models already loaded (a fleet)."""
+    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s)
+
+
+def wire_rig(bus: Bus, rig: str, engine: RewardEngine, stream_gap: int) -> None:
+    """Subscribe `rig`'s frames into `engine`, answer its pair queries, stream its vectors."""
+    stream = bus.publisher(K.reward_vector(rig))
+    first = engine.cameras[0]
+
+    def on_frame(frame: Frame, key: str) -> None:
+        engine.add_frame(frame.camera, frame.seq, frame.image())
+        if frame.camera == first and frame.seq > stream_gap:
+            try:
+                r = engine.reward([first], [frame.seq - stream_gap], [frame.seq])
+            except LookupError:
+                return
+            stream.put(RewardVector(cameras=[first], seq_a=[frame.seq - stream_gap], seq_b=[frame.seq],
+                                    r=[float(x) for x in r], model=engine.model_name))
+
+    for cam in engine.cameras:
+        bus.subscribe(K.camera_frame(rig, cam), Frame, on_frame)
+    bus.queryable(K.reward_pair(rig), RewardPairQuery, engine.answer)
 
 
 def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.Event, ident: str = "reward") -> None:
-    engine = build_engine(settings)
+    runners = load_runners(settings)
+    rigs = settings.rigs or [bus_settings.rig]
+    engines = {rig: build_engine(settings, runners) for rig in rigs}
     with Bus(bus_settings, service="reward") as bus:
-        rig = bus.rig
-        stream = bus.publisher(K.reward_vector(rig))
-        first = engine.cameras[0]
-
-        def on_frame(frame: Frame, key: str) -> None:
-            engine.add_frame(frame.camera, frame.seq, frame.image())
-            if frame.camera == first and frame.seq > settings.stream_gap:
-                try:
-                    r = engine.reward([first], [frame.seq - settings.stream_gap], [frame.seq])
-                except LookupError:
-                    return
-                stream.put(RewardVector(cameras=[first], seq_a=[frame.seq - settings.stream_gap], seq_b=[frame.seq],
-                                        r=[float(x) for x in r], model=engine.model_name))
-
-        for cam in engine.cameras:
-            bus.subscribe(K.camera_frame(rig, cam), Frame, on_frame)
-        bus.queryable(K.reward_pair(rig), RewardPairQuery, engine.answer)
-        bus.declare_alive(ident)
-        log.info("reward service up on rig %s, cameras %s", rig, ", ".join(engine.cameras))
-        stop.wait()
+        tokens = []
+        try:
+            for rig, engine in engines.items():
+                wire_rig(bus, rig, engine, settings.stream_gap)
+                if rig == bus.rig:
+                    bus.declare_alive(ident)
+                else:  # Bus.declare_alive announces only under the bus's own rig
+                    tokens.append(bus.session.liveliness().declare_token(K.alive(rig, "reward", ident)))
+            log.info("reward service up on %s %s, cameras %s", "rig" if len(rigs) == 1 else "rigs", ", ".join(rigs),
+                     ", ".join(runners))
+            stop.wait()
+        finally:
+            for token in tokens:
+                token.undeclare()
     log.info("reward service stopped")

@@ -1,0 +1,108 @@
+"""A fleet: one reward service answers three simulated rigs, each from its own frames.
+
+Each rig is a robot-sim (lockstep) and a sim camera in its own namespace; the rigs differ in
+task and start pose, so the same frame seq shows a different image on each. One reward process
+serves all three (`--rigs`). Also the `eyehand bench fleet` machinery on a tiny budget.
+"""
+
+import threading
+
+import numpy as np
+import pytest
+from procs import Procs, wait_for
+
+from schemas import Frame, JointCommand, JointState, RewardPairQuery, RewardPairReply, RewardVector
+from schemas import keys as K
+from services.bus import Bus, BusSettings
+from services.reward.config import RewardSettings, parse_rigs
+from services.reward.model import TaskFunction, TaskFunctionRunner, save_model
+
+RIGS = {"cell-a": ("stack_blocks", 0), "cell-b": ("stack_blocks", 5), "cell-c": ("plug_in", 2)}
+
+
+@pytest.fixture
+def model_file(tmp_path):
+    import torch
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.safetensors"
+    save_model(path, TaskFunction(d=3, in_channels=3, size=32),
+               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
+    return path
+
+
+def test_rig_list_setting_is_checked():
+    assert parse_rigs(" a, b ,,c") == ["a", "b", "c"] and parse_rigs(None) == []
+    with pytest.raises(ValueError, match="given more than once"):
+        RewardSettings(models={}, rigs=["a", "a"])
+    with pytest.raises(ValueError, match="rig name 'a/b' is invalid"):
+        RewardSettings(models={}, rigs=["a/b"])
+
+
+class RigWatch:
+    def __init__(self, bus: Bus, rig: str):
+        self.frames: dict[int, np.ndarray] = {}
+        self.vectors: list[RewardVector] = []
+        self.state: JointState | None = None
+        self.lock = threading.Lock()
+        bus.subscribe(K.camera_frame(rig, "main"), Frame, self._frame)
+        bus.subscribe(K.reward_vector(rig), RewardVector, lambda m, k: self.vectors.append(m))
+        bus.subscribe(K.robot_state(rig, "arm6"), JointState, lambda m, k: setattr(self, "state", m))
+
+    def _frame(self, f: Frame, _k: str) -> None:
+        with self.lock:
+            self.frames[f.seq] = f.image().copy()
+
+    def newest(self) -> int:
+        with self.lock:
+            return max(self.frames, default=0)
+
+
+@pytest.mark.slow
+def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model_file, tmp_path):
+    rigs = {rig: Procs(procs.port, rig, tmp_path) for rig in RIGS}
+    try:
+        procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu", "--rigs", ",".join(RIGS))
+        for rig, (task, seed) in RIGS.items():
+            rigs[rig].start(f"{rig}-robot", "run", "robot-sim", "--robot", "arm6", "--task", task, "--seed", str(seed),
+                            "--clock", "lockstep")
+            rigs[rig].start(f"{rig}-camera", "run", "camera", "--source", "sim", "--fps", "0", "--size", "96", "96")
+        with Bus(BusSettings.loopback(procs.port, rig="observer")) as bus:
+            watch = {rig: RigWatch(bus, rig) for rig in RIGS}
+            for rig in RIGS:
+                assert wait_for(lambda r=rig: bus.alive_now(K.alive_of(r, "reward")), 60), procs.log("reward")
+            # the service streams vectors for every rig: it receives each rig's frames
+            for rig, w in watch.items():
+                assert wait_for(lambda w=w: w.vectors and w.state is not None, 90), rigs[rig].log(f"{rig}-camera")
+            # The service got each rig's frames from the first vector's seq_a on; move the robots
+            # (so consecutive frames differ) until one seq pair lies in that range on every rig.
+            since = max(w.vectors[0].seq_a[0] for w in watch.values())
+            pubs = {rig: bus.publisher(K.robot_command(rig, "arm6")) for rig in RIGS}
+            for i in range(30):
+                for rig in RIGS:
+                    mark = watch[rig].newest()
+                    q = np.array(watch[rig].state.q)
+                    q[0] += 0.03 if i % 2 == 0 else -0.02
+                    pubs[rig].put(JointCommand(robot="arm6", q=q.tolist()))
+                    assert wait_for(lambda r=rig, m=mark: watch[r].newest() > m, 30), rigs[rig].log(f"{rig}-robot")
+                if i >= 2 and min(w.newest() for w in watch.values()) - 2 >= since:
+                    break
+            local = TaskFunctionRunner.from_file(model_file, device="cpu")
+            # one (a, b) pair that every rig has seen: the same seqs, different images
+            b = min(w.newest() for w in watch.values())
+            a = b - 2
+            assert a >= since and all(a in w.frames and b in w.frames for w in watch.values())
+            assert all(np.any(w.frames[a] != w.frames[b]) for w in watch.values()), "the robots did not move"
+            expected = {rig: local.reward(w.frames[a], w.frames[b]) for rig, w in watch.items()}
+            for rig in RIGS:
+                reply = bus.query(K.reward_pair(rig), RewardPairQuery(cameras=["main"], seq_a=[a], seq_b=[b]),
+                                  RewardPairReply, timeout=5)
+                assert reply.ok, reply.error
+                assert np.allclose(reply.r, expected[rig], atol=1e-5), (rig, reply.r, expected)
+                others = [o for o in RIGS if o != rig]
+                assert not any(np.allclose(reply.r, expected[o], atol=1e-5) for o in others), "answered from another rig"
+            # a rig outside the fleet gets no answer
+            assert not bus.alive_now(K.alive_of("cell-z", "reward"))
+    finally:
+        for p in rigs.values():
+            p.stop_all()
