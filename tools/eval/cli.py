@@ -1,0 +1,219 @@
+"""`eyehand eval`: reproduce the paper's Tables I-III (and ablations) through the real services."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+DESCRIPTION = """\
+Plan the rows of the paper's tables (Table I: four tasks x {paper method as written, default task
+function on bare-hand demos, on gripper-tool demos, engineered baseline}, plus a row with more demos;
+Table II: seven variations of stack_blocks; Table III: plug_in with 1, 5, 11 demos; an ablation
+switching off one improvement at a time; one versus two cameras), render demos and train models
+where the cache lacks them (by `eyehand demos generate` and `eyehand train`), then run seeded trials
+through the real services in the lockstep clock, two rigs at a time with --jobs 2. Writes
+OUT/report.md, OUT/report.html, OUT/results.json (every trial's raw result) and OUT/figures/.
+
+  eyehand eval --quick                      # a few minutes: one task, small models, 2 trials a row
+  eyehand eval                              # everything (hours on 2 cores: see --dry-run)
+  eyehand eval --tables I --tasks stack_blocks,plug_in --trials 10
+  eyehand eval --report-only                # rebuild the report from OUT/results.json
+"""
+
+# Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
+COST_DEMO_S_PER_FRAME = 0.055  # one camera, 580 px, no shadows
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.004
+COST_TRIAL_S = {"engineered": 3.0, "learned": 12.0}
+COST_ROW_START_S = 8.0
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(p.strip() for p in text.split(",") if p.strip())
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(p) for p in _csv(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from e
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.eval.plan import METHODS, TABLES, TASKS, VARIATIONS
+
+    parser.description = DESCRIPTION
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("--tables", type=_csv, default=None, help=f"comma-separated from {','.join(TABLES)} (default all)")
+    parser.add_argument("--tasks", type=_csv, default=None, help=f"Table I tasks, from {','.join(TASKS)} (default all)")
+    parser.add_argument("--variations", type=_csv, default=None,
+                        help=f"Table II variations, from {','.join(VARIATIONS)} (default all)")
+    parser.add_argument("--methods", type=_csv, default=None, help=f"Table I methods, from {','.join(METHODS)} (default all)")
+    parser.add_argument("--trials", type=int, default=None, help="seeded trials per row (default 10; --quick 2)")
+    parser.add_argument("--seed", type=int, default=0, help="first start seed; trial i uses seed+i in every row")
+    parser.add_argument("--jobs", type=int, default=2, help="rows run at the same time, each its own services and bus")
+    parser.add_argument("--out", type=Path, default=Path("reports"), help="report folder (default reports/)")
+    parser.add_argument("--demos", type=int, default=None, help="demos per model (default 11, the paper's; --quick 3)")
+    parser.add_argument("--extra-demos", type=int, default=None,
+                        help="Table I extra row with this many demos (default 60; 0: none)")
+    parser.add_argument("--demo-counts", type=_ints, default=None, help="Table III demo counts (default 1,5,11)")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs per model (default 20; --quick 4)")
+    parser.add_argument("--max-frames", type=int, default=None, help="frames per demo at most (default 150; --quick 60)")
+    parser.add_argument("--max-steps", type=int, default=None, help="servo steps per trial at most (default 60; --quick 30)")
+    parser.add_argument("--quick", action="store_true",
+                        help="few trials, stack_blocks only, tool and engineered methods, small demo sets, short "
+                             "training (given options still win)")
+    parser.add_argument("--cache-dir", type=Path, default=None,
+                        help="demos, models and service logs (default $EYEHAND_CACHE/eval or ~/.cache/eyehand/eval)")
+    parser.add_argument("--trial-timeout", type=float, default=600.0, help="seconds one trial may take (default 600)")
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and a time estimate; run nothing")
+    parser.add_argument("--report-only", action="store_true", help="rebuild the report from OUT/results.json")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def settings_from_args(args: argparse.Namespace):
+    from tools.eval.plan import QUICK, PlanSettings
+
+    fields = dict(QUICK) if args.quick else {}
+    given = dict(tables=args.tables, tasks=args.tasks, variations=args.variations, methods=args.methods,
+                 trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
+                 max_frames=args.max_frames, max_steps=args.max_steps)
+    fields.update({k: v for k, v in given.items() if v is not None})
+    if args.extra_demos is not None:
+        fields["extra_demos"] = args.extra_demos or None
+    if args.demos is not None and args.demo_counts is None:
+        fields["demo_counts"] = tuple(c for c in fields.get("demo_counts", (1, 5, 11)) if c <= args.demos)
+    fields["seed"] = args.seed
+    return PlanSettings(**fields)
+
+
+def estimate_s(plan, cache: Path, jobs: int) -> dict[str, float]:
+    """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
+    from tools.eval.artifacts import demos_dir, model_path
+
+    demos = 0.0
+    for ds, n, cams in plan.demo_needs().values():
+        if not (demos_dir(cache, ds) / "done.json").exists():
+            demos += n * len(cams) * ds.max_frames * COST_DEMO_S_PER_FRAME
+    train = sum(m.count * m.demos.max_frames * m.train.epochs * COST_TRAIN_S_PER_FRAME_EPOCH
+                for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
+    trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
+                 for r in plan.rows.values())
+    par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
+    return {"demos_s": demos / par, "train_s": train / par, "trials_s": trials / par}
+
+
+def _plan_json(plan) -> dict:
+    rows = {}
+    for k, r in plan.rows.items():
+        d = r.model_dump(mode="json")
+        d["model_keys"] = [m.key() for m in r.models]
+        d["label"] = r.label()
+        rows[k] = d
+    return {"rows": rows, "tables": {t: [e.model_dump(mode="json") for e in es] for t, es in plan.tables.items()},
+            "seeds": plan.seeds}
+
+
+def run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from tools.eval.artifacts import (
+        ArtifactError,
+        default_cache_dir,
+        demo_video,
+        demos_dir,
+        model_info,
+        prepare,
+    )
+    from tools.eval.plan import PlanError, build_plan
+    from tools.eval.report import load_results, write_report
+    from tools.eval.runner import EvalError, run_plan
+
+    out: Path = args.out
+    if args.report_only:
+        path = out / "results.json"
+        if not path.is_file():
+            print(f"eyehand eval: {path} does not exist (run an evaluation first)", file=sys.stderr)
+            return 2
+        files = write_report(load_results(path), out)
+        print(f"report: {files['md']}\nhtml: {files['html']}", file=sys.stderr)
+        return 0
+    if not 1 <= args.jobs <= 8:
+        print(f"eyehand eval: --jobs {args.jobs} is out of range 1..8", file=sys.stderr)
+        return 2
+    try:
+        settings = settings_from_args(args)
+        plan = build_plan(settings)
+    except (ValidationError, PlanError) as e:
+        print(f"eyehand eval: invalid settings: {e}", file=sys.stderr)
+        return 2
+    cache = args.cache_dir or default_cache_dir()
+    est = estimate_s(plan, cache, args.jobs)
+    n_trials = len(plan.rows) * len(plan.seeds)
+    print(f"plan: {len(plan.rows)} rows x {len(plan.seeds)} trials = {n_trials} trials, {len(plan.models())} models, "
+          f"{len(plan.demo_needs())} demo sets; estimate {sum(est.values()) / 60:.0f} min "
+          f"(demos {est['demos_s'] / 60:.0f}, training {est['train_s'] / 60:.0f}, trials {est['trials_s'] / 60:.0f}) "
+          f"with --jobs {args.jobs}", file=sys.stderr)
+    if args.dry_run:
+        for t, entries in plan.tables.items():
+            for e in entries:
+                print(f"  {t:9s} {e.label:55s} row {e.row}")
+        return 0
+
+    started = datetime.now(UTC).isoformat(timespec="seconds")
+    t0 = time.perf_counter()
+    try:
+        model_paths = prepare(plan, cache, jobs=args.jobs, progress=args.progress)
+    except ArtifactError as e:
+        print(f"eyehand eval: {e}", file=sys.stderr)
+        return 1
+    t_prep = time.perf_counter() - t0
+
+    def goal_images(row):
+        if row.goal_demos is None:
+            return []
+        return [demo_video(demos_dir(cache, row.goal_demos), 0, c) for c in row.cameras]
+
+    out.mkdir(parents=True, exist_ok=True)
+    frames_dir = out / "figures" / "frames"
+    if frames_dir.exists():  # thumbnails of an earlier run would be orphans
+        for f in frames_dir.glob("*.jpg"):
+            f.unlink()
+    run_id = time.strftime("%Y%m%d-%H%M%S")
+    try:
+        trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=args.jobs,
+                          progress=args.progress, trial_timeout_s=args.trial_timeout, goal_images=goal_images)
+    except EvalError as e:
+        print(f"eyehand eval: {e}", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - t0
+    for t in trials:
+        for k, p in t.frames.items():
+            t.frames[k] = Path(p).resolve().relative_to(out.resolve()).as_posix()
+    results = {
+        "command": "eyehand eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["eval"]
+        else "eyehand eval " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep, "quick": args.quick,
+        "machine": {"cpus": os.cpu_count(), "jobs": args.jobs}, "estimate_s": est,
+        "settings": settings.model_dump(mode="json"), "plan": _plan_json(plan),
+        "models": {k: model_info(p) for k, p in model_paths.items()},
+        "service_logs": str(cache / "logs" / run_id),
+        "trials": [t.to_json() for t in trials],
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    files = write_report(results, out)
+    ok = sum(t.success_px for t in trials)
+    print(f"{len(trials)} trials in {wall / 60:.1f} min: {ok} pixel successes; report {files['md']}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(prog="python -m tools.eval.cli")
+    add_arguments(p)
+    sys.exit(run(p.parse_args()))

@@ -1,0 +1,353 @@
+"""The report: tables beside the paper's numbers, targets, figures; made from results.json alone.
+
+`build_tables(results)` is pure (numbers in, rows of strings out), so the markdown and the HTML
+show the same figures and a test can check them against the raw trials.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tools.eval import paper
+
+TABLE_TITLES = {
+    "I": "Table I: tasks (paper: 11 demos each)",
+    "II": "Table II: variations of stack_blocks (model trained on the plain scene)",
+    "III": "Table III: plug_in with more demos",
+    "ablation": "Ablation: one improvement switched off at a time (stack_blocks, gripper-tool demos)",
+    "cameras": "One versus two cameras (stack_blocks)",
+}
+
+
+@dataclass
+class RowStats:
+    n: int
+    px: int
+    cm1: int
+    cm2: int
+    px_ok_mean: float | None  # pixel error over pixel successes (the paper's "mean error")
+    px_ok_std: float | None
+    px_mean: float | None  # over all measured trials
+    px_std: float | None
+    cm_mean: float | None
+    cm_std: float | None
+    steps: float
+    j0_time_s: float
+    wall_s: float
+    errors: int  # trials that ended in an error or timeout
+    stop_reasons: dict[str, int] = field(default_factory=dict)
+
+
+def _mean_std(xs: list[float]) -> tuple[float | None, float | None]:
+    if not xs:
+        return None, None
+    m = sum(xs) / len(xs)
+    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
+
+
+def row_stats(trials: list[dict]) -> RowStats:
+    px_all = [t["pixel_error"] for t in trials if t["pixel_error"] is not None]
+    px_ok = [t["pixel_error"] for t in trials if t["success_px"]]
+    cm_all = [100 * t["error_3d_m"] for t in trials if t["error_3d_m"] is not None]
+    reasons: dict[str, int] = {}
+    for t in trials:
+        reasons[t["stop_reason"]] = reasons.get(t["stop_reason"], 0) + 1
+    n = len(trials)
+    return RowStats(n=n, px=sum(t["success_px"] for t in trials), cm1=sum(t["success_3d"] for t in trials),
+                    cm2=sum(t["success_3d_2cm"] for t in trials), px_ok_mean=_mean_std(px_ok)[0],
+                    px_ok_std=_mean_std(px_ok)[1], px_mean=_mean_std(px_all)[0], px_std=_mean_std(px_all)[1],
+                    cm_mean=_mean_std(cm_all)[0], cm_std=_mean_std(cm_all)[1],
+                    steps=sum(t["steps"] for t in trials) / max(n, 1), j0_time_s=sum(t["j0_time_s"] for t in trials) / max(n, 1),
+                    wall_s=sum(t["wall_s"] for t in trials) / max(n, 1), errors=sum(not t["ok"] for t in trials),
+                    stop_reasons=reasons)
+
+
+def _pm(m: float | None, s: float | None, digits: int = 1) -> str:
+    return "-" if m is None else f"{m:.{digits}f}±{s:.{digits}f}"
+
+
+def _minutes(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds / 60:.1f} min"
+
+
+def _paper_pm(m: float | None, s: float | None) -> str:
+    return "-" if m is None else f"{m}±{s}"
+
+
+def _train_s(results: dict, row: dict) -> float | None:
+    """Training time (images only) of a row's models, summed over cameras; None for the engineered baseline."""
+    ts = [results["models"][m]["train_time_s"] for m in row["model_keys"] if m in results["models"]]
+    return sum(t for t in ts if t is not None) if ts else None
+
+
+@dataclass
+class Table:
+    key: str
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    row_keys: list[str]
+
+
+def build_tables(results: dict) -> list[Table]:
+    by_row: dict[str, list[dict]] = {}
+    for t in results["trials"]:
+        by_row.setdefault(t["row"], []).append(t)
+    out = []
+    for key, entries in results["plan"]["tables"].items():
+        header = ["row", "success px<20", "3D<1cm", "3D<2cm", "px error (successes)", "px error (all)", "3D error cm",
+                  "avg steps", "J0 time s", "training"]
+        if key == "I":
+            header += ["paper: training", "paper: successes", "paper: mean error"]
+        elif key == "II":
+            header += ["paper: avg steps", "paper: successes", "paper: error"]
+        elif key == "III":
+            header += ["paper: training", "paper: successes", "paper: mean error"]
+        rows, keys = [], []
+        for e in entries:
+            row = results["plan"]["rows"][e["row"]]
+            st = row_stats(by_row.get(e["row"], []))
+            n = st.n
+            cells = [e["label"], f"{st.px}/{n}", f"{st.cm1}/{n}", f"{st.cm2}/{n}", _pm(st.px_ok_mean, st.px_ok_std),
+                     _pm(st.px_mean, st.px_std), _pm(st.cm_mean, st.cm_std), f"{st.steps:.0f}", f"{st.j0_time_s:.1f}",
+                     _minutes(_train_s(results, row))]
+            p = e.get("paper")
+            if key == "I" and p in paper.TABLE_I:
+                tm, ok, m, s = paper.TABLE_I[p]
+                cells += [f"{tm} min", f"{ok}/10", _paper_pm(m, s)]
+            elif key == "II" and p in paper.TABLE_II:
+                steps, ok, m, s = paper.TABLE_II[p]
+                cells += [str(steps), f"{ok}/10", _paper_pm(m, s)]
+            elif key == "III" and p is not None and int(p) in paper.TABLE_III:
+                tm, ok, m, s = paper.TABLE_III[int(p)]
+                cells += [f"{tm} min", f"{ok}/10", _paper_pm(m, s)]
+            elif key in ("I", "II", "III"):
+                cells += ["", "", ""]
+            if st.errors:
+                cells[0] += f" ({st.errors} errors)"
+            rows.append(cells)
+            keys.append(e["row"])
+        out.append(Table(key, TABLE_TITLES.get(key, key), header, rows, keys))
+    return out
+
+
+def _find(results: dict, table: str, pred) -> list[tuple[dict, RowStats]]:
+    by_row: dict[str, list[dict]] = {}
+    for t in results["trials"]:
+        by_row.setdefault(t["row"], []).append(t)
+    found = []
+    for e in results["plan"]["tables"].get(table, []):
+        row = results["plan"]["rows"][e["row"]]
+        if pred(row, e):
+            found.append((e, row_stats(by_row.get(e["row"], []))))
+    return found
+
+
+def targets(results: dict) -> list[str]:
+    """The issue's targets, checked on the measured numbers (fractions, so any trial count works)."""
+    lines = []
+
+    def frac(k: int, n: int) -> str:
+        return f"{k}/{n}"
+
+    for task, need in (("stack_blocks", 0.9), ("plug_in", 0.8)):
+        for _e, st in _find(results, "I", lambda r, e, t=task: r["task"] == t and r["method"] == "tool"
+                           and r["models"] and r["models"][0]["count"] == results["settings"]["demos"]):
+            if not st.n:
+                continue
+            ok3, okpx = st.cm1 / st.n >= need, st.px_mean is not None and st.px_mean <= 6.0
+            lines.append(f"- {task}, gripper-tool demos: 3D<1cm {frac(st.cm1, st.n)} (target {need:.0%}): "
+                         f"{'met' if ok3 else f'missed by {math.ceil(need * st.n) - st.cm1} trials'}; mean pixel error "
+                         f"{_pm(st.px_mean, st.px_std)} px (target <= 6): {'met' if okpx else 'missed'}")
+    for e, st in _find(results, "II", lambda r, e: r["method"] != "engineered"):
+        p = paper.TABLE_II.get(e.get("paper") or "")
+        if p and st.n:
+            need = p[1] / 10
+            lines.append(f"- Table II {e['paper']}: {frac(st.px, st.n)} in pixels vs the paper's {p[1]}/10: "
+                         f"{'met' if st.px / st.n >= need else 'missed'}")
+    t3 = sorted(((int(e["paper"]), st) for e, st in _find(results, "III", lambda r, e: True) if st.n),
+                key=lambda x: x[0])
+    if len(t3) > 1:
+        rates = [st.cm1 / st.n for _, st in t3]
+        monotone = all(b >= a for a, b in zip(rates, rates[1:], strict=False))
+        verdict = ("grows with the demo count" if monotone and rates[-1] > rates[0] else
+                   "flat: does not grow with the demo count" if monotone else "does not grow monotonically")
+        lines.append(f"- Table III: 3D successes by demo count {', '.join(f'{n}: {frac(st.cm1, st.n)}' for n, st in t3)}: "
+                     f"{verdict}")
+    for _e, st in _find(results, "I", lambda r, e: r["task"] == "stack_blocks" and r["method"] == "hand"):
+        if st.n:
+            lines.append(f"- stack_blocks, bare-hand demos: {frac(st.px, st.n)} in pixels, {frac(st.cm1, st.n)} in 3D "
+                         f"(the paper claims 7/10 in pixels)")
+    return lines
+
+
+def _plot_execution(results: dict, row_key: str, path: Path) -> str | None:
+    """Fig. 2C per row: accumulated reward and pixel error per move, one success and one failure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = [t for t in results["trials"] if t["row"] == row_key and t["curve"]]
+    picks = [t for t in (next((t for t in trials if t["success_px"]), None), next((t for t in trials if not t["success_px"]), None)) if t]
+    if not picks:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(6.4, 2.2), dpi=80)
+    for t in picks:
+        moves = [p["move"] for p in t["curve"]]
+        style = "-" if t["success_px"] else "--"
+        name = f"seed {t['seed']} ({'success' if t['success_px'] else 'failure'})"
+        axes[0].plot(moves, [p["accumulated_reward"] for p in t["curve"]], style, label=name)
+        axes[1].plot(moves, [p["pixel_error"] if p["pixel_error"] is not None else float("nan") for p in t["curve"]], style,
+                     label=name)
+    axes[0].set_title("accumulated reward", fontsize=8)
+    axes[1].set_title("pixel error", fontsize=8)
+    axes[1].axhline(20, color="gray", lw=0.5)
+    for ax in axes:
+        ax.set_xlabel("move", fontsize=7)
+        ax.tick_params(labelsize=6)
+    axes[1].legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return str(path)
+
+
+def _md_table(t: Table) -> str:
+    lines = ["| " + " | ".join(t.header) + " |", "|" + "---|" * len(t.header)]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in t.rows]
+    return "\n".join(lines)
+
+
+def _html_table(t: Table) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in t.header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in t.rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_report(results: dict, out: Path) -> dict[str, Path]:
+    """Write report.md and report.html (and figures) into `out` from a results dict (results.json)."""
+    out = Path(out)
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    tables = build_tables(results)
+    # learning curves: copied beside the report (the cache may be elsewhere)
+    curves: dict[str, str] = {}
+    for mk, info in results["models"].items():
+        src = Path(info.get("curve") or "")
+        if src.is_file():
+            dst = figs / f"curve_{mk}.png"
+            shutil.copyfile(src, dst)
+            curves[mk] = dst.relative_to(out).as_posix()
+    exec_plots = {}
+    for rk in results["plan"]["rows"]:
+        p = _plot_execution(results, rk, figs / f"exec_{rk}.png")
+        if p:
+            exec_plots[rk] = Path(p).relative_to(out).as_posix()
+    examples: dict[str, list[dict]] = {}
+    for t in results["trials"]:
+        if t.get("frames"):
+            examples.setdefault(t["row"], []).append(t)
+
+    s = results["settings"]
+    took = results.get("wall_s", 0.0)
+    intro = [
+        f"Generated by `{results.get('command', 'eyehand eval')}` on {results.get('started', '?')}; "
+        f"took {took / 60:.1f} min on {results.get('machine', {}).get('cpus', '?')} CPU cores "
+        f"(demos and training {results.get('prepare_s', 0) / 60:.1f} min, trials {results.get('trials_s', 0) / 60:.1f} min; "
+        "cached demos and models are not remade).",
+        f"{len(results['plan']['seeds'])} trials per row (seeds {results['plan']['seeds'][0]}..{results['plan']['seeds'][-1]}, "
+        f"the same starts for every row), {s['demos']} demos per model, max {s['max_steps']} servo steps, "
+        "lockstep clock, every trial through the real services (robot-sim, camera, reward, controller as separate "
+        "processes on a private Zenoh bus).",
+        "Success: pixel error under 20 px in the 580x580 main image (the paper's criterion, measured exactly from the "
+        "simulator); 3D: object within 1 cm (and 2 cm) of its goal position. Pixel error (successes) is the paper's "
+        "'mean error'; (all) is over every trial. Training is the optimisation time (images only). "
+        "The paper's numbers were measured by hand on a real robot; ours are simulation.",
+        "Methods: **paper** = the method as written (objective D + D^2/(2 sigma0^2), plain network, gray whole frames, "
+        "bare-hand demos, step pinv(J) R_max); **hand** / **tool** = our default task function (logistic ranking, "
+        "antisymmetric network, progress ranking, colour, workspace crop, gradient step J^T R_max) on bare-hand / "
+        "gripper-tool demos; **engineered** = colour-blob point-to-point UVS whose desired view is the last frame of a "
+        "demo (no learning).",
+    ]
+    tgt = targets(results)
+    notes = results.get("notes", [])
+
+    md = ["# eyehand evaluation report", "", *[f"{p}\n" for p in intro]]
+    if results.get("quick"):
+        md += ["**Quick run** (`--quick`): few trials, small demo sets and short training; not the paper's protocol.", ""]
+    if tgt:
+        md += ["## Targets", "", *tgt, ""]
+    for t in tables:
+        md += [f"## {t.title}", "", _md_table(t), ""]
+    if notes:
+        md += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    md += ["## Figures", ""]
+    for t in tables:
+        for label, rk in zip([r[0] for r in t.rows], t.row_keys, strict=True):
+            row = results["plan"]["rows"][rk]
+            parts = []
+            if rk in exec_plots:
+                parts.append(f"![execution {label}]({exec_plots[rk]})")
+            for ex in examples.get(rk, []):
+                tag = "success" if ex["success_px"] else "failure"
+                parts.append(f"{tag} (seed {ex['seed']}, {ex['pixel_error']:.1f} px, {100 * ex['error_3d_m']:.1f} cm): "
+                             f"![start]({_rel(ex['frames']['start'], out)}) "
+                             f"![end]({_rel(ex['frames']['end'], out)})" if ex["pixel_error"] is not None else tag)
+            for mk in row["model_keys"]:
+                if mk in curves:
+                    parts.append(f"learning curve: ![curve]({curves[mk]})")
+            if parts:
+                md += [f"### {t.key}: {label}", "", *[f"{p}  " for p in parts], ""]
+    (out / "report.md").write_text("\n".join(md))
+
+    h = ["<!doctype html><html><head><meta charset='utf-8'><title>eyehand evaluation</title><style>"
+         "body{font-family:sans-serif;max-width:1400px;margin:auto}table{border-collapse:collapse;font-size:13px}"
+         "td,th{border:1px solid #ccc;padding:2px 6px}th{background:#eee}img{vertical-align:middle}"
+         ".row{display:flex;gap:12px;align-items:center;flex-wrap:wrap}</style></head><body>",
+         "<h1>eyehand evaluation report</h1>", *[f"<p>{html.escape(p)}</p>" for p in intro]]
+    if results.get("quick"):
+        h.append("<p><b>Quick run</b> (--quick): few trials, small demo sets and short training.</p>")
+    if tgt:
+        h += ["<h2>Targets</h2><ul>", *[f"<li>{html.escape(x[2:])}</li>" for x in tgt], "</ul>"]
+    for t in tables:
+        h += [f"<h2>{html.escape(t.title)}</h2>", _html_table(t)]
+    if notes:
+        h += ["<h2>Notes</h2><ul>", *[f"<li>{html.escape(n)}</li>" for n in notes], "</ul>"]
+    h.append("<h2>Figures</h2>")
+    for t in tables:
+        for label, rk in zip([r[0] for r in t.rows], t.row_keys, strict=True):
+            row = results["plan"]["rows"][rk]
+            parts = []
+            if rk in exec_plots:
+                parts.append(f"<img src='{exec_plots[rk]}'>")
+            for ex in examples.get(rk, []):
+                tag = "success" if ex["success_px"] else "failure"
+                parts.append(f"<span>{tag} seed {ex['seed']}<br><img src='{_rel(ex['frames']['start'], out)}' width=120>"
+                             f"<img src='{_rel(ex['frames']['end'], out)}' width=120></span>")
+            for mk in row["model_keys"]:
+                if mk in curves:
+                    parts.append(f"<img src='{curves[mk]}' width=320>")
+            if parts:
+                h += [f"<h3>{html.escape(t.key)}: {html.escape(label)}</h3><div class='row'>", *parts, "</div>"]
+    h.append("</body></html>")
+    (out / "report.html").write_text("\n".join(h))
+    return {"md": out / "report.md", "html": out / "report.html"}
+
+
+def _rel(path: str, out: Path) -> str:
+    p = Path(path)
+    try:
+        return p.resolve().relative_to(out.resolve()).as_posix()
+    except ValueError:
+        return p.as_posix()
+
+
+def load_results(path: Path) -> dict:
+    return json.loads(Path(path).read_text())

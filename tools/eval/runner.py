@@ -1,0 +1,392 @@
+"""Seeded trials through the real services: one set of OS processes per row, a reset per trial.
+
+Per row: robot-sim (lockstep clock), one sim camera per view (a frame for every world state), the
+reward service (learned rows) and the controller waiting for a start goal, all on a private
+loopback bus (own port and rig name, so two rows run side by side with `--jobs 2`). Per trial:
+`robot/<id>/reset` with the trial's seed puts the robot at the seeded start, a `start` goal runs
+one servo, and the controller's final `done` status carries its summary. Ground truth comes from
+the simulator's world state (exact pixel error in the 580x580 main image and 3D error), never
+from the controller's view; it is used for scoring only.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from schemas import ControllerStatus, Frame, JointState, ServoGoal, SimReset, WorldState
+from schemas import keys as K
+from services.bus import Bus, BusSettings, QueryTimeout, RemoteError
+from tools.eval.plan import Plan, RowSpec
+
+log = logging.getLogger("eyehand.eval")
+ROOT = Path(__file__).resolve().parents[2]
+ROBOT = "arm6"
+SUCCESS_PX = 20.0  # the paper's Fig. 4 criterion, in the 580x580 main image
+SUCCESS_3D_M = 0.01
+SUCCESS_3D_LOOSE_M = 0.02
+
+
+class EvalError(RuntimeError):
+    """A row's services did not come up or stopped answering (their logs say why)."""
+
+
+def judge(pixel_error: float | None, error_3d_m: float | None) -> dict[str, bool]:
+    """Success flags of one trial; a trial without a measured end counts as failed."""
+    px = pixel_error is not None and pixel_error < SUCCESS_PX
+    return {"success_px": px,
+            "success_3d": error_3d_m is not None and error_3d_m < SUCCESS_3D_M,
+            "success_3d_2cm": error_3d_m is not None and error_3d_m < SUCCESS_3D_LOOSE_M}
+
+
+@dataclass
+class TrialResult:
+    row: str
+    trial: int
+    seed: int
+    stop_reason: str
+    ok: bool  # the servo ran to a normal end (not an error or a timeout)
+    success_px: bool = False
+    success_3d: bool = False
+    success_3d_2cm: bool = False
+    pixel_error: float | None = None
+    error_3d_m: float | None = None
+    start_pixel_error: float | None = None
+    start_error_3d_m: float | None = None
+    steps: int = 0
+    moves: int = 0
+    j0_moves: int = 0
+    j0_time_s: float = 0.0
+    reestimates: int = 0
+    wall_s: float = 0.0
+    message: str = ""
+    curve: list[dict] = field(default_factory=list)  # per move: phase, mean reward, accumulated, errors
+    frames: dict[str, str] = field(default_factory=dict)  # "start"/"end" -> image path (examples only)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Services:
+    """The row's service processes (`python -m tools.cli run ...`), logs in `log_dir`."""
+
+    def __init__(self, port: int, rig: str, log_dir: Path):
+        self.port, self.rig, self.log_dir = port, rig, log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, *args: str) -> None:
+        out = open(self.log_dir / f"{name}.log", "w")
+        env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "run", *args, "--port", str(self.port), "--rig", self.rig],
+            stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+        out.close()
+
+    def dead(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    def tail(self, name: str, lines: int = 12) -> str:
+        path = self.log_dir / f"{name}.log"
+        return "".join(path.read_text(errors="replace").splitlines(keepends=True)[-lines:]) if path.exists() else ""
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs.values():
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        self.procs.clear()
+
+
+def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_images: list[Path] = ()) -> dict[str, list[str]]:
+    """The `eyehand run` argument lists of a row's services (camera name -> model path in `models`;
+    engineered: one goal image or video per camera)."""
+    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", "lockstep"]
+    if row.variation:
+        robot += ["--variation", row.variation]
+    cmds = {"robot-sim": robot}
+    for cam in row.cameras:
+        cmds[f"camera-{cam}"] = ["camera", "--source", "sim", "--camera", cam, "--fps", "0"]
+    cam_args = [a for c in row.cameras for a in ("--camera", c)]
+    if row.controller == "learned":
+        cmds["reward"] = ["reward", *[a for c in row.cameras for a in ("--model", f"{c}={models[c]}")], *cam_args,
+                          "--device", "cpu"]
+    cmds["controller"] = ["controller", "--robot", ROBOT, "--task-function", row.controller, "--task", row.task,
+                          *cam_args, "--step", row.step, "--max-steps", str(row.max_steps), "--no-autostart"]
+    if row.controller == "engineered":
+        cmds["controller"] += [a for g in goal_images for a in ("--goal-image", str(g))]
+    return cmds
+
+
+class RowRig:
+    """A row's services plus the harness's own bus session: `trial(seed)` runs one seeded servo."""
+
+    def __init__(self, row: RowSpec, models: dict[str, Path], log_dir: Path, seed: int = 0,
+                 port: int | None = None, rig: str | None = None, ready_timeout_s: float = 120.0,
+                 goal_images: list[Path] = ()):
+        self.row, self.goal_images = row, list(goal_images)
+        self.port = port or free_port()
+        self.rig = rig or f"eval{self.port}"
+        self.services = Services(self.port, self.rig, log_dir)
+        self.models, self.seed, self.ready_timeout_s = models, seed, ready_timeout_s
+        self.cond = threading.Condition()
+        self.world: WorldState | None = None
+        self.frame: Frame | None = None
+        self.statuses: list[ControllerStatus] = []
+        self.points: list[dict] = []
+        self.bus: Bus | None = None
+
+    def __enter__(self) -> RowRig:
+        try:
+            for name, args in service_commands(self.row, self.models, self.seed, self.goal_images).items():
+                self.services.start(name, *args)
+            self.bus = Bus(BusSettings.loopback(self.port, self.rig), service="eval")
+            rig = self.rig
+            self.bus.subscribe(K.world_state(rig), WorldState, self._on_world)
+            self.bus.subscribe(K.camera_frame(rig, self.row.cameras[0]), Frame, self._on_frame)
+            self.bus.subscribe(K.controller_status(rig), ControllerStatus, self._on_status)
+            self._wait_ready()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        self.services.stop()
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _on_world(self, msg: WorldState, _k: str) -> None:
+        with self.cond:
+            self.world = msg
+            self.cond.notify_all()
+
+    def _on_frame(self, msg: Frame, _k: str) -> None:
+        with self.cond:
+            self.frame = msg
+            self.cond.notify_all()
+
+    def _on_status(self, msg: ControllerStatus, _k: str) -> None:
+        with self.cond:
+            self.statuses.append(msg)
+            if msg.last_reward and not _final(msg):  # one status per move
+                w = self.world  # published before the move's frames, so already here: the move's end state
+                px = msg.pixel_error if msg.pixel_error is not None else (None if w is None else w.pixel_error)
+                e3 = msg.error_3d_m if msg.error_3d_m is not None else (None if w is None else w.error_3d_m)
+                self.points.append({"move": len(self.points) + 1, "phase": msg.phase, "step": msg.step,
+                                    "reward": float(np.mean(msg.last_reward)),
+                                    "accumulated_reward": msg.accumulated_reward, "pixel_error": px, "error_3d_m": e3})
+            self.cond.notify_all()
+
+    # -- waiting ---------------------------------------------------------------------------
+    def _wait(self, pred: Callable[[], bool], timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        with self.cond:
+            while not pred():
+                dead = self.services.dead()
+                if dead:
+                    raise EvalError(f"service {dead[0]} exited while waiting for {what}:\n{self.services.tail(dead[0])}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise EvalError(f"timed out after {timeout:.0f} s waiting for {what} (logs: {self.services.log_dir})")
+                self.cond.wait(min(left, 0.1))
+
+    def _wait_ready(self) -> None:
+        want = {K.alive(self.rig, "robot", ROBOT), K.alive(self.rig, "controller", "controller")}
+        want |= {K.alive(self.rig, "camera", c) for c in self.row.cameras}
+        if self.row.controller == "learned":
+            want.add(K.alive(self.rig, "reward", "reward"))
+        end = time.monotonic() + self.ready_timeout_s
+        while True:
+            dead = self.services.dead()
+            if dead:
+                raise EvalError(f"service {dead[0]} exited at start:\n{self.services.tail(dead[0])}")
+            missing = want - set(self.bus.alive_now(K.alive_all(self.rig), timeout=0.5))
+            if not missing:
+                break
+            if time.monotonic() > end:
+                raise EvalError(f"services not up after {self.ready_timeout_s:.0f} s: missing {sorted(missing)} "
+                                f"(logs: {self.services.log_dir})")
+            time.sleep(0.2)
+        self._wait(lambda: self.frame is not None and self.world is not None, 30.0, "first frame and world state")
+
+    # -- one trial -------------------------------------------------------------------------
+    def trial(self, index: int, seed: int, timeout_s: float = 600.0) -> tuple[TrialResult, np.ndarray | None, np.ndarray | None]:
+        """Reset to `seed`, servo once; the result plus the main camera's start and end images."""
+        assert self.bus is not None
+        state = self.bus.query(K.robot_reset(self.rig, ROBOT), SimReset(seed=seed), JointState, timeout=15.0)
+        self._wait(lambda: self.frame is not None and self.frame.world_seq >= state.world_seq
+                   and self.world is not None and self.world.seq >= state.world_seq, 30.0, f"the start frame of seed {seed}")
+        with self.cond:
+            start_img = np.array(self.frame.image())
+            start_world = self.world
+            self.statuses.clear()
+            self.points = []
+        t0 = time.perf_counter()
+        self._goal("start")
+        final: list[ControllerStatus] = []
+
+        def finished() -> bool:
+            final[:] = [s for s in self.statuses if _final(s)]
+            return bool(final)
+
+        try:
+            self._wait(finished, timeout_s, f"the end of trial {index} (seed {seed})")
+            end = final[0]
+        except EvalError as exc:
+            if "timed out" not in str(exc):
+                raise
+            self._goal("stop")  # the servo stops at its next move and reports done
+            try:
+                self._wait(finished, 60.0, "the controller to stop")
+                end = final[0]
+            except EvalError:
+                end = ControllerStatus(phase="error", message="controller did not stop")
+            end = end.model_copy(update={"phase": "error", "stop_reason": "timeout",
+                                         "message": f"trial ran over {timeout_s:.0f} s; {end.message}"[:2000]})
+        wall = time.perf_counter() - t0
+        # The end image shows the state the controller finished in (its last settled move).
+        with self.cond:
+            world = self.world
+            end_img = np.array(self.frame.image()) if self.frame is not None else None
+            points = list(self.points)
+        res = TrialResult(row=self.row.key(), trial=index, seed=seed, stop_reason=end.stop_reason or end.phase,
+                          ok=end.phase == "done", start_pixel_error=start_world.pixel_error,
+                          start_error_3d_m=start_world.error_3d_m, wall_s=wall, curve=points)
+        if end.phase == "done":
+            summary = json.loads(end.message)
+            res.steps, res.moves = summary["steps"], summary["moves"]
+            res.j0_moves, res.j0_time_s, res.reestimates = summary["j0_moves"], summary["j0_time_s"], summary["reestimates"]
+        else:
+            res.message = end.message
+            res.steps, res.moves = end.step, len(points)
+            res.j0_moves, res.j0_time_s, res.reestimates = end.j0_moves, end.j0_time_s, end.reestimates
+        # Scored on the simulator's world state after the last move, not on the controller's report.
+        res.pixel_error, res.error_3d_m = world.pixel_error, world.error_3d_m
+        for k, v in judge(res.pixel_error, res.error_3d_m).items():
+            setattr(res, k, v)
+        return res, start_img, end_img
+
+    def _goal(self, action: str) -> None:
+        try:
+            self.bus.query(K.controller_goal(self.rig), ServoGoal(action=action), ControllerStatus, timeout=10.0)
+        except (QueryTimeout, RemoteError) as exc:
+            raise EvalError(f"controller did not take the {action} goal: {exc}\n{self.services.tail('controller')}") from exc
+
+
+def _final(s: ControllerStatus) -> bool:
+    """The status that ends a servo run: the summary `done`, an `error`, or `holding` (robot lost)."""
+    return (s.phase == "done" and s.message.startswith("{")) or s.phase in ("error", "holding")
+
+
+def save_thumbnail(img: np.ndarray, path: Path, side: int = 200) -> str:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    small = cv2.resize(img, (side, side), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80])
+    return str(path)
+
+
+def run_row(row: RowSpec, models: dict[str, Path], seeds: list[int], log_dir: Path, frames_dir: Path | None,
+            on_trial: Callable[[TrialResult], None] = lambda r: None, trial_timeout_s: float = 600.0,
+            goal_images: list[Path] = ()) -> list[TrialResult]:
+    """All trials of one row in one set of services; thumbnails of the first success and failure."""
+    results: list[TrialResult] = []
+    examples: set[bool] = set()
+    try:
+        with RowRig(row, models, log_dir, seed=seeds[0], goal_images=goal_images) as rr:
+            for i, seed in enumerate(seeds):
+                res, a, b = rr.trial(i, seed, trial_timeout_s)
+                if frames_dir is not None and res.success_px not in examples and a is not None and b is not None:
+                    examples.add(res.success_px)
+                    stem = f"{row.key()}_t{i}"
+                    res.frames = {"start": save_thumbnail(a, frames_dir / f"{stem}_start.jpg"),
+                                  "end": save_thumbnail(b, frames_dir / f"{stem}_end.jpg")}
+                results.append(res)
+                on_trial(res)
+    except EvalError as exc:  # the row's services failed: its remaining trials are recorded as errors
+        log.error("row %s: %s", row.label(), exc)
+        for i, seed in list(enumerate(seeds))[len(results):]:
+            res = TrialResult(row=row.key(), trial=i, seed=seed, stop_reason="service_error", ok=False, message=str(exc)[:2000])
+            results.append(res)
+            on_trial(res)
+    return results
+
+
+def run_plan(plan: Plan, model_paths: dict[str, Path], log_dir: Path, frames_dir: Path | None, jobs: int = 1,
+             progress: bool = True, trial_timeout_s: float = 600.0,
+             goal_images: Callable[[RowSpec], list[Path]] = lambda r: []) -> list[TrialResult]:
+    """Every row's trials, `jobs` rows at a time (each its own services and bus)."""
+    from tqdm import tqdm
+
+    todo: queue.Queue[RowSpec] = queue.Queue()
+    # Learned rows start first: they are the long ones, so the two workers end close together.
+    for r in sorted(plan.rows.values(), key=lambda r: r.controller != "learned"):
+        todo.put(r)
+    results: list[TrialResult] = []
+    lock = threading.Lock()
+    bar = tqdm(total=len(plan.rows) * len(plan.seeds), desc="trials", unit="trial", disable=not progress, file=sys.stderr)
+    ok = {"px": 0, "3d": 0}
+
+    def on_trial(res: TrialResult) -> None:
+        with lock:
+            results.append(res)
+            ok["px"] += res.success_px
+            ok["3d"] += res.success_3d
+            bar.set_postfix(px=ok["px"], cm1=ok["3d"])
+            bar.update()
+
+    errors: list[BaseException] = []
+
+    def worker() -> None:
+        while True:
+            try:
+                row = todo.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                models = {m.camera: model_paths[m.key()] for m in row.models}
+                run_row(row, models, plan.seeds, log_dir / row.key(), frames_dir, on_trial, trial_timeout_s,
+                        goal_images(row))
+            except BaseException as exc:  # noqa: BLE001 - surfaced after the other worker finishes
+                errors.append(exc)
+                return
+
+    threads = [threading.Thread(target=worker, name=f"eval-{i}") for i in range(max(1, min(jobs, len(plan.rows))))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    bar.close()
+    if errors:
+        raise errors[0]
+    return sorted(results, key=lambda r: (list(plan.rows).index(r.row), r.trial))
