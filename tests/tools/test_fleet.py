@@ -106,3 +106,41 @@ def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model
     finally:
         for p in rigs.values():
             p.stop_all()
+
+
+def test_bench_verdicts_and_steps():
+    from tools.bench_fleet import Limits, StepResult, judge, rig_counts
+
+    assert rig_counts(10) == [1, 2, 3, 4, 6, 8, 10] and rig_counts(40)[-4:] == [20, 24, 32, 40]
+    good = StepResult(rigs=4, fps_target=30, frames_expected=100, vectors=100, send_fps=30, lag_ms_p95=20,
+                      queries=20, query_ms_p95=15)
+    assert judge(good, Limits()) == (True, "")
+    ok, why = judge(StepResult(**{**good.__dict__, "vectors": 90, "lag_ms_p95": 400}), Limits())
+    assert ok is False and "10.0% frames unprocessed" in why and "lag p95 400 ms > 100" in why
+    ok, why = judge(StepResult(**{**good.__dict__, "query_failures": 3}), Limits())
+    assert ok is False and "3/20 pair queries failed" in why
+    # the publisher alone fell short: the step says nothing about the service
+    ok, why = judge(StepResult(**{**good.__dict__, "send_fps": 20}), Limits())
+    assert ok is None and "publisher reached only 20.0 of 30 fps" in why
+
+
+@pytest.mark.slow
+def test_bench_fleet_cli_prints_the_figure(eyehand_cmd, tmp_path):
+    import json
+    import subprocess
+
+    out = subprocess.run([*eyehand_cmd, "bench", "fleet", "--max-rigs", "2", "--seconds", "1", "--size", "96",
+                          "--model-size", "32", "--json", str(tmp_path / "fleet.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "one reward service (cpu, untrained 32 px task function (d=3)) sustains" in out.stdout
+    data = json.loads((tmp_path / "fleet.json").read_text())
+    assert data["steps"] and data["steps"][0]["rigs"] == 1 and data["steps"][0]["frames_sent"] > 20
+    assert data["steps"][0]["processed"] > 0.5  # even a loaded machine processes most of one small rig
+
+
+def test_bench_fleet_rejects_bad_settings(eyehand_cmd):
+    import subprocess
+
+    out = subprocess.run([*eyehand_cmd, "bench", "fleet", "--fps", "0"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--fps 0 is out of range 1..240" in out.stderr
