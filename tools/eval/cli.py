@@ -27,9 +27,9 @@ OUT/report.md, OUT/report.html, OUT/results.json (every trial's raw result) and 
 """
 
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
-COST_DEMO_S_PER_FRAME = 0.055  # one camera, 580 px, no shadows
-COST_TRAIN_S_PER_FRAME_EPOCH = 0.004
-COST_TRIAL_S = {"engineered": 3.0, "learned": 12.0}
+COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
+COST_TRIAL_S = {"engineered": 4.0, "learned": 12.0}  # at 60 servo steps
 COST_ROW_START_S = 8.0
 
 

@@ -1,0 +1,71 @@
+"""`eyehand eval` on a tiny run through the real services: an engineered row and a learned row (a
+tiny model trained on 2 short demos), 2 trials each; the report agrees with results.json."""
+
+import json
+import re
+import subprocess
+
+import pytest
+
+TINY = ["--tables", "I", "--tasks", "stack_blocks", "--methods", "tool,engineered", "--trials", "2", "--demos", "2",
+        "--extra-demos", "0", "--epochs", "1", "--max-frames", "20", "--max-steps", "3", "--jobs", "2", "--no-progress"]
+
+
+def table_rows(md: str, title: str) -> dict[str, list[str]]:
+    part = md.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in part.splitlines() if line.startswith("| ")]
+    return {r[0]: r for r in rows[1:]}
+
+
+@pytest.mark.slow
+def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
+    out, cache = tmp_path / "rep", tmp_path / "cache"
+    cmd = [*eyehand_cmd, "eval", *TINY, "--out", str(out), "--cache-dir", str(cache)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    trials = res["trials"]
+    assert len(trials) == 4 and {t["seed"] for t in trials} == {0, 1}
+    for t in trials:
+        assert t["ok"], t  # both servos ran to a normal end through the services
+        assert t["moves"] > 0 and t["pixel_error"] is not None and t["error_3d_m"] is not None
+        assert t["start_pixel_error"] > 20  # seeded starts are away from the goal
+        assert t["success_px"] == (t["pixel_error"] < 20) and t["success_3d"] == (t["error_3d_m"] < 0.01)
+        assert len(t["curve"]) == t["moves"] and all(p["pixel_error"] is not None for p in t["curve"])
+    rows = res["plan"]["rows"]
+    learned = [k for k, r in rows.items() if r["controller"] == "learned"]
+    assert len(learned) == 1 and res["models"][rows[learned[0]]["model_keys"][0]]["train_time_s"] > 0
+    eng = [t for t in trials if rows[t["row"]]["controller"] == "engineered"]
+    assert all(t["j0_moves"] > 0 and t["j0_time_s"] > 0 for t in eng)
+
+    md = (out / "report.md").read_text()
+    table = table_rows(md, "Table I")
+    assert set(table) == {"stack_blocks: tool", "stack_blocks: engineered"}
+    for e in res["plan"]["tables"]["I"]:
+        mine = [t for t in trials if t["row"] == e["row"]]
+        cells = table[e["label"]]
+        assert cells[1] == f"{sum(t['success_px'] for t in mine)}/2" and cells[2] == f"{sum(t['success_3d'] for t in mine)}/2"
+        assert cells[-2] == "7/10"  # the paper's stack_blocks successes beside ours
+    for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
+        assert (out / ref).is_file(), ref
+    assert "took" in md and (out / "report.html").read_text().count("<table>") == 1
+    examples = [t for t in trials if t["frames"]]
+    assert examples and all((out / p).is_file() for t in examples for p in t["frames"].values())
+
+    again = subprocess.run([*eyehand_cmd, "eval", "--report-only", "--out", str(out)], capture_output=True, text=True,
+                           timeout=60)
+    assert again.returncode == 0, again.stderr
+    assert (out / "report.md").read_text() == md
+
+
+def test_dry_run_prints_the_plan_and_an_estimate(eyehand_cmd, tmp_path):
+    done = subprocess.run([*eyehand_cmd, "eval", "--dry-run", "--cache-dir", str(tmp_path)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert re.search(r"plan: \d+ rows x 10 trials = \d+ trials, \d+ models", done.stderr)
+    assert "estimate" in done.stderr and "ablation" in done.stdout and "plug_in_6dof: paper" in done.stdout
+
+
+def test_bad_table_is_refused_with_its_name(eyehand_cmd, tmp_path):
+    done = subprocess.run([*eyehand_cmd, "eval", "--tables", "IV", "--dry-run"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "IV" in done.stderr

@@ -1,0 +1,59 @@
+"""The evaluation plan: rows shared between tables run once, demo sets cover every model, bad input is named."""
+
+import pytest
+from pydantic import ValidationError
+
+from tools.eval.plan import QUICK, PlanSettings, build_plan
+
+
+def test_full_plan_shares_rows_between_tables():
+    plan = build_plan(PlanSettings())
+    entries = [e for es in plan.tables.values() for e in es]
+    assert len(plan.rows) < len(entries)  # Table I's stack_blocks tool row is the ablation's default and a camera row
+    by_label = {(e.table, e.label): e.row for e in entries}
+    assert by_label[("ablation", "default (all improvements)")] == by_label[("I", "stack_blocks: tool")]
+    assert by_label[("III", "plug_in: tool, 11 demos")] == by_label[("I", "plug_in: tool")]
+    assert len(plan.tables["I"]) == 4 * 5 and len(plan.tables["II"]) == 7 * 2 and len(plan.tables["III"]) == 3
+    assert plan.seeds == list(range(10))
+
+
+def test_methods_are_what_the_report_says():
+    plan = build_plan(PlanSettings(tables=("I",), tasks=("plug_in_6dof",), extra_demos=None))
+    rows = {r.method: r for r in plan.rows.values()}
+    paper, tool, eng = rows["paper"], rows["tool"], rows["engineered"]
+    assert paper.step == "pinv" and paper.models[0].train.objective == "paper"
+    assert paper.models[0].train.antisymmetric is False and paper.models[0].demos.carrier == "hand"
+    assert tool.step == "transpose" and tool.models[0].demos.carrier == "gripper-tool" and tool.models[0].d == 6
+    assert rows["hand"].models[0].demos.carrier == "hand" and rows["hand"].models[0].train == tool.models[0].train
+    assert eng.models == () and eng.goal_demos is not None
+
+
+def test_demo_sets_cover_the_largest_model_and_every_camera():
+    plan = build_plan(PlanSettings(tables=("III", "cameras"), demo_counts=(1, 5)))
+    needs = {ds.carrier: (n, cams) for ds, n, cams in plan.demo_needs().values() if ds.task == "stack_blocks"}
+    assert needs["gripper-tool"] == (11, ("main", "side"))  # 2-camera rows need side videos; engineered needs demo 0
+    plug = [n for ds, n, _ in plan.demo_needs().values() if ds.task == "plug_in"]
+    assert plug == [11]
+
+
+def test_ablation_switches_off_one_thing_per_row():
+    plan = build_plan(PlanSettings(tables=("ablation",)))
+    rows = [plan.rows[e.row] for e in plan.tables["ablation"]]
+    base = rows[0]
+    for r in rows[1:]:
+        diffs = [k for k in ("objective", "antisymmetric", "progress", "crop") if getattr(r.models[0].train, k)
+                 != getattr(base.models[0].train, k)]
+        assert len(diffs) + (r.step != base.step) in (1, 2)  # the paper objective also sets antisymmetric explicitly
+
+
+def test_quick_plan_is_small():
+    plan = build_plan(PlanSettings(**QUICK))
+    assert len(plan.rows) <= 6 and len(plan.seeds) == 2 and all(m.count <= 3 for m in plan.models().values())
+
+
+@pytest.mark.parametrize("field,value", [("tables", ("IV",)), ("tasks", ("juggle",)), ("variations", ("fog",)),
+                                               ("trials", 0), ("demo_counts", (0,))], ids=str)
+def test_bad_settings_name_the_value(field, value):
+    with pytest.raises(ValidationError) as e:
+        PlanSettings(**{field: value})
+    assert str(value if not isinstance(value, tuple) else value[0]) in str(e.value)
