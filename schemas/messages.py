@@ -210,7 +210,7 @@ class ControllerStatus(Message):
     last_reward: Vector = Field(default_factory=list)
     dq: Joints = Field(default_factory=list)
     stop_reason: Text = ""
-    message: Text = ""
+    message: str = Field("", max_length=8000)  # phase "done": the run's JSON summary
     accumulated_reward: float = 0.0
     # Ground truth from world state when the rig is simulated: for monitoring and reports only.
     pixel_error: float | None = Field(None, ge=0)

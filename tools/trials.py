@@ -55,10 +55,11 @@ class Trial:
 class ServiceStack:
     def __init__(self, log_dir: Path, *, robot: str = "arm6", task: str = "stack_blocks", variation: str | None = None,
                  cameras: tuple[str, ...] = ("main",), model: Path | None = None, rig: str = "trials",
-                 port: int | None = None):
+                 port: int | None = None, clock: str = "lockstep"):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.robot, self.task, self.variation, self.cameras, self.model = robot, task, variation, cameras, model
+        self.clock = clock
         self.port = port or free_port()
         self.rig = rig
         self.procs: dict[str, subprocess.Popen] = {}
@@ -98,12 +99,13 @@ class ServiceStack:
         self.bus = Bus(BusSettings.loopback(self.port, rig=self.rig), service="trials")
         self.bus.subscribe(K.controller_status(self.rig), ControllerStatus, self._on_status)
         self.bus.subscribe(K.camera_frame(self.rig, self.cameras[0]), Frame, self._on_frame)
-        robot_args = ["robot-sim", "--robot", self.robot, "--task", self.task, "--clock", "lockstep"]
+        robot_args = ["robot-sim", "--robot", self.robot, "--task", self.task, "--clock", self.clock]
         if self.variation:
             robot_args += ["--variation", self.variation]
         self._start("robot-sim", *robot_args)
         for cam in self.cameras:
-            self._start(f"camera-{cam}", "camera", "--source", "sim", "--camera", cam, "--fps", "0")
+            fps = "0" if self.clock == "lockstep" else "30"  # lockstep: render every world state
+            self._start(f"camera-{cam}", "camera", "--source", "sim", "--camera", cam, "--fps", fps)
         if self.model is not None:
             cams = [a for c in self.cameras for a in ("--camera", c)]
             self._start("reward", "reward", "--model", str(self.model), *cams)

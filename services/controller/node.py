@@ -78,6 +78,7 @@ class BusRig:
         self.state: JointState | None = None
         self.frames: dict[str, Frame] = {}
         self.world: WorldState | None = None
+        self.last_infer_ms: float | None = None
         self.cmd = cmd  # one publisher per robot for the node's life: its seqs must keep growing
         self.desc = self._query_info()
         self._subs = [bus.subscribe(K.robot_state(rig, robot_id), JointState, self._on_state),
@@ -161,6 +162,7 @@ class BusRig:
             raise ServoError(f"reward service: {exc}") from exc
         if not reply.ok:
             raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
+        self.last_infer_ms = reply.infer_ms
         return np.array(reply.r)
 
     def truth(self) -> Truth | None:
@@ -212,7 +214,7 @@ class ControllerNode:
             phase=phase, robot=robot, task_function=self.s.task_function, step=st.get("step", 0),
             j0_moves=st.get("j0_moves", 0), j0_time_s=st.get("j0_time_s", 0.0), reestimates=st.get("reestimates", 0),
             J=st.get("J", []), last_reward=st.get("last_reward") or [], dq=st.get("dq") or [],
-            stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:2000],
+            stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:8000],
             accumulated_reward=float(st.get("accumulated_reward", 0.0)),
             pixel_error=None if truth is None else truth.pixel_error, error_3d_m=None if truth is None else truth.error_3d_m))
 

@@ -163,6 +163,7 @@ class ServoResult:
     j0_time_s: float
     reestimates: int
     records: list[StepRecord] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
     start: Truth | None = None
     end: Truth | None = None
     wall_s: float = 0.0
@@ -175,7 +176,28 @@ class ServoResult:
             "start_error_3d_m": None if self.start is None else self.start.error_3d_m,
             "pixel_error": None if self.end is None else self.end.pixel_error,
             "error_3d_m": None if self.end is None else self.end.error_3d_m,
+            "timings": self.timings,
         }
+
+
+class CycleTimer:
+    """Per-section wall times of each move; summarised as median and p99 in milliseconds."""
+
+    SECTIONS = ("command", "capture", "reward", "inference", "transport", "control")
+
+    def __init__(self) -> None:
+        self.samples: dict[str, list[float]] = {k: [] for k in self.SECTIONS}
+
+    def add(self, section: str, seconds: float) -> None:
+        self.samples[section].append(seconds)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for k, v in self.samples.items():
+            if v:
+                a = np.asarray(v) * 1e3
+                out[k] = {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "n": len(v)}
+        return out
 
 
 class RobotClock:
@@ -212,21 +234,36 @@ def run_servo(
     records: list[StepRecord] = []
     moves = 0
     lost = ""
+    timer = CycleTimer()
     while not should_stop():
+        t0 = time.perf_counter()
         move = uvs.next_move()
         if move is None:
             break
         q0 = rig.q()
         q_target = q0.copy()
         q_target[idx] += move.dq
+        t1 = time.perf_counter()
         settled = rig.move(q_target)
         clock.t += settled.settle_s
+        t2 = time.perf_counter()
         b = rig.capture(task_function.needs_images)
+        t3 = time.perf_counter()
         moves += 1
         try:
             r = task_function.observe(rig, a, b)
+            t4 = time.perf_counter()
             uvs.observe(settled.q[idx] - q0[idx], r)
             desired = task_function.desired(b)
+            t5 = time.perf_counter()
+            timer.add("command", t2 - t1)
+            timer.add("capture", t3 - t2)
+            timer.add("reward", t4 - t3)
+            infer = getattr(rig, "last_infer_ms", None)
+            if infer is not None:
+                timer.add("inference", infer / 1e3)
+                timer.add("transport", max(t4 - t3 - infer / 1e3, 0.0))
+            timer.add("control", (t1 - t0) + (t5 - t4))
         except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
             log.warning("servo stops: %s", exc)
             uvs.stop("stopped")
@@ -247,7 +284,8 @@ def run_servo(
     if uvs.phase != "done":
         uvs.stop("stopped")
     return ServoResult(stop_reason="features_lost" if lost else (uvs.stop_reason or "stopped"), steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
-                       j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records, start=start,
+                       j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
+                       timings=timer.summary(), start=start,
                        end=rig.truth(), wall_s=time.perf_counter() - t_wall)
 
 
