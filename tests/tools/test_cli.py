@@ -67,3 +67,29 @@ def test_router_starts_and_stops(eyehand_cmd, free_port):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_demos_record_writes_a_live_camera_to_video(eyehand_cmd, free_port, tmp_path):
+    import cv2
+    import numpy as np
+
+    from services.bus import Bus, BusSettings
+
+    out = tmp_path / "rec.avi"
+    rec = subprocess.Popen([*eyehand_cmd, "demos", "record", "--camera", "eyehand/r/camera/main/frame", "--out", str(out),
+                            "--frames", "15", "--port", str(free_port), "--rig", "r"], stdout=subprocess.PIPE, text=True)
+    with Bus(BusSettings.loopback(free_port, rig="r")) as bus:
+        pub = bus.publisher("eyehand/r/camera/main/frame")
+        time.sleep(2.0)
+        for _ in range(40):
+            img = np.zeros((48, 64, 3), np.uint8)
+            img[:, :, 0] = 200  # red in RGB
+            pub.put_frame("main", img)
+            time.sleep(0.03)
+            if rec.poll() is not None:
+                break
+    out_text, _ = rec.communicate(timeout=30)
+    assert rec.returncode == 0 and "wrote 15 frames" in out_text
+    cap = cv2.VideoCapture(str(out))
+    ok, bgr = cap.read()
+    assert ok and bgr.shape == (48, 64, 3) and bgr[10, 10, 2] > 150  # red survived RGB -> BGR
