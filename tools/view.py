@@ -215,8 +215,10 @@ PAGE = """<!doctype html>
 <style>
 body { font-family: sans-serif; background: #111; color: #ddd; margin: 12px; }
 #wrap { display: flex; gap: 16px; align-items: flex-start; }
-#frame { max-width: 70vw; max-height: 90vh; background: #222; min-width: 200px; min-height: 200px; }
-table { border-collapse: collapse; } td { padding: 2px 8px; } td:first-child { color: #888; }
+#frame { flex: 0 0 auto; max-width: 65vw; max-height: 90vh; background: #222; min-width: 200px; min-height: 200px; }
+table { border-collapse: collapse; width: 420px; table-layout: fixed; } td { padding: 2px 8px; vertical-align: top; }
+td:first-child { color: #888; width: 110px; }
+#message { font-size: small; word-break: break-all; max-height: 7.5em; overflow: auto; display: block; }
 .stale { color: #e90; } .bar { display: inline-block; height: 10px; vertical-align: middle; }
 .pos { background: #2a2; } .neg { background: #d33; } .ok { color: #4d4; } .bad { color: #f66; }
 </style></head>
@@ -230,7 +232,7 @@ table { border-collapse: collapse; } td { padding: 2px 8px; } td:first-child { c
 <tr><td>phase</td><td id="phase">no status</td></tr>
 <tr><td>step</td><td id="step">-</td></tr>
 <tr><td>robot</td><td id="robot">-</td></tr>
-<tr><td>message</td><td id="message"></td></tr>
+<tr><td>message</td><td><div id="message"></div></td></tr>
 <tr><td>reward</td><td id="reward">none</td></tr>
 <tr><td>reward mean</td><td id="reward-mean">-</td></tr>
 <tr><td>reward bars</td><td id="reward-bars"></td></tr>
