@@ -46,6 +46,8 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
         cells = table[e["label"]]
         assert cells[1] == f"{sum(t['success_px'] for t in mine)}/2" and cells[2] == f"{sum(t['success_3d'] for t in mine)}/2"
         assert cells[-2] == "7/10"  # the paper's stack_blocks successes beside ours
+    details = table_rows(md, "Details per row")
+    assert sorted(details) == sorted(r["label"] for r in rows.values())  # every row once, with how its trials ended
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
         assert (out / ref).is_file(), ref
     assert "took" in md and (out / "report.html").read_text().count("<table>") == 1

@@ -1,0 +1,24 @@
+"""Report arithmetic on hand-made trial records: success counts, the paper's 'mean error' over
+successes, and the failure kinds the report names."""
+
+from tools.eval.report import failure_kinds, row_stats
+
+
+def trial(px, cm, reason="converged", ok=True, steps=10):
+    return {"pixel_error": px, "error_3d_m": None if cm is None else cm / 100, "success_px": px is not None and px < 20,
+            "success_3d": cm is not None and cm < 1, "success_3d_2cm": cm is not None and cm < 2, "stop_reason": reason,
+            "ok": ok, "steps": steps, "j0_time_s": 6.0, "wall_s": 3.0, "moves": steps + 6}
+
+
+def test_row_stats_counts_and_means():
+    st = row_stats([trial(4.0, 0.5), trial(8.0, 1.5), trial(50.0, 9.0, "no_progress"), trial(None, None, "timeout", False)])
+    assert (st.n, st.px, st.cm1, st.cm2, st.errors) == (4, 2, 1, 2, 1)
+    assert st.px_ok_mean == 6.0 and st.px_ok_std == 2.0  # over pixel successes only, as the paper
+    assert abs(st.px_mean - 62 / 3) < 1e-9 and st.stop_reasons == {"converged": 2, "no_progress": 1, "timeout": 1}
+
+
+def test_failure_kinds_say_what_limited_the_row():
+    kinds = failure_kinds([trial(4.0, 0.5), trial(8.0, 12.0), trial(60.0, 9.0, "features_lost"),
+                           trial(60.0, 9.0, "max_steps"), trial(None, None, "service_error", False)])
+    assert kinds == {"depth: within 20 px but not within 1 cm": 1, "blobs lost (occlusion or out of view)": 1,
+                     "out of steps": 1, "error (service_error)": 1}
