@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 
 def plot_learning_curve(
@@ -23,6 +24,7 @@ def plot_learning_curve(
     if bound is not None:
         ax.axhline(bound, color="k", ls="--", lw=1, label=f"upper bound {bound:.1f}")
     ax.set_xlabel("epoch")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("average cost (maximised)" if objective == "paper" else "average loss (minimised)")
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
