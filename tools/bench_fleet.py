@@ -224,10 +224,10 @@ def tiny_model(path: Path, size: int) -> Path:
     return path
 
 
-def start_service(model: Path, rigs: list[str], port: int, device: str, log_path: Path) -> subprocess.Popen:
+def start_service(model: Path, rigs: list[str], port: int, device: str, log_path: Path, threads: int = 0) -> subprocess.Popen:
     log = open(log_path, "w")
     cmd = [sys.executable, "-m", "tools.cli", "run", "reward", "--model", str(model), "--device", device,
-           "--rigs", ",".join(rigs), "--port", str(port), "--rig", "bench-host"]
+           "--rigs", ",".join(rigs), "--port", str(port), "--rig", "bench-host", "--threads", str(threads)]
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
@@ -239,6 +239,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="task-function file to serve (default: an untrained one of --model-size px, same cost)")
     parser.add_argument("--model-size", type=int, default=128, help="input side of the default model (default: %(default)s)")
     parser.add_argument("--device", default="cpu", help="reward service device: cpu, cuda, auto (default: %(default)s)")
+    parser.add_argument("--threads", type=int, default=1, help="reward service torch threads, 0: one per core (default: %(default)s)")
     parser.add_argument("--max-rigs", type=int, default=32, help="stop adding rigs here (default: %(default)s)")
     parser.add_argument("--seconds", type=float, default=3.0, help="measured seconds per step (default: %(default)s)")
     parser.add_argument("--query-hz", type=float, default=5.0, help="pair queries per second per rig (default: %(default)s)")
@@ -250,7 +251,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    for name, lo, hi in (("fps", 1, 240), ("size", 16, 4096), ("model_size", 16, 512), ("max_rigs", 1, 64),
+    for name, lo, hi in (("fps", 1, 240), ("size", 16, 4096), ("model_size", 16, 512), ("max_rigs", 1, 64), ("threads", 0, 256),
                          ("seconds", 0.5, 120), ("query_hz", 0, 100), ("max_lag_ms", 1, 10_000),
                          ("max_query_ms", 1, 10_000), ("max_drop", 0, 1)):
         v = getattr(args, name)
@@ -273,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="eyehand-bench-fleet-") as tmp:
         model = args.model or tiny_model(Path(tmp) / "bench.safetensors", args.model_size)
         log_path = Path(tmp) / "reward.log"
-        service = start_service(model, rigs, port, args.device, log_path)
+        service = start_service(model, rigs, port, args.device, log_path, args.threads)
         try:
             with Bus(BusSettings.loopback(port, rig="bench"), service="bench") as bus:
                 deadline = time.monotonic() + 90
@@ -322,11 +323,12 @@ def run(args: argparse.Namespace) -> int:
     cores = os.cpu_count() or 1
     if load > 0.5 * cores:  # other work on the same cores makes the figure a lower bound
         print(f"note: load average was {load:.1f} on {cores} cores when the bench ended: other processes shared the CPU")
-    print(f"one reward service ({args.device}, {src}) sustains {best} rig{'s' if best != 1 else ''} at {args.fps:g} fps "
+    threads = f", {args.threads} torch thread{'s' if args.threads != 1 else ''}" if args.threads else ", torch threads: one per core"
+    print(f"one reward service ({args.device}{threads}, {src}) sustains {best} rig{'s' if best != 1 else ''} at {args.fps:g} fps "
           f"of {args.size}x{args.size} frames on this machine (limit: {verdict})")
     if args.json:
         args.json.write_text(json.dumps({"sustained_rigs": best, "verdict": verdict, "fps": args.fps, "size": args.size,
-                                         "device": args.device, "loadavg_1min": load, "cores": cores, "limits": asdict(lim), "steps": results}, indent=2))
+                                         "device": args.device, "threads": args.threads, "loadavg_1min": load, "cores": cores, "limits": asdict(lim), "steps": results}, indent=2))
     return 0
 
 

@@ -23,11 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rigs", default=None, metavar="R1,R2,...",
                    help="serve a fleet: these rigs' namespaces at once, each with its own frame rings, models shared "
                         "(replaces --rig for the service's keys)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default: %(default)s, fastest for one frame at a time on a busy CPU; 0: one per core)")
     add_bus_arguments(p)
     args = p.parse_args(argv)
     try:
         settings = RewardSettings(cameras=args.camera or ["main"], models=parse_model_args(args.model),
-                                  device=args.device, buffer=args.buffer, rigs=parse_rigs(args.rigs))
+                                  device=args.device, buffer=args.buffer, rigs=parse_rigs(args.rigs), threads=args.threads)
     except ValueError as exc:
         p.error(str(exc))
     from services.reward.node import serve

@@ -22,6 +22,11 @@ class RewardSettings(BaseModel):
     # A fleet: serve these rigs' namespaces at once, one frame ring per rig and camera, the
     # models loaded once. Empty: the bus's own rig (--rig).
     rigs: list[str] = Field(default_factory=list, max_length=64)
+    # torch intra-op threads; 0 keeps torch's default (one per core). One frame at a time is a
+    # tiny job, and on a busy CPU threads that wait on each other cost far more than they give:
+    # measured on 2 shared cores (load 14-17), a 128 px forward took 3.7-5.8 ms with 1 thread
+    # and 240-390 ms with 2.
+    threads: int = Field(1, ge=0, le=256)
 
     @field_validator("device")
     @classmethod

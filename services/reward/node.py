@@ -52,6 +52,10 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, stream_gap: int) -> None:
 
 
 def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.Event, ident: str = "reward") -> None:
+    if settings.threads:
+        import torch
+
+        torch.set_num_threads(settings.threads)
     runners = load_runners(settings)
     rigs = settings.rigs or [bus_settings.rig]
     engines = {rig: build_engine(settings, runners) for rig in rigs}

@@ -133,7 +133,7 @@ def test_bench_fleet_cli_prints_the_figure(eyehand_cmd, tmp_path):
                           "--model-size", "32", "--json", str(tmp_path / "fleet.json")],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "one reward service (cpu, untrained 32 px task function (d=3)) sustains" in out.stdout
+    assert "one reward service (cpu, 1 torch thread, untrained 32 px task function (d=3)) sustains" in out.stdout
     data = json.loads((tmp_path / "fleet.json").read_text())
     assert data["steps"] and data["steps"][0]["rigs"] == 1 and data["steps"][0]["frames_sent"] > 20
     assert data["steps"][0]["processed"] > 0.5  # even a loaded machine processes most of one small rig
