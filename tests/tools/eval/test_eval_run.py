@@ -50,7 +50,7 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     assert sorted(details) == sorted(r["label"] for r in rows.values())  # every row once, with how its trials ended
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
         assert (out / ref).is_file(), ref
-    assert "took" in md and (out / "report.html").read_text().count("<table>") == 1
+    assert "took" in md and (out / "report.html").read_text().count("<table>") == 2  # Table I and the details
     examples = [t for t in trials if t["frames"]]
     assert examples and all((out / p).is_file() for t in examples for p in t["frames"].values())
 
