@@ -73,6 +73,8 @@ def test_overlay_says_what_it_shows_and_marks_truth():
     assert np.any((ring[:, 2] > 200) & (ring[:, 0] < 80))
     untouched = img[200, 250]  # far from text, bars and markers: still the frame's colour (BGR)
     assert tuple(untouched) == (RGB[2], RGB[1], RGB[0])
+    mono = draw_overlay(np.full((60, 80, 1), 90, np.uint8), st.snapshot())  # a gray camera draws too
+    assert mono.shape == (60, 80, 3) and tuple(mono[59, 79]) == (90, 90, 90)
 
 
 def test_http_endpoints_serve_state_frames_and_say_when_there_is_none():
