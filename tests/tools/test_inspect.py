@@ -1,0 +1,20 @@
+"""`eyehand inspect` on a real (tiny, untrained) model: runs, plots, and reports directions."""
+
+import subprocess
+
+import torch
+
+from services.reward.model import TaskFunction, save_model
+
+
+def test_inspect_draws_the_direction_sphere(eyehand_cmd, tmp_path):
+    torch.manual_seed(0)
+    model = tmp_path / "m.safetensors"
+    save_model(model, TaskFunction(d=3, in_channels=3, size=32),
+               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
+    out = subprocess.run([*eyehand_cmd, "inspect", str(model), "--directions", "8", "--out", str(tmp_path / "s.png")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "best direction" in out.stdout and (tmp_path / "s.png").stat().st_size > 1000
+    bad = subprocess.run([*eyehand_cmd, "inspect", str(tmp_path / "none.safetensors")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
