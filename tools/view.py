@@ -420,6 +420,8 @@ def run(args: argparse.Namespace) -> int:
         end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
         while not stop.wait(0.2) and time.monotonic() < end:
             pass
+    print(f"eyehand view: stopped; seen {state.frame.count} frames, {state.reward.count} reward vectors, "
+          f"{state.status.count} controller statuses, {state.world.count} world states", flush=True)
     return 0
 
 
