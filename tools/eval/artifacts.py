@@ -8,6 +8,8 @@ its `done.json` is written, so an interrupted run never leaves a half set that l
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 import subprocess
@@ -23,6 +25,23 @@ ROOT = Path(__file__).resolve().parents[2]
 
 class ArtifactError(RuntimeError):
     """Generating demos or training a model failed (the child's log says why)."""
+
+
+# The code that decides a demo's pixels and a model's weights: a change there (another engineer
+# improving training, say) must not be answered from a stale cache.
+SCENE_CODE = ("services/scene",)
+TRAIN_CODE = ("tools/train", "services/reward/model.py", "services/reward/preprocess.py")
+
+
+@functools.cache
+def code_hash(parts: tuple[str, ...]) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        base = ROOT / part
+        for f in sorted([base] if base.is_file() else base.rglob("*.py")):
+            h.update(f.relative_to(ROOT).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:8]
 
 
 def default_cache_dir() -> Path:
@@ -49,7 +68,7 @@ def demo_video(folder: Path, index: int, camera: str) -> Path:
 
 
 def demos_dir(cache: Path, ds: DemoSet) -> Path:
-    return cache / "demos" / ds.key()
+    return cache / "demos" / f"{ds.key()}-{code_hash(SCENE_CODE)}"
 
 
 def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...], timeout_s: float = 7200) -> Path:
@@ -73,7 +92,7 @@ def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...],
 
 
 def model_path(cache: Path, spec: ModelSpec) -> Path:
-    return cache / "models" / spec.key() / "model.safetensors"
+    return cache / "models" / f"{spec.key()}-{code_hash(SCENE_CODE + TRAIN_CODE)}" / "model.safetensors"
 
 
 def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeout_s: float = 7200) -> Path:
@@ -101,7 +120,8 @@ def model_info(path: Path) -> dict:
     tr = side.get("training", {})
     metrics = side.get("metrics", {})
     return {"train_time_s": tr.get("train_time_s"), "total_time_s": tr.get("total_time_s"), "epochs": tr.get("epochs"),
-            "samples": tr.get("samples"), "rank_share": metrics.get("rank_share"), "final_cost": side.get("final_cost"),
+            "samples": tr.get("samples"), "stopped_by_time_budget": tr.get("stopped_by_time_budget"),
+            "samples_per_s": tr.get("samples_per_s"), "rank_share": metrics.get("rank_share"), "final_cost": side.get("final_cost"),
             "curve": str(path.with_name(path.name.removesuffix(".safetensors") + ".curve.png"))}
 
 

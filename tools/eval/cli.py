@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-demos", type=int, default=None,
                         help="Table I extra row with this many demos (default 60; 0: none)")
     parser.add_argument("--demo-counts", type=_ints, default=None, help="Table III demo counts (default 1,5,11)")
-    parser.add_argument("--epochs", type=int, default=None, help="training epochs per model (default 20; --quick 4)")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs per model (default: the trainer's; --quick 4); no time budget")
     parser.add_argument("--max-frames", type=int, default=None, help="frames per demo at most (default 150; --quick 60)")
     parser.add_argument("--max-steps", type=int, default=None, help="servo steps per trial at most (default 60; --quick 30)")
     parser.add_argument("--quick", action="store_true",
@@ -73,6 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trial-timeout", type=float, default=600.0, help="seconds one trial may take (default 600)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and a time estimate; run nothing")
     parser.add_argument("--report-only", action="store_true", help="rebuild the report from OUT/results.json")
+    parser.add_argument("--note", action="append", default=[], metavar="TEXT",
+                        help="a line for the report's Notes (repeatable; with --report-only: added to results.json)")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     parser.set_defaults(func=run)
 
@@ -101,7 +103,7 @@ def estimate_s(plan, cache: Path, jobs: int) -> dict[str, float]:
     for ds, n, cams in plan.demo_needs().values():
         if not (demos_dir(cache, ds) / "done.json").exists():
             demos += n * len(cams) * ds.max_frames * COST_DEMO_S_PER_FRAME
-    train = sum(m.count * m.demos.max_frames * m.train.epochs * COST_TRAIN_S_PER_FRAME_EPOCH
+    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())
@@ -118,6 +120,22 @@ def _plan_json(plan) -> dict:
         rows[k] = d
     return {"rows": rows, "tables": {t: [e.model_dump(mode="json") for e in es] for t, es in plan.tables.items()},
             "seeds": plan.seeds}
+
+
+def _code_version() -> dict:
+    """Which code made the numbers: the commit, whether the tree had local changes, and the hashes the cache uses."""
+    import subprocess
+
+    from tools.eval.artifacts import ROOT, SCENE_CODE, TRAIN_CODE, code_hash
+
+    def git(*a: str) -> str:
+        try:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    return {"commit": git("rev-parse", "HEAD"), "local_changes": bool(git("status", "--porcelain", "--untracked-files=no")),
+            "scene_code": code_hash(SCENE_CODE), "train_code": code_hash(SCENE_CODE + TRAIN_CODE)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -141,7 +159,11 @@ def run(args: argparse.Namespace) -> int:
         if not path.is_file():
             print(f"eyehand eval: {path} does not exist (run an evaluation first)", file=sys.stderr)
             return 2
-        files = write_report(load_results(path), out)
+        results = load_results(path)
+        if args.note:
+            results["notes"] = [*results.get("notes", []), *args.note]
+            path.write_text(json.dumps(results, indent=1))
+        files = write_report(results, out)
         print(f"report: {files['md']}\nhtml: {files['html']}", file=sys.stderr)
         return 0
     if not 1 <= args.jobs <= 8:
@@ -203,7 +225,8 @@ def run(args: argparse.Namespace) -> int:
         "machine": {"cpus": os.cpu_count(), "jobs": args.jobs}, "estimate_s": est,
         "settings": settings.model_dump(mode="json"), "plan": _plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
-        "service_logs": str(cache / "logs" / run_id),
+        "service_logs": str(cache / "logs" / run_id), "code": _code_version(),
+        "notes": list(args.note),
         "trials": [t.to_json() for t in trials],
     }
     (out / "results.json").write_text(json.dumps(results, indent=1))

@@ -61,12 +61,15 @@ class TrainOptions(BaseModel):
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
     size: int = 128
-    epochs: int = Field(20, ge=1, le=1000)
+    epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
+    time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0
 
     def cli_args(self) -> list[str]:
         out = ["--objective", self.objective, "--colour", self.colour, "--size", str(self.size),
-               "--epochs", str(self.epochs), "--seed", str(self.seed)]
+               "--time-budget", f"{self.time_budget_s:g}", "--seed", str(self.seed)]
+        if self.epochs is not None:
+            out += ["--epochs", str(self.epochs)]
         if self.antisymmetric is not None:
             out.append("--antisymmetric" if self.antisymmetric else "--no-antisymmetric")
         out.append("--progress" if self.progress else "--no-progress")
@@ -159,7 +162,7 @@ class PlanSettings(BaseModel):
     extra_demos: int | None = Field(60, ge=1, le=500, description="Table I extra row with this many demos (None: none)")
     demo_counts: tuple[int, ...] = (1, 5, 11)
     max_frames: int = Field(150, ge=20, le=600)
-    epochs: int = Field(20, ge=1, le=1000)
+    epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     max_steps: int = Field(60, ge=1, le=10_000)
     methods: tuple[str, ...] = METHODS
 

@@ -162,13 +162,14 @@ def build_tables(results: dict) -> list[Table]:
         mine = by_row.get(rk, [])
         st = row_stats(mine)
         info = [results["models"].get(m, {}) for m in row["model_keys"]]
-        rank = ", ".join(f"{i['rank_share']:.2f}" for i in info if i.get("rank_share") is not None) or "-"
+        rank = ", ".join(f"{i['rank_share']:.2f} ({i.get('epochs')} epochs{', time budget hit' if i.get('stopped_by_time_budget') else ''})"
+                         for i in info if i.get("rank_share") is not None) or "-"
         rows.append([row["label"], ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
                      ", ".join(f"{k}: {v}" for k, v in failure_kinds(mine).items()) or "-",
                      f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", f"{st.wall_s:.1f}", rank, row["step"]])
         keys.append(rk)
     out.append(Table("details", "Details per row: how trials ended and what limited them", [
-        "row", "stop reasons", "short of success (px and 1 cm)", "avg moves", "wall s/trial", "training rank share",
+        "row", "stop reasons", "short of success (px and 1 cm)", "avg moves", "wall s/trial", "training rank share (epochs)",
         "step"], rows, keys))
     return out
 
@@ -315,6 +316,10 @@ def write_report(results: dict, out: Path) -> dict[str, Path]:
         "gripper-tool demos; **engineered** = colour-blob point-to-point UVS whose desired view is the last frame of a "
         "demo (no learning).",
     ]
+    code = results.get("code")
+    if code:
+        intro.append(f"Code: commit {code['commit'][:10]}{' with local changes' if code['local_changes'] else ''} "
+                     f"(scene code {code['scene_code']}, training code {code['train_code']}: the cache keys).")
     tgt = targets(results)
     notes = results.get("notes", [])
 
