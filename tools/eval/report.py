@@ -243,7 +243,8 @@ def _plot_execution(results: dict, row_key: str, path: Path) -> str | None:
         axes[0].plot(moves, [p["accumulated_reward"] for p in t["curve"]], style, label=name)
         axes[1].plot(moves, [p["pixel_error"] if p["pixel_error"] is not None else float("nan") for p in t["curve"]], style,
                      label=name)
-    axes[0].set_title("accumulated reward", fontsize=8)
+    engineered = results["plan"]["rows"][row_key]["controller"] == "engineered"
+    axes[0].set_title("accumulated mean feature change (px)" if engineered else "accumulated reward", fontsize=8)
     axes[1].set_title("pixel error", fontsize=8)
     axes[1].axhline(20, color="gray", lw=0.5)
     for ax in axes:
