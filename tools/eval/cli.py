@@ -29,7 +29,7 @@ OUT/report.md, OUT/report.html, OUT/results.json (every trial's raw result) and 
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
 COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
 COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
-COST_TRIAL_S = {"engineered": 4.0, "learned": 12.0}  # at 60 servo steps
+COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # at 60 servo steps, one camera, measured per trial
 COST_ROW_START_S = 8.0
 
 
@@ -101,8 +101,10 @@ def estimate_s(plan, cache: Path, jobs: int) -> dict[str, float]:
 
     demos = 0.0
     for ds, n, cams in plan.demo_needs().values():
-        if not (demos_dir(cache, ds) / "done.json").exists():
-            demos += n * len(cams) * ds.max_frames * COST_DEMO_S_PER_FRAME
+        done = demos_dir(cache, ds) / "done.json"
+        info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
+        if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
+            demos += max(n, info["count"]) * len(set(cams) | set(info["cameras"])) * ds.max_frames * COST_DEMO_S_PER_FRAME
     train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
