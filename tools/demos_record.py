@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     written = 0
     with Bus(bus_settings_from_args(args), service="recorder") as bus:
         bus.subscribe(args.camera, Frame, lambda f, _k: frames.put(f) if not frames.full() else None)
+        print(f"recording {args.camera} -> {args.out}", file=sys.stderr, flush=True)
         start = time.monotonic()
         deadline = start + args.wait
         try:

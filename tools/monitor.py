@@ -100,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     with Bus(bus_settings_from_args(args), service="monitor") as bus:
         bus.subscribe_raw(args.key_expr, lambda key, payload: table.observe(key, payload, clock()))
         bus.watch_alive("eyehand/*/alive/**", table.set_alive)
+        print(f"eyehand monitor: watching {args.key_expr}", file=sys.stderr, flush=True)
         start = clock()
         interactive = args.duration is None and sys.stdout.isatty()
         try:

@@ -37,9 +37,10 @@ def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):
     try:
         assert peer.stdout.readline().strip() == "ready"
         ep = f"tcp/127.0.0.1:{free_port}"
-        mon = subprocess.Popen([*eyehand_cmd, "monitor", "eyehand/**", "--duration", "3", "--listen", "tcp/127.0.0.1:0",
+        mon = subprocess.Popen([*eyehand_cmd, "monitor", "eyehand/**", "--duration", "4", "--listen", "tcp/127.0.0.1:0",
                                 "--connect", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(1.5)
+        wait_line(mon.stderr, "watching")
+        time.sleep(0.5)  # the subscription reaches the peer
         peer.stdin.write("go\n")
         peer.stdin.flush()
         out, _ = mon.communicate(timeout=30)
@@ -55,15 +56,29 @@ def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):
         peer.wait(10)
 
 
+def wait_line(stream, text: str, timeout: float = 60.0) -> str:
+    """Read lines until one contains `text` (processes start slowly on a loaded machine)."""
+    end = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < end:
+        line = stream.readline()
+        if not line:
+            break
+        seen.append(line)
+        if text in line:
+            return line
+    raise AssertionError(f"{text!r} not seen; got: {''.join(seen)[-2000:]}")
+
+
 def test_router_starts_and_stops(eyehand_cmd, free_port):
     proc = subprocess.Popen([*eyehand_cmd, "run", "router", "--listen", f"tcp/127.0.0.1:{free_port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        time.sleep(1.5)
+        wait_line(proc.stdout, "router up")
         assert proc.poll() is None
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
-        assert "router up" in out and "router stopped" in out
+        assert "router stopped" in out
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -77,11 +92,13 @@ def test_demos_record_writes_a_live_camera_to_video(eyehand_cmd, free_port, tmp_
 
     out = tmp_path / "rec.avi"
     rec = subprocess.Popen([*eyehand_cmd, "demos", "record", "--camera", "eyehand/r/camera/main/frame", "--out", str(out),
-                            "--frames", "15", "--port", str(free_port), "--rig", "r"], stdout=subprocess.PIPE, text=True)
+                            "--frames", "15", "--port", str(free_port), "--rig", "r"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
     with Bus(BusSettings.loopback(free_port, rig="r")) as bus:
         pub = bus.publisher("eyehand/r/camera/main/frame")
-        time.sleep(2.0)
-        for _ in range(40):
+        wait_line(rec.stderr, "recording")
+        time.sleep(0.5)
+        for _ in range(200):
             img = np.zeros((48, 64, 3), np.uint8)
             img[:, :, 0] = 200  # red in RGB
             pub.put_frame("main", img)
