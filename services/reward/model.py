@@ -50,6 +50,7 @@ class TaskFunction(nn.Module):
         channels: Sequence[int] = (16, 32, 32),
         hidden: int = 64,
         dropout: float = 0.0,
+        noise_floor: int = 0,
     ):
         super().__init__()
         if not 1 <= d <= 64:
@@ -67,6 +68,9 @@ class TaskFunction(nn.Module):
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout {dropout} is out of range: use 0 <= dropout < 1")
         self.dropout = float(dropout)
+        if not 0 <= noise_floor <= 32:
+            raise ValueError(f"noise_floor {noise_floor} is out of range: use 0..32 grey levels")
+        self.noise_floor = int(noise_floor)
         c1, c2, c3 = self.channels
         # A large stride-4 first layer (as in DQN) makes 128-160 px affordable on 2 CPU
         # cores (~1,400 train samples/s at 128 px vs ~500 with stride 2).
@@ -94,6 +98,7 @@ class TaskFunction(nn.Module):
             "channels": list(self.channels),
             "hidden": self.hidden,
             "dropout": self.dropout,
+            "noise_floor": self.noise_floor,
         }
 
     def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
@@ -108,6 +113,7 @@ class TaskFunction(nn.Module):
                 f"state change shape {tuple(ds.shape)} is invalid: need (N, {self.in_channels}, "
                 f"{self.size}, {self.size})"
             )
+        ds = drop_small_changes(ds, self.noise_floor)
         x = ds.float().div_(255.0)
         if not self.antisymmetric:
             return torch.tanh(self.pre_activation(x))
@@ -116,6 +122,21 @@ class TaskFunction(nn.Module):
         g = self.pre_activation(torch.cat([x, neg]))
         n = ds.shape[0]
         return torch.tanh(g[:n] - g[n:])
+
+
+def drop_small_changes(ds: torch.Tensor, floor: int) -> torch.Tensor:
+    """Zero the changes of at most `floor` grey levels (either sign).
+
+    Video codecs leave low-amplitude noise in every frame difference (mp4v: |ds| <= 4 for 99% of
+    the pixels a lossless render leaves at 0). A model trained on compressed demonstrations and
+    run on raw camera frames then sees another input distribution; dropping small changes on both
+    sides removes that gap. Symmetric, so it commutes with negation: T(0) = 0 and antisymmetry hold.
+    """
+    if floor <= 0:
+        return ds
+    signed = ds.to(torch.int16)
+    signed = torch.where(signed > 127, signed - 256, signed)
+    return ds.masked_fill(signed.abs() <= floor, 0)
 
 
 def negate_change(ds: torch.Tensor) -> torch.Tensor:

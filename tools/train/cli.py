@@ -78,6 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     t.add_argument("--weight-decay", type=float, default=1e-3, help="Adam weight decay (default 1e-3)")
     t.add_argument("--dropout", type=float, default=0.3, help="dropout before the last layer (default 0.3)")
+    t.add_argument("--noise-floor", type=int, default=0,
+                   help="drop changes of at most this many grey levels, i.e. the codec noise of mp4 demo videos that raw "
+                        "live frames lack (4 matches mp4v; default 0: off)")
     t.add_argument("--shift", type=int, default=4, metavar="PX",
                    help="augmentation: random shift of each state change by up to PX input pixels (default 4; 0 off)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
@@ -106,7 +109,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
-        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, shift=args.shift,
+        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe,

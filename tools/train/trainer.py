@@ -72,6 +72,8 @@ class TrainSettings(BaseModel):
     lr: float = 1e-3
     weight_decay: float = 1e-3
     dropout: float = 0.3
+    noise_floor: int = Field(0, ge=0, le=32, description="changes of at most this many grey levels are dropped "
+                             "(codec noise of the demo videos; live frames are raw); 4 matches mp4v")
     """Dropout before the last layer (training only)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
@@ -384,7 +386,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             if s.holdout:
                 notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
             train_demos, hold_demos = demos, []
-        model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout)
+        model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout,
+                             noise_floor=s.noise_floor)
         task = s.task
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")

@@ -136,3 +136,18 @@ def test_runner_on_cuda(tmp_path):
     a = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     b = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     np.testing.assert_allclose(gpu.reward(a, b), cpu.reward(a, b), atol=1e-4)
+
+
+def test_noise_floor_drops_small_changes_and_keeps_antisymmetry():
+    import torch
+
+    from services.reward.model import TaskFunction, drop_small_changes, negate_change
+
+    ds = torch.tensor([0, 1, 4, 5, 128, 251, 252, 255], dtype=torch.uint8)  # 252 = -4, 251 = -5
+    assert drop_small_changes(ds, 4).tolist() == [0, 0, 0, 5, 128, 251, 0, 0]
+    torch.manual_seed(0)
+    m = TaskFunction(d=3, in_channels=3, size=32, noise_floor=4).eval()
+    x = torch.randint(0, 256, (4, 3, 32, 32), dtype=torch.uint8)
+    assert torch.allclose(m(negate_change(x)), -m(x), atol=1e-6)
+    small = torch.randint(0, 5, (2, 3, 32, 32), dtype=torch.uint8)  # codec-noise-sized changes only
+    assert torch.equal(m(small), torch.zeros(2, 3))
