@@ -10,14 +10,14 @@ from collections.abc import Callable
 log = logging.getLogger("eyehand")
 
 
-def run_until_signal(body: Callable[[threading.Event], None]) -> int:
-    """Run `body(stop)` until a signal sets `stop`; a bad setting or file is one clear line, exit 2."""
+def run_until_signal(body: Callable[[threading.Event], int | None]) -> int:
+    """Run `body(stop)` until a signal sets `stop`; its int result is the exit code (None: 0).
+    A bad setting or file is one clear line and exit code 2."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        body(stop)
+        return int(body(stop) or 0)
     except (ValueError, FileNotFoundError) as exc:
         log.error("%s", exc)
         return 2
-    return 0

@@ -239,7 +239,8 @@ class ControllerNode:
             offsets = EngineeredTaskFunction.offsets_from_goal_images(p2p, [load_goal_image(p) for p in self.s.goal_images])
         return EngineeredTaskFunction(p2p, offsets)
 
-    def run(self, stop: threading.Event) -> None:
+    def run(self, stop: threading.Event) -> int:
+        """Servo until stopped; with `once`, the exit code says how the one run ended (1: error)."""
         self.bus.declare_alive("controller")
         self.publish("waiting_robot", message="waiting for a robot")
         while not stop.is_set():
@@ -258,12 +259,13 @@ class ControllerNode:
                 log.error("servo failed: %s", exc)
                 self.publish("error", robot=rid, message=str(exc))
                 if self.s.once:
-                    return
+                    return 1
                 self.goal = "hold"
                 continue
             if self.s.once:
-                return
+                return 0
             self.goal = "hold"
+        return 0
 
     def _servo(self, rid: str, stop: threading.Event) -> None:
         alive = self.alive[rid]
@@ -293,7 +295,8 @@ class ControllerNode:
             rig.close()
 
 
-def serve(settings: ControllerSettings, bus_settings: BusSettings, stop: threading.Event) -> None:
+def serve(settings: ControllerSettings, bus_settings: BusSettings, stop: threading.Event) -> int:
     with Bus(bus_settings, service="controller") as bus:
-        ControllerNode(settings, bus).run(stop)
+        code = ControllerNode(settings, bus).run(stop)
     log.info("controller stopped")
+    return code
