@@ -158,13 +158,21 @@ def build_tables(results: dict) -> list[Table]:
         out.append(Table(key, TABLE_TITLES.get(key, key), header, rows, keys))
     # Every row once: how the trials ended, what limited them, what they cost.
     rows, keys = [], []
+    first_entry: dict[str, dict] = {}
+    for es in results["plan"]["tables"].values():
+        for e in es:
+            first_entry.setdefault(e["row"], e)
+    labels = [r["label"] for r in results["plan"]["rows"].values()]
     for rk, row in results["plan"]["rows"].items():
         mine = by_row.get(rk, [])
+        label = row["label"]
+        if labels.count(label) > 1 and rk in first_entry:  # ablation rows share task, method and demo count
+            label += f" ({first_entry[rk]['table']}: {first_entry[rk]['label']})"
         st = row_stats(mine)
         info = [results["models"].get(m, {}) for m in row["model_keys"]]
         rank = ", ".join(f"{i['rank_share']:.2f} ({i.get('epochs')} epochs{', time budget hit' if i.get('stopped_by_time_budget') else ''})"
                          for i in info if i.get("rank_share") is not None) or "-"
-        rows.append([row["label"], ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
+        rows.append([label, ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
                      ", ".join(f"{k}: {v}" for k, v in failure_kinds(mine).items()) or "-",
                      f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", f"{st.wall_s:.1f}", rank, row["step"]])
         keys.append(rk)
