@@ -17,7 +17,7 @@ import time
 import numpy as np
 import zenoh
 
-from schemas import Frame, encode_frame
+from schemas import Frame
 from services.bus import Bus, BusSettings
 from services.bus.session import zenoh_config
 
@@ -78,12 +78,16 @@ def _measure(port: int, mode: str, image: np.ndarray, n_rtt: int, n_flood: int) 
                 send_ping = lambda: ping.put_frame("bench", image)  # noqa: E731
                 send_flood = lambda: flood.put_frame("bench", image)  # noqa: E731
             else:
-                payload = encode_frame("bench", image, seq=1)  # bare zenoh moves ready bytes
+                # bare-fresh: what a bare zenoh-python user does with a new camera frame (its raw pixels
+                # as fresh bytes, a camera never sends the same buffer twice); bare-cached: one ready
+                # buffer sent again and again, the floor of what zenoh-python can do.
+                cached = image.tobytes()
+                payload = (lambda: cached) if mode == "bare-cached" else image.tobytes
                 zping = bus.session.declare_publisher(PING, express=True)
                 zflood = bus.session.declare_publisher(FLOOD)
                 bus.session.declare_subscriber(PONG, lambda s: (s.payload.to_bytes(), got.set()))
-                send_ping = lambda: zping.put(payload)  # noqa: E731
-                send_flood = lambda: zflood.put(payload)  # noqa: E731
+                send_ping = lambda: zping.put(payload())  # noqa: E731
+                send_flood = lambda: zflood.put(payload())  # noqa: E731
             time.sleep(1.0)  # let the peers link up
             rtts = []
             for i in range(n_rtt + 5):
@@ -122,27 +126,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     image = _image(args.size)
-    bare = _measure(args.port, "bare", image, args.round_trips, args.flood)
-    ours = _measure(args.port + 1, "ours", image, args.round_trips, args.flood)
-    ratios = {
-        "rtt_median": ours["rtt_median_ms"] / bare["rtt_median_ms"],
-        "rtt_p99": ours["rtt_p99_ms"] / bare["rtt_p99_ms"],
-        "throughput": ours["throughput_fps"] / max(bare["throughput_fps"], 1e-9),
-    }
+    runs = {mode: _measure(args.port + i, mode, image, args.round_trips, args.flood)
+            for i, mode in enumerate(("bare-fresh", "bare-cached", "ours"))}
+    ours = runs["ours"]
     print(f"frame {image.nbytes / 1e6:.2f} MB, {args.round_trips} round trips, {args.flood} flood frames, 2 processes on loopback")
-    print(f"{'':14}{'bare zenoh':>12}{'eyehand':>12}{'ratio':>8}  target")
-    print(f"{'rtt median ms':14}{bare['rtt_median_ms']:>12.3f}{ours['rtt_median_ms']:>12.3f}{ratios['rtt_median']:>8.2f}  <= 1.3")
-    print(f"{'rtt p99 ms':14}{bare['rtt_p99_ms']:>12.3f}{ours['rtt_p99_ms']:>12.3f}{ratios['rtt_p99']:>8.2f}")
-    print(f"{'frames/s':14}{bare['throughput_fps']:>12.0f}{ours['throughput_fps']:>12.0f}{ratios['throughput']:>8.2f}  >= 0.8")
+    print("bare-fresh: a new frame's raw pixels as fresh bytes (image.tobytes()), echoed as received;")
+    print("bare-cached: one ready buffer sent again and again (zenoh-python's floor, no new frame ever);")
+    print("eyehand: Frame messages through our codec and bus helpers (encode from a memoryview, validate at every hop)")
+    print(f"{'':14}{'bare-fresh':>12}{'bare-cached':>12}{'eyehand':>10}{'vs fresh':>10}{'vs cached':>10}  target")
+    ratios = {}
+    for label, key, fmt, target in (("rtt median ms", "rtt_median_ms", ".3f", "<= 1.3"), ("rtt p99 ms", "rtt_p99_ms", ".3f", ""),
+                                    ("frames/s", "throughput_fps", ".0f", ">= 0.8")):
+        rf = ours[key] / max(runs["bare-fresh"][key], 1e-9)
+        rc = ours[key] / max(runs["bare-cached"][key], 1e-9)
+        ratios[key] = {"vs_fresh": rf, "vs_cached": rc}
+        print(f"{label:14}{runs['bare-fresh'][key]:>12{fmt}}{runs['bare-cached'][key]:>12{fmt}}{ours[key]:>10{fmt}}{rf:>10.2f}{rc:>10.2f}  {target}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"bare": bare, "ours": ours, "ratios": ratios}, fh, indent=2)
+            json.dump({**runs, "ratios": ratios}, fh, indent=2)
     return 0
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
-    p.add_argument("--echo", choices=["ours", "bare"])
+    p.add_argument("--echo", choices=["ours", "bare-fresh", "bare-cached"])
     p.add_argument("--port", type=int)
     a, _ = p.parse_known_args()
     if a.echo:

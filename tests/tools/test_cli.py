@@ -110,3 +110,15 @@ def test_demos_record_writes_a_live_camera_to_video(eyehand_cmd, free_port, tmp_
     cap = cv2.VideoCapture(str(out))
     ok, bgr = cap.read()
     assert ok and bgr.shape == (48, 64, 3) and bgr[10, 10, 2] > 150  # red survived RGB -> BGR
+
+
+def test_bench_bus_prints_ratios_against_bare_zenoh(eyehand_cmd, free_port, tmp_path):
+    out = run_cli(eyehand_cmd, "bench", "bus", "--size", "30000", "--round-trips", "20", "--flood", "50",
+                  "--port", str(free_port), "--json", str(tmp_path / "b.json"), timeout=180)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "vs fresh" in out.stdout and "rtt median ms" in out.stdout
+    import json
+
+    figures = json.loads((tmp_path / "b.json").read_text())
+    assert {"bare-fresh", "bare-cached", "ours", "ratios"} <= set(figures)
+    assert figures["ours"]["delivered"] > 0 and figures["ratios"]["rtt_median_ms"]["vs_cached"] > 0
