@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         prepare,
     )
     from tools.eval.plan import PlanError, build_plan
-    from tools.eval.report import load_results, write_report
+    from tools.eval.report import dump_results, load_results, write_report
     from tools.eval.runner import EvalError, run_plan
 
     out: Path = args.out
@@ -164,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         results = load_results(path)
         if args.note:
             results["notes"] = [*results.get("notes", []), *args.note]
-            path.write_text(json.dumps(results, indent=1))
+            dump_results(results, path)
         files = write_report(results, out)
         print(f"report: {files['md']}\nhtml: {files['html']}", file=sys.stderr)
         return 0
@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
         "notes": list(args.note),
         "trials": [t.to_json() for t in trials],
     }
-    (out / "results.json").write_text(json.dumps(results, indent=1))
+    dump_results(results, out / "results.json")
     files = write_report(results, out)
     ok = sum(t.success_px for t in trials)
     print(f"{len(trials)} trials in {wall / 60:.1f} min: {ok} pixel successes; report {files['md']}", file=sys.stderr)

@@ -410,5 +410,13 @@ def _rel(path: str, out: Path) -> str:
         return p.as_posix()
 
 
+def dump_results(results: dict, path: Path) -> None:
+    """results.json, compact: one trial per line (diffs stay readable, the file stays small)."""
+    head = {k: v for k, v in results.items() if k != "trials"}
+    body = json.dumps(head, indent=1)[:-2]
+    trials = ",\n".join(json.dumps(t, separators=(",", ":")) for t in results.get("trials", []))
+    Path(path).write_text(body + ',\n "trials": [\n' + trials + "\n ]\n}\n")
+
+
 def load_results(path: Path) -> dict:
     return json.loads(Path(path).read_text())
