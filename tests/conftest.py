@@ -31,3 +31,17 @@ def procs(free_port, tmp_path):
     p = Procs(free_port, "test", tmp_path)
     yield p
     p.stop_all()
+
+
+@pytest.fixture
+def model_file(tmp_path):
+    """A real (untrained, seeded) 32 px task-function model file: service plumbing tests."""
+    import torch
+
+    from services.reward.model import TaskFunction, save_model
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.safetensors"
+    save_model(path, TaskFunction(d=3, in_channels=3, size=32),
+               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
+    return path

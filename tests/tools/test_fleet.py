@@ -15,20 +15,10 @@ from schemas import Frame, JointCommand, JointState, RewardPairQuery, RewardPair
 from schemas import keys as K
 from services.bus import Bus, BusSettings
 from services.reward.config import RewardSettings, parse_rigs
-from services.reward.model import TaskFunction, TaskFunctionRunner, save_model
+from services.reward.model import TaskFunctionRunner
 
 RIGS = {"cell-a": ("stack_blocks", 0), "cell-b": ("stack_blocks", 5), "cell-c": ("plug_in", 2)}
 
-
-@pytest.fixture
-def model_file(tmp_path):
-    import torch
-
-    torch.manual_seed(0)
-    path = tmp_path / "tiny.safetensors"
-    save_model(path, TaskFunction(d=3, in_channels=3, size=32),
-               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
-    return path
 
 
 def test_rig_list_setting_is_checked():

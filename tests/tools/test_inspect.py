@@ -2,16 +2,9 @@
 
 import subprocess
 
-import torch
 
-from services.reward.model import TaskFunction, save_model
-
-
-def test_inspect_draws_the_direction_sphere(eyehand_cmd, tmp_path):
-    torch.manual_seed(0)
-    model = tmp_path / "m.safetensors"
-    save_model(model, TaskFunction(d=3, in_channels=3, size=32),
-               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
+def test_inspect_draws_the_direction_sphere(eyehand_cmd, tmp_path, model_file):
+    model = model_file
     out = subprocess.run([*eyehand_cmd, "inspect", str(model), "--directions", "8", "--out", str(tmp_path / "s.png")],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

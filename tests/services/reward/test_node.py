@@ -7,18 +7,7 @@ from procs import wait_for
 from schemas import JointCommand, RewardPairQuery, RewardPairReply, RewardVector
 from schemas import keys as K
 from services.bus import Bus, BusSettings, RemoteError
-from services.reward.model import TaskFunction, TaskFunctionRunner, save_model
-
-
-@pytest.fixture
-def model_file(tmp_path):
-    import torch
-
-    torch.manual_seed(0)
-    path = tmp_path / "tiny.safetensors"
-    save_model(path, TaskFunction(d=3, in_channels=3, size=32),
-               {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2}})
-    return path
+from services.reward.model import TaskFunctionRunner
 
 
 def frames(n, seed=0):
