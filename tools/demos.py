@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--size", type=int, default=580, help="square image size in pixels (16-1280)")
     g.add_argument("--max-frames", type=int, default=150, help="frames per demo at most (60-150 typical)")
     g.add_argument("--shadows", action="store_true", help="render shadows (about 3x slower; match the camera)")
+    g.add_argument("--codec", choices=["mp4", "lossless"], default="mp4",
+                   help="mp4 (mp4v, small) or lossless (FFV1 .avi: no codec noise in frame differences)")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("sheet", help="contact-sheet PNG of a video", description="Write a grid of evenly spaced "
@@ -75,7 +77,7 @@ def _generate(args: argparse.Namespace) -> int:
         return 2
     cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
     try:
-        paths = generate_demos(args.task, args.count, args.out, seed=args.seed, carrier=args.carrier,
+        paths = generate_demos(args.task, args.count, args.out, seed=args.seed, carrier=args.carrier, codec=args.codec,
                                hand_appearance=args.hand_appearance, robot=args.robot, camera=cams, fps=args.fps,
                                size=args.size, variation=args.variation, shadows=args.shadows,
                                max_frames=args.max_frames)

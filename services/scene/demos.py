@@ -54,18 +54,25 @@ def _start_and_orientations(task: str, goal_mat: np.ndarray, rng: np.random.Gene
     return start, q_start, q_goal
 
 
+CODECS = {"mp4": (".mp4", "mp4v"), "lossless": (".avi", "FFV1")}
+
+
 def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
                    carrier: Literal["hand", "gripper-tool"] = "hand",
                    hand_appearance: Literal["fixed", "varied"] = "varied", robot: str = "arm6",
                    camera: str | Sequence[str] = "main", fps: int = 30, size: int = 580,
                    variation: str | None = None, shadows: bool = False, max_frames: int = 150,
-                   progress: bool = True) -> list[Path]:
+                   progress: bool = True, codec: Literal["mp4", "lossless"] = "mp4") -> list[Path]:
     """Render `count` demonstrations; returns the main video paths (demo_XXX.mp4, plus
-    demo_XXX_<cam>.mp4 for other cameras). Same arguments, same videos."""
+    demo_XXX_<cam>.mp4 for other cameras). Same arguments, same videos. codec "lossless" writes
+    FFV1 .avi instead: no codec noise in the frame differences (live sim frames have none)."""
     if carrier not in ("hand", "gripper-tool"):
         raise ValueError(f"carrier {carrier!r} must be 'hand' or 'gripper-tool'")
     if hand_appearance not in ("fixed", "varied"):
         raise ValueError(f"hand_appearance {hand_appearance!r} must be 'fixed' or 'varied'")
+    if codec not in CODECS:
+        raise ValueError(f"codec {codec!r} must be one of {sorted(CODECS)}")
+    ext, fourcc = CODECS[codec]
     cams = [camera] if isinstance(camera, str) else list(camera)
     for c in cams:
         if c not in CAMERAS:
@@ -85,8 +92,8 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
         motion = human_motion(start, scene.goal_pos, rng, fps=fps, max_frames=max_frames)
         writers = {}
         for c in cams:
-            name = f"demo_{i:03d}.mp4" if c == cams[0] else f"demo_{i:03d}_{c}.mp4"
-            writers[c] = (out / name, cv2.VideoWriter(str(out / name), cv2.VideoWriter_fourcc(*"mp4v"), fps, (size, size)))
+            name = f"demo_{i:03d}{ext}" if c == cams[0] else f"demo_{i:03d}_{c}{ext}"
+            writers[c] = (out / name, cv2.VideoWriter(str(out / name), cv2.VideoWriter_fourcc(*fourcc), fps, (size, size)))
         frames = []
         for k, (p, prog) in enumerate(zip(motion.pos, motion.progress, strict=True)):
             quat = _slerp(q_start, q_goal, float(min(1.0, prog)))

@@ -65,3 +65,20 @@ def test_bad_arguments_are_refused(tmp_path):
         generate_demos("stack_blocks", 1, tmp_path, carrier="robot")
     with pytest.raises(ValueError, match="camera"):
         generate_demos("stack_blocks", 1, tmp_path, camera="top")
+
+
+def test_lossless_demos_have_no_codec_noise(tmp_path):
+    def small_changes(path) -> float:
+        f = [x.astype(int) for x in read_video(path)]
+        d = np.abs(np.stack([b - a for a, b in zip(f, f[1:], strict=False)]))
+        return float(((d > 0) & (d <= 2)).mean())  # codec noise: tiny changes where nothing moved
+
+    kw = dict(seed=2, carrier="gripper-tool", size=96, max_frames=20, progress=False)
+    [lossless] = generate_demos("stack_blocks", 1, tmp_path / "ll", codec="lossless", **kw)
+    [mp4] = generate_demos("stack_blocks", 1, tmp_path / "mp4", **kw)
+    assert lossless.suffix == ".avi" and mp4.suffix == ".mp4"
+    side = json.loads(lossless.with_suffix(".json").read_text())
+    assert len(read_video(lossless)) == side["n_frames"] and side["videos"]["main"] == lossless.name
+    assert small_changes(lossless) < small_changes(mp4) / 3
+    with pytest.raises(ValueError, match="codec"):
+        generate_demos("stack_blocks", 1, tmp_path, codec="h265")
