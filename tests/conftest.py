@@ -1,5 +1,4 @@
 import os
-import socket
 import sys
 from pathlib import Path
 
@@ -12,9 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def free_port() -> int:
     """A loopback TCP port nobody listens on right now, for a private test bus."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    from services.bus import free_loopback_port
+
+    return free_loopback_port()
 
 
 @pytest.fixture

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,7 +26,7 @@ from tqdm import tqdm
 
 from schemas import RewardPairQuery, RewardPairReply, RewardVector
 from schemas import keys as K
-from services.bus import Bus, BusSettings, QueryTimeout, RemoteError
+from services.bus import Bus, BusSettings, QueryTimeout, RemoteError, free_loopback_port
 
 RIG_PREFIX = "fleet-"
 STREAM_GAP = 2  # the service's default: it streams R(seq-2 -> seq) for seq > 2
@@ -209,12 +208,6 @@ class Fleet:
         return res
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def tiny_model(path: Path, size: int) -> Path:
     """An untrained task function shaped like a trained one (3 conv + 2 fc, d=3): same cost."""
     from services.reward.model import TaskFunction, save_model
@@ -268,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"eyehand bench fleet: {exc}", file=sys.stderr)
         return 2
     lim = Limits(max_drop=args.max_drop, max_lag_ms=args.max_lag_ms, max_query_ms=args.max_query_ms)
-    port = args.port or _free_port()
+    port = args.port or free_loopback_port()
     rigs = [f"{RIG_PREFIX}{i}" for i in range(args.max_rigs)]
     results: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="eyehand-bench-fleet-") as tmp:

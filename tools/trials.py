@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -21,15 +20,10 @@ import numpy as np
 
 from schemas import ControllerStatus, Frame, JointState, ServoGoal, SimReset
 from schemas import keys as K
-from services.bus import Bus, BusSettings
+from services.bus import Bus, BusSettings, free_loopback_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class TrialError(RuntimeError):
@@ -60,7 +54,7 @@ class ServiceStack:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.robot, self.task, self.variation, self.cameras, self.model = robot, task, variation, cameras, model
         self.clock = clock
-        self.port = port or free_port()
+        self.port = port or free_loopback_port()
         self.rig = rig
         self.procs: dict[str, subprocess.Popen] = {}
         self.bus: Bus | None = None

@@ -1,6 +1,6 @@
 """The Zenoh bus: sessions from profile files, typed pub/sub/query helpers, liveliness."""
 
-from services.bus.config import BusSettings, add_bus_arguments, bus_settings_from_args
+from services.bus.config import BusSettings, add_bus_arguments, bus_settings_from_args, free_loopback_port
 from services.bus.errors import BusError, QueryTimeout, RemoteError
 from services.bus.session import Bus, Publisher, RejectLog
 
@@ -14,4 +14,5 @@ __all__ = [
     "RemoteError",
     "add_bus_arguments",
     "bus_settings_from_args",
+    "free_loopback_port",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import socket
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -71,6 +72,13 @@ class BusSettings(BaseModel):
         if self.mode:
             out += ["--mode", self.mode]
         return out
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now (private buses: tests, benches, eval)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -15,7 +15,6 @@ import json
 import logging
 import os
 import queue
-import socket
 import subprocess
 import sys
 import threading
@@ -28,7 +27,7 @@ import numpy as np
 
 from schemas import ControllerStatus, Frame, JointState, ServoGoal, SimReset, WorldState
 from schemas import keys as K
-from services.bus import Bus, BusSettings, QueryTimeout, RemoteError
+from services.bus import Bus, BusSettings, QueryTimeout, RemoteError, free_loopback_port
 from tools.eval.plan import Plan, RowSpec
 
 log = logging.getLogger("eyehand.eval")
@@ -78,11 +77,6 @@ class TrialResult:
     def to_json(self) -> dict:
         return asdict(self)
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Services:
@@ -148,7 +142,7 @@ class RowRig:
                  port: int | None = None, rig: str | None = None, ready_timeout_s: float = 120.0,
                  goal_images: list[Path] = ()):
         self.row, self.goal_images = row, list(goal_images)
-        self.port = port or free_port()
+        self.port = port or free_loopback_port()
         self.rig = rig or f"eval{self.port}"
         self.services = Services(self.port, self.rig, log_dir)
         self.models, self.seed, self.ready_timeout_s = models, seed, ready_timeout_s
