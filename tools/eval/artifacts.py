@@ -63,8 +63,9 @@ def _cli(args: list[str], log: Path, timeout_s: float) -> None:
         raise ArtifactError(f"`eyehand {' '.join(args)}` exited {proc.returncode}; log {log}:\n{tail}")
 
 
-def demo_video(folder: Path, index: int, camera: str) -> Path:
-    return folder / (f"demo_{index:03d}.mp4" if camera == "main" else f"demo_{index:03d}_{camera}.mp4")
+def demo_video(folder: Path, index: int, camera: str, codec: str = "mp4") -> Path:
+    ext = ".mp4" if codec == "mp4" else ".avi"
+    return folder / (f"demo_{index:03d}{ext}" if camera == "main" else f"demo_{index:03d}_{camera}{ext}")
 
 
 def demos_dir(cache: Path, ds: DemoSet) -> Path:
@@ -84,7 +85,8 @@ def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...],
     cams = ["main", *[c for c in cameras if c != "main"]]
     t0 = time.perf_counter()
     _cli(["demos", "generate", "--task", ds.task, "--count", str(count), "--out", str(folder), "--carrier", ds.carrier,
-          "--seed", str(ds.seed), "--max-frames", str(ds.max_frames), "--size", str(ds.size), "--cameras", ",".join(cams)],
+          "--seed", str(ds.seed), "--max-frames", str(ds.max_frames), "--size", str(ds.size), "--cameras", ",".join(cams),
+          "--codec", ds.codec],
          folder.with_suffix(".log"), timeout_s)
     done.write_text(json.dumps({"count": count, "cameras": cams, "seconds": time.perf_counter() - t0,
                                 "set": ds.model_dump(mode="json")}))
@@ -101,7 +103,7 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
     if (path.parent / "done.json").exists():
         return path
     folder = demos_dir(cache, spec.demos)
-    videos = [demo_video(folder, i, spec.camera) for i in range(spec.count)]
+    videos = [demo_video(folder, i, spec.camera, spec.demos.codec) for i in range(spec.count)]
     missing = [v for v in videos if not v.exists()]
     if missing:
         raise ArtifactError(f"model {spec.key()} needs demo videos that are not there: {missing[:3]}")

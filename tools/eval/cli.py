@@ -64,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demo-counts", type=_ints, default=None, help="Table III demo counts (default 1,5,11)")
     parser.add_argument("--epochs", type=int, default=None, help="training epochs per model (default: the trainer's; --quick 4); no time budget")
     parser.add_argument("--max-frames", type=int, default=None, help="frames per demo at most (default 150; --quick 60)")
+    parser.add_argument("--codec", choices=["mp4", "lossless"], default=None,
+                        help="demo videos: mp4 (default) or lossless, which removes the codec gap to raw live frames")
     parser.add_argument("--max-steps", type=int, default=None, help="servo steps per trial at most (default 60; --quick 30)")
     parser.add_argument("--quick", action="store_true",
                         help="few trials, stack_blocks only, tool and engineered methods, small demo sets, short "
@@ -85,7 +87,7 @@ def settings_from_args(args: argparse.Namespace):
     fields = dict(QUICK) if args.quick else {}
     given = dict(tables=args.tables, tasks=args.tasks, variations=args.variations, methods=args.methods,
                  trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
-                 max_frames=args.max_frames, max_steps=args.max_steps)
+                 max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec)
     fields.update({k: v for k, v in given.items() if v is not None})
     if args.extra_demos is not None:
         fields["extra_demos"] = args.extra_demos or None
@@ -202,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     def goal_images(row):
         if row.goal_demos is None:
             return []
-        return [demo_video(demos_dir(cache, row.goal_demos), 0, c) for c in row.cameras]
+        return [demo_video(demos_dir(cache, row.goal_demos), 0, c, row.goal_demos.codec) for c in row.cameras]
 
     out.mkdir(parents=True, exist_ok=True)
     frames_dir = out / "figures" / "frames"

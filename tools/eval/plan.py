@@ -46,6 +46,7 @@ class DemoSet(BaseModel):
     seed: int = 0
     max_frames: int = Field(150, ge=20, le=600)
     size: int = 580
+    codec: Literal["mp4", "lossless"] = "mp4"
 
     def key(self) -> str:
         return f"{self.task}-{self.carrier}-{_hash(self)}"
@@ -165,6 +166,7 @@ class PlanSettings(BaseModel):
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     max_steps: int = Field(60, ge=1, le=10_000)
     methods: tuple[str, ...] = METHODS
+    codec: Literal["mp4", "lossless"] = Field("mp4", description="demo videos (lossless: no codec noise)")
 
     @field_validator("tables")
     @classmethod
@@ -217,7 +219,7 @@ def build_plan(s: PlanSettings) -> Plan:
     tables: dict[str, list[TableEntry]] = {}
 
     def demo_set(task: str, carrier: str) -> DemoSet:
-        return DemoSet(task=task, carrier=carrier, max_frames=s.max_frames)
+        return DemoSet(task=task, carrier=carrier, max_frames=s.max_frames, codec=s.codec)
 
     def row(task: str, method: str, *, count: int | None = None, variation: str | None = None,
             cameras: tuple[str, ...] = ("main",), step: str | None = None, train: TrainOptions | None = None) -> RowSpec:
