@@ -78,11 +78,14 @@ def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model
                 if i >= 2 and min(w.newest() for w in watch.values()) - 2 >= since:
                     break
             local = TaskFunctionRunner.from_file(model_file, device="cpu")
-            # one (a, b) pair that every rig has seen: the same seqs, different images
-            b = min(w.newest() for w in watch.values())
-            a = b - 2
-            assert a >= since and all(a in w.frames and b in w.frames for w in watch.values())
-            assert all(np.any(w.frames[a] != w.frames[b]) for w in watch.values()), "the robots did not move"
+            # one (a, b) pair that every rig has seen: the same seqs, different images on every rig (idle
+            # robots re-publish their state, so some consecutive frames are identical: search for a pair)
+            newest = min(w.newest() for w in watch.values())
+            pairs = [(b - 2, b) for b in range(newest, since + 1, -1)
+                     if all(b - 2 in w.frames and b in w.frames and np.any(w.frames[b - 2] != w.frames[b])
+                            for w in watch.values())]
+            assert pairs, "no frame pair where every robot moved"
+            a, b = pairs[0]
             expected = {rig: local.reward(w.frames[a], w.frames[b]) for rig, w in watch.items()}
             for rig in RIGS:
                 reply = bus.query(K.reward_pair(rig), RewardPairQuery(cameras=["main"], seq_a=[a], seq_b=[b]),
