@@ -9,6 +9,15 @@ this gives ``T(ds-) = -T(ds+)`` and ``T(0) = 0`` exactly (without it T(0) came o
 bias ``R = J dq`` cannot fit), and tanh of the difference keeps the output in [-1, 1] with
 useful gradients (0.5 * (tanh g - tanh g') would halve them and saturate both halves).
 
+State-pair variant (``input="state"``): the network g sees one prepared frame and
+``T(a, b) = tanh(g(b) - g(a))``. The paper's ds hides whatever did not move, and the target of a
+stacking or insertion task never moves, so a ds network has to learn where the goal is as a
+field over absolute image positions; g sees object and target together. The reward of a chain
+of moves then sums to g(end) - g(start) up to tanh, so no loop of moves is rewarded all round
+(the servo cannot circle a spot the model keeps rewarding), and T(a, a) = 0, T(b, a) = -T(a, b)
+hold exactly, as for the antisymmetric ds network. Every caller goes through ``pair(a, b)``,
+which is the same call for both inputs.
+
 Model file: safetensors weights whose header carries the architecture and the whole metadata
 (so the file alone is enough), plus a readable JSON sidecar ``<path>.json`` with the same
 metadata. Loading never unpickles anything.
@@ -28,7 +37,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from services.reward.preprocess import Preprocess, PreprocessSettings, state_change
+from services.reward.preprocess import Preprocess, PreprocessError, PreprocessSettings
 
 FORMAT = "eyehand-task-function"
 FORMAT_VERSION = 1
@@ -38,8 +47,11 @@ class ModelFileError(ValueError):
     """A model file or its sidecar is missing, unreadable or does not describe a task function."""
 
 
+INPUTS = ("change", "state")
+
+
 class TaskFunction(nn.Module):
-    """T(ds) -> R in [-1, 1]^d from a uint8 state change (N, C, size, size)."""
+    """R(a -> b) in [-1, 1]^d from uint8 prepared frames: T(ds) of the state change, or g(b) - g(a)."""
 
     def __init__(
         self,
@@ -51,8 +63,12 @@ class TaskFunction(nn.Module):
         hidden: int = 64,
         dropout: float = 0.0,
         noise_floor: int = 0,
+        input: str = "change",
     ):
         super().__init__()
+        if input not in INPUTS:
+            raise ValueError(f"input {input!r} is invalid: use one of {INPUTS}")
+        self.input = input
         if not 1 <= d <= 64:
             raise ValueError(f"d {d} is out of range: use 1..64 task DOF")
         if in_channels not in (1, 3):
@@ -99,13 +115,36 @@ class TaskFunction(nn.Module):
             "hidden": self.hidden,
             "dropout": self.dropout,
             "noise_floor": self.noise_floor,
+            "input": self.input,
         }
 
     def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
         """g(x): float input in [0, 1] -> (N, d) before tanh."""
         return self.fc2(self.drop(torch.relu(self.fc1(self.features(x)))))
 
+    def pair(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """R(a -> b) for prepared uint8 frames a, b of shape (N, C, size, size)."""
+        if self.input == "change":
+            return self(b - a)  # uint8 subtraction wraps mod 256: the paper's ds
+        self._check(a, "frame")
+        self._check(b, "frame")
+        n = a.shape[0]
+        h = torch.relu(self.fc1(self.features(torch.cat([a, b]).float().div_(255.0))))
+        # g(b) - g(a) = W2 (h(b) - h(a)): dropout on the difference gives both frames one mask (two
+        # masks would add noise larger than the few-pixel change being scored); the bias cancels.
+        return torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), self.fc2.weight))
+
+    def _check(self, x: torch.Tensor, what: str) -> None:
+        if x.dtype != torch.uint8:
+            raise TypeError(f"TaskFunction takes uint8 {what}s, got {x.dtype}")
+        if x.ndim != 4 or tuple(x.shape[1:]) != (self.in_channels, self.size, self.size):
+            raise ValueError(
+                f"{what} shape {tuple(x.shape)} is invalid: need (N, {self.in_channels}, {self.size}, {self.size})"
+            )
+
     def forward(self, ds: torch.Tensor) -> torch.Tensor:
+        if self.input != "change":
+            raise TypeError("a state-input task function scores frame pairs: call pair(a, b)")
         if ds.dtype != torch.uint8:
             raise TypeError(f"TaskFunction takes uint8 state changes, got {ds.dtype}")
         if ds.ndim != 4 or tuple(ds.shape[1:]) != (self.in_channels, self.size, self.size):
@@ -292,7 +331,7 @@ class TaskFunctionRunner:
         return self.reward_prepped(self.prep(a), self.prep(b))
 
     def reward_prepped(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
-        return self.rewards_changes(state_change(pa, pb)[None])[0]
+        return self.rewards_prepped(pa[None], pb[None])[0]
 
     def rewards(self, pairs: Iterable[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """Many raw frame pairs -> (N, d) float32."""
@@ -304,17 +343,17 @@ class TaskFunctionRunner:
             return np.zeros((0, self.d), np.float32)
         return self.rewards_prepped(np.stack(pa), np.stack(pb))
 
+    @torch.inference_mode()
     def rewards_prepped(self, pa: np.ndarray, pb: np.ndarray, batch: int = 256) -> np.ndarray:
         """Prepared frames (N, C, H, W) a and b -> (N, d) float32 rewards of a -> b."""
-        return self.rewards_changes(state_change(pa, pb), batch=batch)
-
-    @torch.inference_mode()
-    def rewards_changes(self, ds: np.ndarray, batch: int = 256) -> np.ndarray:
-        """State changes (N, C, H, W) uint8 -> (N, d) float32."""
+        if pa.shape != pb.shape or pa.dtype != np.uint8 or pb.dtype != np.uint8:
+            raise PreprocessError(f"frame pairs need equal uint8 shapes, got {pa.shape} {pa.dtype} and "
+                                  f"{pb.shape} {pb.dtype}")
         out = []
-        for i in range(0, len(ds), batch):
-            x = torch.from_numpy(np.ascontiguousarray(ds[i : i + batch])).to(self.device)
-            out.append(self.model(x).float().cpu().numpy())
+        for i in range(0, len(pa), batch):
+            a = torch.from_numpy(np.ascontiguousarray(pa[i : i + batch])).to(self.device)
+            b = torch.from_numpy(np.ascontiguousarray(pb[i : i + batch])).to(self.device)
+            out.append(self.model.pair(a, b).float().cpu().numpy())
         if not out:
             return np.zeros((0, self.d), np.float32)
         return np.concatenate(out).astype(np.float32, copy=False)

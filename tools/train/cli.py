@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--crop-box", type=_box, default=None, metavar="X0,Y0,X1,Y1",
                    help="explicit crop box in source pixels (e.g. for webcam videos)")
     g.add_argument("--gap", type=int, default=2, help="frame gap k of the samples (default 2)")
+    g.add_argument("--input", choices=("change", "state"), default="change",
+                   help="change: T(ds), the paper's network on the state change (default); state: "
+                        "T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in view")
     o = parser.add_argument_group("objective")
     o.add_argument("--objective", choices=("paper", "ranking"), default="ranking",
                    help="ranking: -log sigmoid(D/tau) (default); paper: maximise D + D^2/(2 sigma0^2)")
@@ -76,7 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--epochs", type=int, default=10, help="epochs over all samples (default 10)")
     t.add_argument("--batch-size", type=int, default=32, help="minibatch size (default 32)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
-    t.add_argument("--weight-decay", type=float, default=1e-3, help="Adam weight decay (default 1e-3)")
+    t.add_argument("--weight-decay", type=float, default=None,
+                   help="Adam weight decay (default 1e-3 for --input change, 0 for --input state)")
     t.add_argument("--dropout", type=float, default=0.3, help="dropout before the last layer (default 0.3)")
     t.add_argument("--noise-floor", type=int, default=0,
                    help="drop changes of at most this many grey levels, i.e. the codec noise of mp4 demo videos that raw "
@@ -106,7 +110,7 @@ def settings_from_args(args: argparse.Namespace):
 
     fields = dict(
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box,
-        gap=args.gap, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
+        gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift,

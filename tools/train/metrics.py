@@ -56,7 +56,7 @@ def reward_vectors(
     for i in range(0, len(ia), batch):
         a = frames[torch.as_tensor(ia[i : i + batch])]
         b = frames[torch.as_tensor(ib[i : i + batch])]
-        out.append(model((b - a).to(dev)).float().cpu().numpy())  # uint8 subtraction wraps mod 256
+        out.append(model.pair(a.to(dev), b.to(dev)).float().cpu().numpy())
     if not out:
         return np.zeros((0, model.d), np.float32)
     return np.concatenate(out)

@@ -55,6 +55,9 @@ class TrainSettings(BaseModel):
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
     crop_box: tuple[int, int, int, int] | None = None
     gap: int = 2
+    input: Literal["change", "state"] = "change"
+    """change: the paper's T(ds) of the state change; state: T(a, b) = g(b) - g(a), g seeing whole
+    frames, so the static target is in the input (services/reward/model.py)."""
     objective: Literal["paper", "ranking"] = "ranking"
     antisymmetric: bool | None = None
     """None: on for ranking, off for the paper objective (the paper's network)."""
@@ -70,7 +73,10 @@ class TrainSettings(BaseModel):
     epochs: int = 10
     batch_size: int = 32
     lr: float = 1e-3
-    weight_decay: float = 1e-3
+    weight_decay: float | None = None
+    """Adam's L2 term; None: 1e-3 for the change input, 0 for the state input (there the scored
+    difference g(b) - g(a) starts tiny, and Adam's normalised L2 step then outweighs the loss
+    gradient and drives the network to a constant: training measured flat at chance)."""
     dropout: float = 0.3
     noise_floor: int = Field(0, ge=0, le=32, description="changes of at most this many grey levels are dropped "
                              "(codec noise of the demo videos; live frames are raw); 4 matches mp4v")
@@ -167,6 +173,12 @@ class TrainSettings(BaseModel):
         return self
 
     @property
+    def effective_weight_decay(self) -> float:
+        if self.weight_decay is not None:
+            return self.weight_decay
+        return 0.0 if self.input == "state" else 1e-3
+
+    @property
     def use_antisymmetric(self) -> bool:
         return self.objective == "ranking" if self.antisymmetric is None else self.antisymmetric
 
@@ -222,32 +234,41 @@ class _Pool:
     def __len__(self) -> int:
         return len(self.anchors)
 
-    def change(self, a: np.ndarray, b: np.ndarray) -> torch.Tensor:
-        return self.frames[torch.as_tensor(b)] - self.frames[torch.as_tensor(a)]
+    def pair(self, a: np.ndarray, b: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.frames[torch.as_tensor(a)], self.frames[torch.as_tensor(b)]
 
 
 def _shifter(n: int, max_shift: int, rng: np.random.Generator):
-    """A function that rolls a batch of state changes by per-sample random offsets (or identity)."""
+    """A function that rolls a batch of frame pairs by per-sample random offsets (or identity);
+    both frames of a pair move together, so their state change moves with them."""
     if max_shift <= 0:
-        return lambda x, sel=None: x
+        return lambda pair, sel=None: pair
     offs = rng.integers(-max_shift, max_shift + 1, size=(n, 2))
 
-    def shift(x: torch.Tensor, sel: np.ndarray | None = None) -> torch.Tensor:
-        o = offs if sel is None else offs[sel]
-        # rolling a difference equals the difference of the rolled frames (wrapped edges aside)
+    def roll(x: torch.Tensor, o: np.ndarray) -> torch.Tensor:
         return torch.stack([torch.roll(x[i], (int(dy), int(dx)), dims=(1, 2)) for i, (dy, dx) in enumerate(o)])
 
+    def shift(pair: tuple[torch.Tensor, torch.Tensor], sel: np.ndarray | None = None):
+        o = offs if sel is None else offs[sel]
+        return roll(pair[0], o), roll(pair[1], o)
+
     return shift
+
+
+def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device) -> torch.Tensor:
+    """Scalar rewards R(a -> b) of a batch of frame pairs."""
+    return model.pair(pair[0].to(device), pair[1].to(device)).mean(1)
 
 
 def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device, rng=None):
     """(loss to minimise, reported cost, number of correctly ranked pairs) for one minibatch."""
     a = pool.anchors[idx]
     shift = _shifter(len(idx), s.shift, rng or np.random.default_rng())
-    ds = shift(pool.change(a, a + pool.gap)).to(device)
-    r_pos = model(ds).mean(1)
-    anti = model.antisymmetric
-    r_neg = -r_pos if anti else model(negate_change(ds)).mean(1)
+    fwd = shift(pool.pair(a, a + pool.gap))
+    r_pos = _score(model, fwd, device)
+    # Both inputs are exactly antisymmetric unless the paper's plain network is asked for.
+    anti = model.antisymmetric or model.input == "state"
+    r_neg = -r_pos if anti else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
     d = r_pos - r_neg
     hits = int((d > 0).sum())
     if s.objective == "paper":
@@ -263,9 +284,9 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             aa = a[ok]
             steps = [r_pos[sel]]
             for m in s.progress_gaps[1:]:
-                steps.append(model(shift(pool.change(aa, aa + pool.gap * m), ok).to(device)).mean(1))
+                steps.append(_score(model, shift(pool.pair(aa, aa + pool.gap * m), ok), device))
             if pool.need_back:
-                r_back = model(shift(pool.change(aa, aa - pool.gap), ok).to(device)).mean(1)
+                r_back = _score(model, shift(pool.pair(aa, aa - pool.gap), ok), device)
             else:
                 # antisymmetric: R(t -> t-k) = -R(t-k -> t), another anchor's forward step;
                 # reuse this anchor's own step so no extra pass is needed.
@@ -350,6 +371,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 raise TrainError(f"--resume model has {k}={getattr(pre, k)!r}, not {v!r}: drop the option")
         if "d" in s.model_fields_set and s.d != model.d:
             raise TrainError(f"--resume model has d={model.d}, not {s.d}")
+        if "input" in s.model_fields_set and s.input != model.input:
+            raise TrainError(f"--resume model has input={model.input!r}, not {s.input!r}: drop the option")
         if s.antisymmetric is not None and s.antisymmetric != model.antisymmetric:
             raise TrainError(f"--resume model has antisymmetric={model.antisymmetric}: drop the option")
         # Objective settings not given explicitly continue as the model was trained.
@@ -387,7 +410,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
             train_demos, hold_demos = demos, []
         model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout,
-                             noise_floor=s.noise_floor)
+                             noise_floor=s.noise_floor, input=s.input)
         task = s.task
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")
@@ -396,10 +419,10 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         raise TrainError(f"demos have different frame sizes {sorted(sizes)}: a crop box in pixels needs one size")
 
     model.to(device).train()
-    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.antisymmetric)
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not (model.antisymmetric or model.input == "state"))
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
-    opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
+    opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)
     n_batches = (len(pool) + s.batch_size - 1) // s.batch_size
     bound = obj.paper_bound(s.sigma0_sq) if s.objective == "paper" else None
     eval_set = hold_demos or train_demos
@@ -407,7 +430,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     _log(
         f"train: {len(train_demos)} demos, {len(pool)} samples ({pool.frames.shape[0]} frames "
         f"{tuple(pool.frames.shape[1:])}), held out {len(hold_demos)}; objective {s.objective}"
-        f"{bound_text}, antisymmetric {model.antisymmetric}, "
+        f"{bound_text}, input {model.input}, antisymmetric {model.antisymmetric}, "
         f"progress {s.use_progress}, device {device}"
     )
 
@@ -473,6 +496,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "bound": obj.paper_bound(s.sigma0_sq),
             "tau": s.tau,
             "antisymmetric": model.antisymmetric,
+            "input": model.input,
             "progress": s.use_progress,
             "progress_gaps": list(s.progress_gaps),
             "progress_weight": s.progress_weight,
@@ -482,7 +506,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "epochs_total": epochs_before + epochs_done,
             "batch_size": s.batch_size,
             "lr": s.lr,
-            "weight_decay": s.weight_decay,
+            "weight_decay": s.effective_weight_decay,
             "dropout": model.dropout,
             "shift": s.shift,
             "seed": s.seed,

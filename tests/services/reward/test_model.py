@@ -40,6 +40,27 @@ def test_antisymmetric_reverse_change_negates_the_reward():
     torch.testing.assert_close(m(negate_change(ds)), -m(ds), atol=1e-6, rtol=0)
 
 
+def test_state_input_scores_frame_pairs_antisymmetrically():
+    m = TaskFunction(3, 3, 32, input="state", dropout=0.3).train()  # one dropout mask for both frames
+    a, b = changes(seed=1), changes(seed=2)
+    torch.manual_seed(0)
+    r = m.pair(a, b)
+    assert r.shape == (6, 3) and r.abs().max() <= 1.0
+    m.eval()
+    assert torch.equal(m.pair(a, a), torch.zeros(6, 3))
+    torch.testing.assert_close(m.pair(b, a), -m.pair(a, b), atol=1e-6, rtol=0)
+    with pytest.raises(TypeError, match="pair"):
+        m(b - a)
+    with pytest.raises(ValueError, match="frame shape"):
+        m.pair(a[:, :1], b[:, :1])
+
+
+def test_change_input_pair_is_the_network_on_the_modular_difference():
+    m = TaskFunction(3, 3, 32).eval()
+    a, b = changes(seed=1), changes(seed=2)
+    torch.testing.assert_close(m.pair(a, b), m(b - a))
+
+
 def test_negate_change_matches_reverse_subtraction():
     a, b = changes(seed=1), changes(seed=2)
     assert torch.equal(negate_change(b - a), a - b)

@@ -35,6 +35,21 @@ def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_pa
     assert runner.settings.crop == (8, 8, 56, 56)
 
 
+def test_state_input_model_ranks_held_out_pairs_and_round_trips(square_demos, tmp_path):
+    res = train(square_demos, tmp_path / "s.safetensors", tiny(tmp_path, input="state"))
+    assert res.metrics["rank_share"] > 0.6, res.metrics
+    model, meta = load_model(res.model_path)
+    assert model.input == "state" and meta["objective"]["input"] == "state"
+    runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+    import numpy as np
+
+    frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    assert np.all(runner.reward(frame, frame) == 0)
+    with pytest.raises(TrainError, match="input"):
+        train([], tmp_path / "t.safetensors", TrainSettings(resume=res.model_path, input="change",
+                                                            cache_dir=tmp_path / "cache", progress_bar=False))
+
+
 def test_paper_objective_is_the_plain_network_with_the_bound(square_demos, tmp_path):
     res = train(square_demos, tmp_path / "p.safetensors", tiny(tmp_path, objective="paper", epochs=2))
     model, meta = load_model(res.model_path)
@@ -92,10 +107,13 @@ def test_shift_rolls_every_view_of_a_sample_alike():
     from tools.train.trainer import _shifter
 
     x = torch.arange(2 * 1 * 4 * 4, dtype=torch.uint8).reshape(2, 1, 4, 4)
+    y = x + 100
     shift = _shifter(2, 1, np.random.default_rng(3))
-    a, b = shift(x), shift(x[[1]], np.array([False, True]))
-    assert torch.equal(a[1], b[0])
-    assert torch.equal(_shifter(2, 0, np.random.default_rng(0))(x), x)
+    (a, a2), (b, b2) = shift((x, y)), shift((x[[1]], y[[1]]), np.array([False, True]))
+    assert torch.equal(a[1], b[0]) and torch.equal(a2[1], b2[0])
+    assert torch.equal(a2 - a, torch.full_like(a, 100))  # both frames of a pair move together
+    assert not torch.equal(a, x)
+    assert _shifter(2, 0, np.random.default_rng(0))((x, y))[0] is x
 
 
 def test_augmented_dropout_training_runs(square_demos, tmp_path):
