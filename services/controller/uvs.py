@@ -142,7 +142,18 @@ class UVSSettings(BaseModel):
     line_search: bool = False
     """Undo a bad step and retry with half the trust region before re-estimating J0."""
     min_scale: float = Field(0.125, gt=0, le=1.0)
-    """Line search: re-estimate J0 once the trust-region scale falls under this."""
+    """Line search: re-estimate J0 once the trust-region scale falls under this. Refine: converged
+    once the scale would fall under this."""
+    grow: float = Field(2.0, ge=1.0, le=4.0)
+    """Line search and refine: the trust-region scale is multiplied by this after a good step (at most 1)."""
+    refine: bool = False
+    """Reward target: a bad step (or probes of which none improves) halves the trust region and
+    re-estimates J0 where the robot stands with probes scaled alike, so J is measured at the scale
+    of the next step; a good step doubles the scale back (at most 1). Converged once the scale
+    would fall under min_scale: an optimum of the task function to that resolution. Meant for a
+    task function that saturates (+-1 for moves of the probe size), whose J from full-size probes
+    only holds signs, and whose optimum a fixed trust region keeps stepping across. Refinement
+    re-estimates are not counted against max_reestimates (min_scale bounds them)."""
     return_to_best: bool = True
     """On max_steps/no_progress, move back to the joint offset with the best score."""
 
@@ -348,7 +359,8 @@ class UVS:
         return move
 
     def _start_estimate(self) -> None:
-        p = self.settings.probe
+        refine = self.settings.refine and self.settings.target == "reward"
+        p = self.settings.probe * (self._scale if refine else 1.0)
         if self.settings.j0_scheme == "central":
             basis = np.eye(self.n_joints)
         else:
@@ -360,7 +372,8 @@ class UVS:
         self._probe = _Probe(planned=planned)
         self.phase = "estimating"
         self._bad_run = 0
-        self._scale = 1.0
+        if not refine:
+            self._scale = 1.0
         self._undo = None
 
     def _observe_probe(self, dq: np.ndarray, r: np.ndarray) -> None:
@@ -387,7 +400,11 @@ class UVS:
             for i in range(0, len(probe.obs), 3):
                 away.extend([probe.obs[i], -probe.obs[i + 2]])
             if max(float(o.mean()) for o in away) <= self.settings.converge_progress:
-                self._finish("converged")
+                if self._refining() and self._scale / 2 >= self.settings.min_scale:
+                    self._scale /= 2  # nothing better at this scale: look closer
+                    self._start_estimate()
+                else:
+                    self._finish("converged")
 
     def _progress(self, r: np.ndarray, e_before: np.ndarray | None) -> float:
         if self.settings.target == "reward":
@@ -459,9 +476,16 @@ class UVS:
             self._since_best += 1
         if progress >= s.r_thres:
             self._bad_run = 0
-            self._scale = min(1.0, 2 * self._scale)
+            self._scale = min(1.0, s.grow * self._scale)
             return
         self._bad_run += 1
+        if self._refining():
+            if self._scale / 2 < s.min_scale:
+                self._stopping_now("converged")
+                return
+            self._scale /= 2
+            self._start_estimate()
+            return
         if s.line_search and self._scale / 2 >= s.min_scale:
             self._scale /= 2
             self._undo = -dq
@@ -471,18 +495,28 @@ class UVS:
             self.reestimates += 1
             self._start_estimate()
 
+    def _refining(self) -> bool:
+        return self.settings.refine and self.settings.target == "reward"
+
+    def _stopping_now(self, reason: StopReason) -> None:
+        """Stop at the next move: back to the best offset first (with return_to_best)."""
+        self._stopping = reason
+        if self.settings.return_to_best:
+            self._plan_return()
+
     def _broyden(self, dq: np.ndarray, r: np.ndarray) -> None:
         self.J = broyden_update(self.J, dq, r, self.settings.broyden_alpha)
 
     def _begin_stop(self, reason: StopReason) -> Move | None:
-        self._stopping = reason
-        if self.settings.return_to_best:
-            back = self._best_offset - self.offset
-            dist = float(np.linalg.norm(back))
-            if dist > _MIN_MOVE:
-                n = math.ceil(dist / self.settings.max_step - 1e-9)
-                self._returns.extend(back / n for _ in range(n))
+        self._stopping_now(reason)
         return self._next_servo_move()
+
+    def _plan_return(self) -> None:
+        back = self._best_offset - self.offset
+        dist = float(np.linalg.norm(back))
+        if dist > _MIN_MOVE:
+            n = math.ceil(dist / self.settings.max_step - 1e-9)
+            self._returns.extend(back / n for _ in range(n))
 
     def _finish(self, reason: StopReason) -> None:
         self.phase = "done"

@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--progress-gaps", type=_ints, default=(1, 2), metavar="1,2[,4]",
                    help="progress step sizes as multiples of --gap (default 1,2)")
     o.add_argument("--progress-weight", type=float, default=1.0, help="weight of the progress terms (default 1)")
+    o.add_argument("--cross-demo", type=float, default=0.5, metavar="MARGIN",
+                   help="state input: also rank frames of different demos when one is MARGIN further through its "
+                        "demo (all demos end at the same goal; default 0.5; 0: off)")
     o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
     o.add_argument("--sigma0-sq", type=float, default=0.16,
                    help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
@@ -111,7 +114,7 @@ def settings_from_args(args: argparse.Namespace):
     fields = dict(
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
-        progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, tau=args.tau,
+        progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,

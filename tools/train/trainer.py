@@ -66,6 +66,9 @@ class TrainSettings(BaseModel):
     progress_gaps: tuple[int, ...] = (1, 2)
     """Step sizes as multiples of gap, increasing; R(t->t+k*m) must grow with m."""
     progress_weight: float = 1.0
+    cross_demo: float = Field(0.5, ge=0, le=1)
+    """State input: also rank frames of different demos, the one at least this much further
+    through its demo above (0: off). Ties the demos' potentials together at the shared goal."""
     sigma0_sq: float = 0.16
     confidence: float | None = None
     """If set, sigma0^2 is derived from this confidence level (see objectives.sigma0_sq_from_confidence)."""
@@ -230,6 +233,22 @@ class _Pool:
         self.gap = gap
         self.gaps = gaps
         self.need_back = need_back
+        # Per frame: which demo, and how far through it (frame index scaled to [0, 1]: what any
+        # video has, no ground truth needed), for ranking frames of different demos.
+        self.demo_of = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)]) if lengths else np.zeros(0, int)
+        self.time_frac = np.concatenate([np.arange(n) / max(n - 1, 1) for n in lengths]) if lengths else np.zeros(0)
+
+    def cross_pairs(self, n: int, margin: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Up to n frame pairs (earlier, later) from different demos, the later one at least
+        `margin` further through its demo. All demos end at the same goal, so a frame near the end
+        of one demo is nearer the goal than a frame early in another (with starts 8-17 cm out and
+        margin 0.5, whenever the earlier frame is past the first ~6% of its path)."""
+        i = rng.integers(0, len(self.frames), 4 * n)
+        j = rng.integers(0, len(self.frames), 4 * n)
+        ok = (self.demo_of[i] != self.demo_of[j]) & (np.abs(self.time_frac[i] - self.time_frac[j]) >= margin)
+        i, j = i[ok][:n], j[ok][:n]
+        later = self.time_frac[i] > self.time_frac[j]
+        return np.where(later, j, i), np.where(later, i, j)
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -293,6 +312,11 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
                 r_back = -steps[0]
             p = obj.progress_loss(steps, r_back, s.tau)
             loss = loss + s.progress_weight * p.sum() / len(idx)
+    if s.cross_demo > 0 and model.input == "state":
+        ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng or np.random.default_rng())
+        if len(ea):
+            r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)
+            loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
     return loss, float(loss.detach()), hits
 
 
@@ -379,7 +403,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         prev = meta.get("objective", {})
         carry = {"objective": prev.get("name"), "tau": prev.get("tau"), "sigma0_sq": prev.get("sigma0_sq"),
                  "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
-                 "progress_weight": prev.get("progress_weight")}
+                 "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -500,6 +524,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "progress": s.use_progress,
             "progress_gaps": list(s.progress_gaps),
             "progress_weight": s.progress_weight,
+            "cross_demo": s.cross_demo if model.input == "state" else 0.0,
         },
         "training": {
             "epochs": epochs_done,

@@ -224,6 +224,45 @@ def test_line_search_undoes_a_bad_step_and_halves_the_trust_region():
     assert uvs.status()["scale"] == 1.0  # a good step restores the trust region
 
 
+def saturating_plant(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """Like a learned task function: +-1 for any move of probe size, the sign right."""
+    return np.tanh(40.0 * (progress_reward(q_b) - progress_reward(q_a)))
+
+
+def test_refine_reaches_the_optimum_of_a_saturating_reward_where_a_fixed_trust_region_stalls():
+    fixed, refined = [], []
+    for q0 in starts(6, seed=3):
+        for out, refine in ((fixed, False), (refined, True)):
+            uvs = UVS(UVSSettings(refine=refine, max_steps=60, patience=60, min_scale=0.05), n_joints=3, d=3)
+            trace = closed_loop(uvs, q0, saturating_plant)
+            assert uvs.phase == "done"
+            assert_bounded(trace, uvs.settings.max_step)
+            out.append(np.linalg.norm(fk(trace.q[-1]) - X_GOAL))
+    assert np.median(refined) < 0.01, refined
+    assert np.median(refined) < 0.7 * np.median(fixed), (refined, fixed)  # measured 0.63 vs 1.4 cm
+
+
+def test_refine_halves_probes_after_a_bad_step_and_stops_converged_under_min_scale():
+    A = np.eye(3)
+    uvs = UVS(UVSSettings(refine=True, min_scale=0.5, return_to_best=False), n_joints=3, d=3)
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        uvs.observe(m.dq, A @ m.dq)
+    step = uvs.next_move()
+    uvs.observe(step.dq, -(A @ step.dq))  # a bad step
+    assert uvs.phase == "estimating" and uvs.status()["scale"] == 0.5
+    probe = uvs.next_move()
+    assert probe.kind == "probe" and np.linalg.norm(probe.dq) == pytest.approx(0.5 * uvs.settings.probe)
+    uvs.observe(probe.dq, A @ probe.dq)
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        uvs.observe(m.dq, A @ m.dq)
+    step = uvs.next_move()
+    assert np.linalg.norm(step.dq) <= 0.5 * uvs.settings.max_step + 1e-12
+    uvs.observe(step.dq, -(A @ step.dq))  # bad again: the scale would fall under min_scale
+    assert uvs.next_move() is None and uvs.stop_reason == "converged"
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
