@@ -57,6 +57,8 @@ class TrainOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     objective: Literal["paper", "ranking"] = "ranking"
+    input: Literal["change", "state"] | None = None
+    """None: the trainer's choice (state for ranking, change for the paper objective)."""
     antisymmetric: bool | None = None
     progress: bool = True
     crop: bool = True
@@ -71,6 +73,8 @@ class TrainOptions(BaseModel):
                "--time-budget", f"{self.time_budget_s:g}", "--seed", str(self.seed)]
         if self.epochs is not None:
             out += ["--epochs", str(self.epochs)]
+        if self.input is not None:
+            out += ["--input", self.input]
         if self.antisymmetric is not None:
             out.append("--antisymmetric" if self.antisymmetric else "--no-antisymmetric")
         out.append("--progress" if self.progress else "--no-progress")
@@ -106,6 +110,8 @@ class RowSpec(BaseModel):
     goal_demos: DemoSet | None = None
     """Engineered: the desired view is the last frame of demo 0 of this set, per camera (teaching by showing)."""
     max_steps: int = Field(60, ge=1, le=10_000)
+    refine: bool | None = None
+    """Learned: the controller's --refine (None: its default, on)."""
 
     def key(self) -> str:
         return _hash(self)
@@ -222,7 +228,8 @@ def build_plan(s: PlanSettings) -> Plan:
         return DemoSet(task=task, carrier=carrier, max_frames=s.max_frames, codec=s.codec)
 
     def row(task: str, method: str, *, count: int | None = None, variation: str | None = None,
-            cameras: tuple[str, ...] = ("main",), step: str | None = None, train: TrainOptions | None = None) -> RowSpec:
+            cameras: tuple[str, ...] = ("main",), step: str | None = None, train: TrainOptions | None = None,
+            refine: bool | None = None) -> RowSpec:
         count = count or s.demos
         if method == "engineered":
             r = RowSpec(task=task, variation=variation, method="engineered", controller="engineered", cameras=cameras,
@@ -236,7 +243,7 @@ def build_plan(s: PlanSettings) -> Plan:
                            for c in cameras)
             r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cameras,
                         step=step or ("pinv" if method == "paper" else "transpose"), models=models,
-                        max_steps=s.max_steps)
+                        max_steps=s.max_steps, refine=refine)
         rows.setdefault(r.key(), r)
         return r
 
@@ -270,6 +277,9 @@ def build_plan(s: PlanSettings) -> Plan:
         add("ablation", "no progress ranking", row(base_task, "tool", train=base.model_copy(update={"progress": False})))
         add("ablation", "no input crop", row(base_task, "tool", train=base.model_copy(update={"crop": False})))
         add("ablation", "step pinv(J) R_max", row(base_task, "tool", step="pinv"))
+        add("ablation", "the paper's input: T(ds) of the state change",
+            row(base_task, "tool", train=base.model_copy(update={"input": "change"})))
+        add("ablation", "no refine (fixed trust region)", row(base_task, "tool", refine=False))
     if "cameras" in s.tables:
         for m in (ref, "engineered"):
             for cams in (("main",), ("main", "side")):

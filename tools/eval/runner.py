@@ -132,6 +132,8 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
                           *cam_args, "--step", row.step, "--max-steps", str(row.max_steps), "--no-autostart"]
     if row.controller == "engineered":
         cmds["controller"] += [a for g in goal_images for a in ("--goal-image", str(g))]
+    if row.refine is not None:
+        cmds["controller"] += ["--refine", "on" if row.refine else "off"]
     return cmds
 
 

@@ -53,9 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--crop-box", type=_box, default=None, metavar="X0,Y0,X1,Y1",
                    help="explicit crop box in source pixels (e.g. for webcam videos)")
     g.add_argument("--gap", type=int, default=2, help="frame gap k of the samples (default 2)")
-    g.add_argument("--input", choices=("change", "state"), default="change",
-                   help="change: T(ds), the paper's network on the state change (default); state: "
-                        "T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in view")
+    g.add_argument("--input", choices=("change", "state"), default=None,
+                   help="state: T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in "
+                        "view (default for ranking); change: T(ds), the paper's network on the state change "
+                        "(default for --objective paper)")
     o = parser.add_argument_group("objective")
     o.add_argument("--objective", choices=("paper", "ranking"), default="ranking",
                    help="ranking: -log sigmoid(D/tau) (default); paper: maximise D + D^2/(2 sigma0^2)")

@@ -55,9 +55,10 @@ class TrainSettings(BaseModel):
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
     crop_box: tuple[int, int, int, int] | None = None
     gap: int = 2
-    input: Literal["change", "state"] = "change"
+    input: Literal["change", "state"] | None = None
     """change: the paper's T(ds) of the state change; state: T(a, b) = g(b) - g(a), g seeing whole
-    frames, so the static target is in the input (services/reward/model.py)."""
+    frames, so the static target is in the input (services/reward/model.py). None: state for the
+    ranking objective (measured better in the loop), change for the paper objective (its network)."""
     objective: Literal["paper", "ranking"] = "ranking"
     antisymmetric: bool | None = None
     """None: on for ranking, off for the paper objective (the paper's network)."""
@@ -176,10 +177,16 @@ class TrainSettings(BaseModel):
         return self
 
     @property
+    def input_kind(self) -> str:
+        if self.input is not None:
+            return self.input
+        return "change" if self.objective == "paper" else "state"
+
+    @property
     def effective_weight_decay(self) -> float:
         if self.weight_decay is not None:
             return self.weight_decay
-        return 0.0 if self.input == "state" else 1e-3
+        return 0.0 if self.input_kind == "state" else 1e-3
 
     @property
     def use_antisymmetric(self) -> bool:
@@ -395,7 +402,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 raise TrainError(f"--resume model has {k}={getattr(pre, k)!r}, not {v!r}: drop the option")
         if "d" in s.model_fields_set and s.d != model.d:
             raise TrainError(f"--resume model has d={model.d}, not {s.d}")
-        if "input" in s.model_fields_set and s.input != model.input:
+        if s.input is not None and s.input != model.input:
             raise TrainError(f"--resume model has input={model.input!r}, not {s.input!r}: drop the option")
         if s.antisymmetric is not None and s.antisymmetric != model.antisymmetric:
             raise TrainError(f"--resume model has antisymmetric={model.antisymmetric}: drop the option")
@@ -434,7 +441,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
             train_demos, hold_demos = demos, []
         model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout,
-                             noise_floor=s.noise_floor, input=s.input)
+                             noise_floor=s.noise_floor, input=s.input_kind)
         task = s.task
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")

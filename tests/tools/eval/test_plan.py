@@ -41,9 +41,10 @@ def test_ablation_switches_off_one_thing_per_row():
     rows = [plan.rows[e.row] for e in plan.tables["ablation"]]
     base = rows[0]
     for r in rows[1:]:
-        diffs = [k for k in ("objective", "antisymmetric", "progress", "crop") if getattr(r.models[0].train, k)
+        diffs = [k for k in ("objective", "input", "antisymmetric", "progress", "crop") if getattr(r.models[0].train, k)
                  != getattr(base.models[0].train, k)]
-        assert len(diffs) + (r.step != base.step) in (1, 2)  # the paper objective also sets antisymmetric explicitly
+        # the paper objective also sets antisymmetric explicitly
+        assert len(diffs) + (r.step != base.step) + (r.refine != base.refine) in (1, 2)
 
 
 def test_quick_plan_is_small():
@@ -57,3 +58,20 @@ def test_bad_settings_name_the_value(field, value):
     with pytest.raises(ValidationError) as e:
         PlanSettings(**{field: value})
     assert str(value if not isinstance(value, tuple) else value[0]) in str(e.value)
+
+
+def test_ablation_rows_reach_the_trainer_and_the_controller():
+    from pathlib import Path
+
+    from tools.eval.runner import service_commands
+
+    plan = build_plan(PlanSettings(tables=("ablation",)))
+    by_label = {e.label: plan.rows[e.row] for e in plan.tables["ablation"]}
+    change = by_label["the paper's input: T(ds) of the state change"]
+    args = change.models[0].train.cli_args()
+    assert args[args.index("--input") + 1] == "change"
+    fixed = by_label["no refine (fixed trust region)"]
+    ctl = service_commands(fixed, {"main": Path("m.safetensors")}, seed=0)["controller"]
+    assert ctl[ctl.index("--refine") + 1] == "off"
+    default = service_commands(by_label["default (all improvements)"], {"main": Path("m.safetensors")}, seed=0)
+    assert "--refine" not in default["controller"]  # the controller's own default (on for learned)
