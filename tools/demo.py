@@ -27,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="what the demonstrator carries the object with (default: %(default)s)")
     parser.add_argument("--codec", choices=["mp4", "lossless"], default="mp4",
                         help="demo videos: mp4, or lossless (no codec noise; measured better in the loop)")
+    parser.add_argument("--cameras", default="main", type=lambda v: tuple(c for c in v.split(",") if c),
+                        help="comma-separated cameras, e.g. main,side: one task function per camera (default: %(default)s)")
     parser.add_argument("--trials", type=int, default=3, help="trials per controller (default: %(default)s)")
     parser.add_argument("--train-budget", type=float, default=150.0, help="training time budget in seconds (0: none)")
     parser.add_argument("--step", choices=["transpose", "pinv"], default="transpose", help="UVS step rule")
@@ -39,27 +41,34 @@ def _key(**kw) -> str:
     return hashlib.sha256(json.dumps(kw, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def prepare_model(task: str, demos: int, carrier: str, budget: float, fresh: bool, codec: str = "mp4",
-                  cache: Path = CACHE) -> tuple[Path, Path]:
-    """Demos and model, from the cache when the same settings made them before."""
+def prepare_models(task: str, demos: int, carrier: str, budget: float, fresh: bool, codec: str = "mp4",
+                   cache: Path = CACHE, cameras: tuple[str, ...] = ("main",)) -> tuple[Path, dict[str, Path]]:
+    """Demos and one model per camera, from the cache when the same settings made them before."""
     from services.scene.demos import generate_demos
     from tools.train.trainer import TrainSettings, train
 
-    demo_dir = cache / (f"demos-{task}-{carrier}-{demos}" + ("" if codec == "mp4" else f"-{codec}"))
+    views = "" if cameras == ("main",) else "-" + "+".join(cameras)
+    demo_dir = cache / (f"demos-{task}-{carrier}-{demos}" + ("" if codec == "mp4" else f"-{codec}") + views)
     if fresh or not (demo_dir / "done").exists():
-        print(f"[1/4] rendering {demos} {carrier} demonstrations of {task} -> {demo_dir}", flush=True)
-        generate_demos(task, demos, demo_dir, seed=1, carrier=carrier, codec=codec)
+        print(f"[1/4] rendering {demos} {carrier} demonstrations of {task} ({', '.join(cameras)}) -> {demo_dir}", flush=True)
+        generate_demos(task, demos, demo_dir, seed=1, carrier=carrier, codec=codec, camera=list(cameras))
         (demo_dir / "done").write_text("ok\n")
     else:
         print(f"[1/4] demonstrations: cached in {demo_dir}", flush=True)
     settings = TrainSettings(task=task, time_budget=budget or None)  # 0: no budget
-    model = cache / f"model-{_key(task=task, demos=demos, carrier=carrier, codec=codec, settings=settings.model_dump(mode='json'))}.safetensors"
-    if fresh or not model.exists():
-        print(f"[2/4] learning the task function (budget {budget:.0f} s) -> {model}", flush=True)
-        train(sorted(demo_dir.glob("demo_???.*[4i]")), model, settings)
-    else:
-        print(f"[2/4] task function: cached {model}", flush=True)
-    return demo_dir, model
+    models = {}
+    for cam in cameras:
+        key = _key(task=task, demos=demos, carrier=carrier, codec=codec, camera=cam,
+                   settings=settings.model_dump(mode="json"))
+        model = cache / f"model-{cam}-{key}.safetensors"
+        videos = sorted(demo_dir.glob("demo_???.*[4i]" if cam == cameras[0] else f"demo_???_{cam}.*[4i]"))
+        if fresh or not model.exists():
+            print(f"[2/4] learning the task function for camera {cam} (budget {budget:.0f} s) -> {model}", flush=True)
+            train(videos, model, settings.model_copy(update={"probe": cam == "main"}))
+        else:
+            print(f"[2/4] task function for camera {cam}: cached {model}", flush=True)
+        models[cam] = model
+    return demo_dir, models
 
 
 def write_report(out: Path, trials: list[Trial], meta: dict) -> Path:
@@ -123,15 +132,18 @@ def _f(x) -> str:
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
-    demo_dir, model = prepare_model(args.task, args.demos, args.carrier, args.train_budget, args.fresh, args.codec,
-                                    args.cache_dir)
+    demo_dir, models = prepare_models(args.task, args.demos, args.carrier, args.train_budget, args.fresh, args.codec,
+                                      args.cache_dir, args.cameras)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = args.out / stamp
     print("[3/4] starting robot-sim, camera, reward and controller as separate processes", flush=True)
     trials: list[Trial] = []
     seeds = [100 + i for i in range(args.trials)]
-    with ServiceStack(out / "logs", task=args.task, model=model, rig="demo") as stack:
-        for tf, extra in (("learned", ["--step", args.step]), ("engineered", ["--goal-image", str(next(demo_dir.glob("demo_000.*[4i]")))])):
+    goal_videos = [str(next(demo_dir.glob("demo_000.*[4i]" if c == args.cameras[0] else f"demo_000_{c}.*[4i]")))
+                   for c in args.cameras]
+    with ServiceStack(out / "logs", task=args.task, model=models, rig="demo", cameras=args.cameras) as stack:
+        for tf, extra in (("learned", ["--step", args.step]),
+                          ("engineered", [a for g in goal_videos for a in ("--goal-image", g)])):
             stack.use_controller(tf, *extra)
             for seed in seeds:
                 print(f"[4/4] {tf} trial seed {seed} ...", end=" ", flush=True)
@@ -140,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
                 s = trial.summary
                 print(f"{s.get('stop_reason')}: {_f(s.get('pixel_error'))} px, {_f(None if s.get('error_3d_m') is None else 100 * s['error_3d_m'])} cm",
                       flush=True)
-    meta = {"task": args.task, "demos": args.demos, "carrier": args.carrier, "codec": args.codec, "model": str(model), "step": args.step,
+    meta = {"task": args.task, "demos": args.demos, "carrier": args.carrier, "codec": args.codec,
+            "cameras": list(args.cameras), "model": ", ".join(f"{c}={m}" for c, m in models.items()), "step": args.step,
             "total_s": time.monotonic() - t0}
     write_report(out, trials, meta)
     print()

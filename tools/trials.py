@@ -48,7 +48,7 @@ class Trial:
 
 class ServiceStack:
     def __init__(self, log_dir: Path, *, robot: str = "arm6", task: str = "stack_blocks", variation: str | None = None,
-                 cameras: tuple[str, ...] = ("main",), model: Path | None = None, rig: str = "trials",
+                 cameras: tuple[str, ...] = ("main",), model: Path | dict[str, Path] | None = None, rig: str = "trials",
                  port: int | None = None, clock: str = "lockstep"):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -102,7 +102,10 @@ class ServiceStack:
             self._start(f"camera-{cam}", "camera", "--source", "sim", "--camera", cam, "--fps", fps)
         if self.model is not None:
             cams = [a for c in self.cameras for a in ("--camera", c)]
-            self._start("reward", "reward", "--model", str(self.model), *cams)
+            # one model for every camera, or one per camera ({camera: path})
+            models = ([a for c, m in self.model.items() for a in ("--model", f"{c}={m}")] if isinstance(self.model, dict)
+                      else ["--model", str(self.model)])
+            self._start("reward", "reward", *models, *cams)
         self._wait_alive("robot")
         for _ in self.cameras:
             self._wait_alive("camera")

@@ -6,7 +6,7 @@ runs once. Methods:
 
 - ``paper``: the paper's method as written: objective D + D^2/(2 sigma0^2), plain tanh network,
   gray whole frames, bare-hand demos, step pinv(J) R_max;
-- ``hand``: our default task function (trainer defaults) on bare-hand demos, gradient step;
+- ``hand``: our default task function (trainer defaults: state input) on bare-hand demos, gradient step with refine;
 - ``tool``: the same on demos with a hand-held copy of the gripper (closes the embodiment gap);
 - ``engineered``: colour-blob point-to-point UVS, no learning (the classic baseline).
 """

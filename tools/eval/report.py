@@ -320,9 +320,9 @@ def write_report(results: dict, out: Path) -> dict[str, Path]:
         "'mean error'; (all) is over every trial. Training is the optimisation time (images only). "
         "The paper's numbers were measured by hand on a real robot; ours are simulation.",
         "Methods: **paper** = the method as written (objective D + D^2/(2 sigma0^2), plain network, gray whole frames, "
-        "bare-hand demos, step pinv(J) R_max); **hand** / **tool** = our default task function (logistic ranking, "
-        "antisymmetric network, progress ranking, colour, workspace crop, gradient step J^T R_max) on bare-hand / "
-        "gripper-tool demos; **engineered** = colour-blob point-to-point UVS whose desired view is the last frame of a "
+        "bare-hand demos, step pinv(J) R_max); **hand** / **tool** = our default task function (the state input "
+        "T(a, b) = tanh(g(b) - g(a)) on whole frames, logistic, progress and cross-demo ranking, colour, workspace "
+        "crop; gradient step J^T R_max with refine) on bare-hand / gripper-tool demos; **engineered** = colour-blob point-to-point UVS whose desired view is the last frame of a "
         "demo (no learning).",
     ]
     code = results.get("code")
