@@ -22,15 +22,18 @@ CACHE = ROOT / "cache" / "demo"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="stack_blocks", help="task (default: %(default)s)")
-    parser.add_argument("--demos", type=int, default=11, help="number of demonstrations (the paper used 11)")
+    parser.add_argument("--demos", type=int, default=60,
+                        help="number of demonstrations (default %(default)s: measured 9/10 with two cameras; the paper used 11)")
     parser.add_argument("--carrier", choices=["gripper-tool", "hand"], default="gripper-tool",
                         help="what the demonstrator carries the object with (default: %(default)s)")
-    parser.add_argument("--codec", choices=["mp4", "lossless"], default="mp4",
-                        help="demo videos: mp4, or lossless (no codec noise; measured better in the loop)")
-    parser.add_argument("--cameras", default="main", type=lambda v: tuple(c for c in v.split(",") if c),
-                        help="comma-separated cameras, e.g. main,side: one task function per camera (default: %(default)s)")
+    parser.add_argument("--codec", choices=["mp4", "lossless"], default="lossless",
+                        help="demo videos: lossless (default: no codec noise, like live frames) or mp4")
+    parser.add_argument("--cameras", default="main,side", type=lambda v: tuple(c for c in v.split(",") if c),
+                        help="comma-separated cameras, one task function per camera (default: %(default)s; one camera "
+                             "cannot see depth)")
     parser.add_argument("--trials", type=int, default=3, help="trials per controller (default: %(default)s)")
-    parser.add_argument("--train-budget", type=float, default=150.0, help="training time budget in seconds (0: none)")
+    parser.add_argument("--train-budget", type=float, default=0.0,
+                        help="training time budget in seconds per model (default 0: none, all 10 epochs)")
     parser.add_argument("--step", choices=["transpose", "pinv"], default="transpose", help="UVS step rule")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo", help="report folder root")
     parser.add_argument("--fresh", action="store_true", help="ignore cached demos and model")
