@@ -91,6 +91,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "live frames lack (4 matches mp4v; default 0: off)")
     t.add_argument("--shift", type=int, default=4, metavar="PX",
                    help="augmentation: random shift of each state change by up to PX input pixels (default 4; 0 off)")
+    t.add_argument("--erase", type=int, default=0, metavar="N",
+                   help="augmentation: N random single-colour boxes per sample, the same in both frames (default 0: off)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
     t.add_argument("--time-budget", type=float, default=150.0, metavar="SECONDS",
                    help="stop optimising after this many seconds (default 150; 0: no limit)")
@@ -117,7 +119,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
-        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift,
+        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe,

@@ -85,6 +85,8 @@ class TrainSettings(BaseModel):
     noise_floor: int = Field(0, ge=0, le=32, description="changes of at most this many grey levels are dropped "
                              "(codec noise of the demo videos; live frames are raw); 4 matches mp4v")
     """Dropout before the last layer (training only)."""
+    erase: int = Field(0, ge=0, le=8)
+    """Augmentation: this many random single-colour boxes per sample, the same in both frames (0: off)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
     sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
@@ -281,6 +283,28 @@ def _shifter(n: int, max_shift: int, rng: np.random.Generator):
     return shift
 
 
+def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator):
+    """Augmentation after `shift`: `boxes` rectangles per sample (sides up to a quarter of the image)
+    painted one random colour, the same in both frames of a pair, so the change they score is kept
+    while whatever the boxes cover (a hand, a forearm, an arm link) cannot be relied on."""
+    plan = rng.random((n, boxes, 7))
+
+    def erase(pair, sel=None):
+        a, b = (t.clone() for t in shift(pair, sel))
+        p = plan if sel is None else plan[sel]
+        size = a.shape[-1]
+        for i in range(a.shape[0]):
+            for x0, y0, w, h, r, g, bl in p[i]:
+                w, h = 1 + int(w * size / 4), 1 + int(h * size / 4)
+                x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
+                colour = torch.tensor([r, g, bl][: a.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
+                a[i, :, y0:y0 + h, x0:x0 + w] = colour[:, None, None]
+                b[i, :, y0:y0 + h, x0:x0 + w] = colour[:, None, None]
+        return a, b
+
+    return erase
+
+
 def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device) -> torch.Tensor:
     """Scalar rewards R(a -> b) of a batch of frame pairs."""
     return model.pair(pair[0].to(device), pair[1].to(device)).mean(1)
@@ -289,7 +313,10 @@ def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device)
 def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device, rng=None):
     """(loss to minimise, reported cost, number of correctly ranked pairs) for one minibatch."""
     a = pool.anchors[idx]
-    shift = _shifter(len(idx), s.shift, rng or np.random.default_rng())
+    rng = rng or np.random.default_rng()
+    shift = _shifter(len(idx), s.shift, rng)
+    if s.erase:
+        shift = _with_erasing(shift, len(idx), s.erase, rng)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
     # Both inputs are exactly antisymmetric unless the paper's plain network is asked for.
@@ -541,6 +568,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "weight_decay": s.effective_weight_decay,
             "dropout": model.dropout,
             "shift": s.shift,
+            "erase": s.erase,
             "seed": s.seed,
             "samples": len(pool),
             "samples_per_s": sps,

@@ -120,3 +120,21 @@ def test_augmented_dropout_training_runs(square_demos, tmp_path):
     res = train(square_demos, tmp_path / "a.safetensors", tiny(tmp_path, epochs=1, shift=2, dropout=0.2))
     model, meta = load_model(res.model_path)
     assert model.dropout == 0.2 and meta["training"]["shift"] == 2
+
+
+def test_erasing_paints_the_same_boxes_into_both_frames_of_a_pair():
+    import numpy as np
+    import torch
+
+    from tools.train.trainer import _shifter, _with_erasing
+
+    a = torch.zeros(3, 3, 32, 32, dtype=torch.uint8)
+    b = a + 7
+    erase = _with_erasing(_shifter(3, 0, np.random.default_rng(0)), 3, 2, np.random.default_rng(1))
+    ea, eb = erase((a, b))
+    painted = (ea != 0).any(1)
+    assert painted.any() and not painted.all()  # some pixels covered, not all
+    diff = (eb.int() - ea.int()).permute(0, 2, 3, 1)  # (N, H, W, C)
+    assert torch.all(diff[painted] == 0)  # the boxes are the same in a and b
+    assert torch.all(diff[~painted] == 7)  # elsewhere the pair is untouched
+    assert torch.equal(a, torch.zeros_like(a))  # the pool's frames are not modified in place
