@@ -63,7 +63,7 @@ class TrainOptions(BaseModel):
     progress: bool = True
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
-    size: int = 128
+    size: int = 160
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0

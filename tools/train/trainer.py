@@ -49,7 +49,7 @@ class TrainSettings(BaseModel):
 
     task: str = "stack_blocks"
     d: int = Field(3, description="task DOF: length of the reward vector")
-    size: int = 128
+    size: int = 160
     colour: Literal["gray", "rgb"] = "rgb"
     crop: bool = True
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
