@@ -44,6 +44,11 @@ def _key(**kw) -> str:
     return hashlib.sha256(json.dumps(kw, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def _video_pattern(index: str, camera: str, cameras: tuple[str, ...]) -> str:
+    """Glob of demo videos (.mp4 or .avi) of one camera: demo_XXX.* for the first, demo_XXX_<cam>.* else."""
+    return f"demo_{index}.*[4i]" if camera == cameras[0] else f"demo_{index}_{camera}.*[4i]"
+
+
 def prepare_models(task: str, demos: int, carrier: str, budget: float, fresh: bool, codec: str = "mp4",
                    cache: Path = CACHE, cameras: tuple[str, ...] = ("main",)) -> tuple[Path, dict[str, Path]]:
     """Demos and one model per camera, from the cache when the same settings made them before."""
@@ -64,7 +69,7 @@ def prepare_models(task: str, demos: int, carrier: str, budget: float, fresh: bo
         key = _key(task=task, demos=demos, carrier=carrier, codec=codec, camera=cam,
                    settings=settings.model_dump(mode="json"))
         model = cache / f"model-{cam}-{key}.safetensors"
-        videos = sorted(demo_dir.glob("demo_???.*[4i]" if cam == cameras[0] else f"demo_???_{cam}.*[4i]"))
+        videos = sorted(demo_dir.glob(_video_pattern("???", cam, cameras)))
         if fresh or not model.exists():
             print(f"[2/4] learning the task function for camera {cam} (budget {budget:.0f} s) -> {model}", flush=True)
             train(videos, model, settings.model_copy(update={"probe": cam == "main"}))
@@ -142,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
     print("[3/4] starting robot-sim, camera, reward and controller as separate processes", flush=True)
     trials: list[Trial] = []
     seeds = [100 + i for i in range(args.trials)]
-    goal_videos = [str(next(demo_dir.glob("demo_000.*[4i]" if c == args.cameras[0] else f"demo_000_{c}.*[4i]")))
-                   for c in args.cameras]
+    goal_videos = [str(next(demo_dir.glob(_video_pattern("000", c, args.cameras)))) for c in args.cameras]
     with ServiceStack(out / "logs", task=args.task, model=models, rig="demo", cameras=args.cameras) as stack:
         for tf, extra in (("learned", ["--step", args.step]),
                           ("engineered", [a for g in goal_videos for a in ("--goal-image", g)])):

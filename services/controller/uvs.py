@@ -359,7 +359,7 @@ class UVS:
         return move
 
     def _start_estimate(self) -> None:
-        refine = self.settings.refine and self.settings.target == "reward"
+        refine = self._refining()
         p = self.settings.probe * (self._scale if refine else 1.0)
         if self.settings.j0_scheme == "central":
             basis = np.eye(self.n_joints)

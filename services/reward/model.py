@@ -122,6 +122,11 @@ class TaskFunction(nn.Module):
         """g(x): float input in [0, 1] -> (N, d) before tanh."""
         return self.fc2(self.drop(torch.relu(self.fc1(self.features(x)))))
 
+    @property
+    def exactly_antisymmetric(self) -> bool:
+        """T(b, a) = -T(a, b) by construction (the antisymmetric ds network or the state input)."""
+        return self.antisymmetric or self.input == "state"
+
     def pair(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """R(a -> b) for prepared uint8 frames a, b of shape (N, C, size, size)."""
         if self.input == "change":
@@ -145,13 +150,7 @@ class TaskFunction(nn.Module):
     def forward(self, ds: torch.Tensor) -> torch.Tensor:
         if self.input != "change":
             raise TypeError("a state-input task function scores frame pairs: call pair(a, b)")
-        if ds.dtype != torch.uint8:
-            raise TypeError(f"TaskFunction takes uint8 state changes, got {ds.dtype}")
-        if ds.ndim != 4 or tuple(ds.shape[1:]) != (self.in_channels, self.size, self.size):
-            raise ValueError(
-                f"state change shape {tuple(ds.shape)} is invalid: need (N, {self.in_channels}, "
-                f"{self.size}, {self.size})"
-            )
+        self._check(ds, "state change")
         ds = drop_small_changes(ds, self.noise_floor)
         x = ds.float().div_(255.0)
         if not self.antisymmetric:

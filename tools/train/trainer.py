@@ -319,9 +319,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
         shift = _with_erasing(shift, len(idx), s.erase, rng)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
-    # Both inputs are exactly antisymmetric unless the paper's plain network is asked for.
-    anti = model.antisymmetric or model.input == "state"
-    r_neg = -r_pos if anti else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
+    r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
     d = r_pos - r_neg
     hits = int((d > 0).sum())
     if s.objective == "paper":
@@ -347,7 +345,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             p = obj.progress_loss(steps, r_back, s.tau)
             loss = loss + s.progress_weight * p.sum() / len(idx)
     if s.cross_demo > 0 and model.input == "state":
-        ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng or np.random.default_rng())
+        ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng)
         if len(ea):
             r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)
             loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
@@ -477,7 +475,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         raise TrainError(f"demos have different frame sizes {sorted(sizes)}: a crop box in pixels needs one size")
 
     model.to(device).train()
-    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not (model.antisymmetric or model.input == "state"))
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric)
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)
