@@ -1,7 +1,7 @@
 """Frame preprocessing shared by training and the live reward service.
 
 A camera frame (H, W, 3) RGB uint8 becomes a small (C, size, size) uint8 image: optional fixed
-crop of the workspace, INTER_AREA resize, optional grayscale. Two prepared frames a, b give a
+crop of the workspace, optional focus on named colours, INTER_AREA resize, optional grayscale. Two prepared frames a, b give a
 state change ``(b - a) mod 256`` (uint8 wrap-around, like PIL ``ImageChops.subtract_modulo``).
 
 The same ``Preprocess`` object must be used at training and at run time: a model stores its
@@ -21,6 +21,36 @@ class PreprocessError(ValueError):
     """A frame or a preprocess setting is unusable; names the bad value and what is allowed."""
 
 
+# A pixel belongs to a focus colour when its hue and saturation are near the colour's (OpenCV
+# HSV units: hue 0..179, saturation 0..255). Value is left free: shading changes brightness, not
+# hue or saturation. Saturation separates colours of one hue: stack_blocks' target (219) from the
+# arm6 links' blue (150-163), and the red block (225) from skin (under 150).
+FOCUS_HUE_TOL = 6
+FOCUS_SAT_TOL = 40
+FOCUS_MIN_VALUE = 30  # darker pixels have no reliable hue
+MIN_FOCUS_SATURATION = 0.35
+FOCUS_FILL = 128
+
+
+def saturation(rgb) -> float:
+    hi = max(rgb)
+    return 0.0 if hi <= 0 else 1.0 - min(rgb) / hi
+
+
+def focus_mask(img_rgb: np.ndarray, colours) -> np.ndarray:
+    """(H, W) bool: pixels whose hue and saturation match one of `colours` (RGB 0..1)."""
+    hsv = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2HSV)
+    h, s, v = (hsv[..., i].astype(np.int16) for i in range(3))
+    keep = np.zeros(img_rgb.shape[:2], bool)
+    for rgb in colours:
+        ref = cv2.cvtColor(np.array([[rgb]], np.float32), cv2.COLOR_RGB2HSV)[0, 0]
+        ref_h, ref_s = ref[0] / 2.0, ref[1] * 255.0  # float HSV: hue in degrees, saturation 0..1
+        dh = np.abs(h - ref_h)
+        dh = np.minimum(dh, 180 - dh)  # hue is circular
+        keep |= (dh <= FOCUS_HUE_TOL) & (np.abs(s - ref_s) <= FOCUS_SAT_TOL)
+    return keep & (v >= FOCUS_MIN_VALUE)
+
+
 class PreprocessSettings(BaseModel):
     """How raw frames become network input."""
 
@@ -34,6 +64,10 @@ class PreprocessSettings(BaseModel):
     """Fixed workspace crop (x0, y0, x1, y1) in source pixels, applied before resizing."""
     gap: int = 2
     """Frame gap k of the training samples ds+ = s[t+k] - s[t] (1..64)."""
+    focus: tuple[tuple[float, float, float], ...] = ()
+    """Object-centred input: keep only pixels of these RGB colours (0..1; the task's object and
+    target), everything else turns mid-gray. Hides what carries the object, so a model trained on
+    a bare hand sees the same input when the robot's arm carries it (empty: off)."""
 
     @field_validator("size")
     @classmethod
@@ -47,6 +81,17 @@ class PreprocessSettings(BaseModel):
     def _gap_range(cls, v: int) -> int:
         if not 1 <= v <= 64:
             raise ValueError(f"gap {v} is out of range: use 1..64 frames")
+        return v
+
+    @field_validator("focus")
+    @classmethod
+    def _focus_colours(cls, v: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float], ...]:
+        for rgb in v:
+            if not all(0.0 <= c <= 1.0 for c in rgb):
+                raise ValueError(f"focus colour {rgb} is invalid: RGB components in 0..1")
+            if saturation(rgb) < MIN_FOCUS_SATURATION:
+                raise ValueError(f"focus colour {rgb} is too pale to pick out by hue (saturation "
+                                 f"{saturation(rgb):.2f} < {MIN_FOCUS_SATURATION}): leave it out")
         return v
 
     @model_validator(mode="after")
@@ -95,6 +140,9 @@ class Preprocess:
             if x1 > w or y1 > h:
                 raise PreprocessError(f"crop {s.crop} does not fit a {w}x{h} frame: need x1 <= {w}, y1 <= {h}")
             img = img[y0:y1, x0:x1]
+        if s.focus:
+            # At source resolution, before the resize, so the mask follows the object's edges.
+            img = np.where(focus_mask(img, s.focus)[..., None], img, np.uint8(FOCUS_FILL))
         # INTER_AREA averages the covered source pixels: no aliasing of the fine texture of a
         # 580 px frame, and it is the fastest good-quality downscale in OpenCV.
         img = cv2.resize(img, (s.size, s.size), interpolation=cv2.INTER_AREA)

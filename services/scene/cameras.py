@@ -36,10 +36,14 @@ class CameraDef:
 
 
 # `main`: a webcam in front of the table looking down at about 40 degrees; `side`: from +x,
-# low, roughly orthogonal to `main`, so height above the table can be seen.
+# low, roughly orthogonal to `main`, so height above the table can be seen; `left`: front left,
+# low, 50 degrees from `main`. The robot's fingers close along x, so from `side` a finger hides
+# the held object, while `left` sees it between them: the second view for object-centred input
+# (`eyehand train --focus`), which hides everything but the object and the target.
 CAMERAS: dict[str, CameraDef] = {
     "main": CameraDef("main", pos=(0.10, -0.50, 0.52), lookat=(0.0, 0.02, 0.05), fovy_deg=40.0),
     "side": CameraDef("side", pos=(0.78, 0.06, 0.26), lookat=(0.0, 0.0, 0.07), fovy_deg=36.0),
+    "left": CameraDef("left", pos=(-0.42, -0.58, 0.20), lookat=(0.0, 0.02, 0.07), fovy_deg=36.0),
 }
 
 

@@ -52,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-crop", dest="crop", action="store_false", help="use whole frames")
     g.add_argument("--crop-box", type=_box, default=None, metavar="X0,Y0,X1,Y1",
                    help="explicit crop box in source pixels (e.g. for webcam videos)")
+    g.add_argument("--focus", default="off", metavar="off|auto|#RRGGBB,...",
+                   help="object-centred input: keep only pixels of the object's and target's colours, the rest "
+                        "gray, so the carrier (hand or robot arm) is hidden; auto reads the colours from the "
+                        "demo sidecars (default off)")
     g.add_argument("--gap", type=int, default=2, help="frame gap k of the samples (default 2)")
     g.add_argument("--input", choices=("change", "state"), default=None,
                    help="state: T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in "
@@ -115,7 +119,7 @@ def settings_from_args(args: argparse.Namespace):
     from tools.train.trainer import TrainSettings
 
     fields = dict(
-        task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box,
+        task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box, focus=args.focus,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,

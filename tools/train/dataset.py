@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.reward.preprocess import Preprocess, PreprocessSettings
+from services.reward.preprocess import MIN_FOCUS_SATURATION, Preprocess, PreprocessSettings, saturation
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -214,6 +214,8 @@ def iter_frames(path: Path) -> Iterator[np.ndarray]:
 def settings_key(settings: PreprocessSettings) -> str:
     # The gap only decides which frames are paired, not how frames look: leave it out.
     spec = {"v": CACHE_VERSION, "size": settings.size, "colour": settings.colour, "crop": settings.crop}
+    if settings.focus:  # only when set, so caches made before the option stay valid
+        spec["focus"] = settings.focus
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -239,6 +241,40 @@ def resolve_crop(paths: list[Path], use_crop: bool, explicit: tuple[int, int, in
             f"demos {missing} have no crop in a sidecar while others do: pass --crop-box or --no-crop"
         )
     return distinct.pop()
+
+
+def parse_colour(text: str) -> tuple[float, float, float]:
+    """'#rrggbb' (or 'rrggbb') -> RGB in 0..1."""
+    h = text.strip().lstrip("#")
+    if len(h) != 6 or any(c not in "0123456789abcdefABCDEF" for c in h):
+        raise DemoError(f"colour {text!r} is invalid: use #rrggbb, e.g. #d91f1a")
+    return tuple(int(h[i:i + 2], 16) / 255.0 for i in (0, 2, 4))  # type: ignore[return-value]
+
+
+def resolve_focus(paths: list[Path], focus: str, notes: list[str]) -> tuple[tuple[float, float, float], ...]:
+    """Focus colours: 'off' -> none; 'auto' -> the object and target colours the demo sidecars name
+    (they must agree; colours too pale to pick out by hue are left out, with a note); else a
+    comma-separated list of #rrggbb."""
+    if focus == "off":
+        return ()
+    if focus != "auto":
+        return tuple(parse_colour(c) for c in focus.split(",") if c.strip())
+    found = set()
+    for p in paths:
+        side = sidecar_of(p)
+        found.add(tuple(tuple(float(c) for c in side[k]) for k in ("object_rgb", "target_rgb") if k in side))
+    if len(found) != 1 or not next(iter(found)):
+        raise DemoError("--focus auto needs demo sidecars that all name the same object_rgb and target_rgb "
+                        f"(found {sorted(found)}): pass the colours, e.g. --focus '#d91f1a,#1f52d9'")
+    colours = []
+    for rgb in next(iter(found)):
+        if saturation(rgb) < MIN_FOCUS_SATURATION:
+            notes.append(f"focus: colour {rgb} is too pale to pick out by hue, left out")
+        else:
+            colours.append(rgb)
+    if not colours:
+        raise DemoError("--focus auto: the sidecars' object and target colours are all too pale to pick out")
+    return tuple(colours)
 
 
 def load_demo(

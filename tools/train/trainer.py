@@ -34,6 +34,7 @@ from tools.train.dataset import (
     load_cached,
     load_demo,
     resolve_crop,
+    resolve_focus,
 )
 from tools.train.metrics import evaluate, format_metrics
 
@@ -54,6 +55,9 @@ class TrainSettings(BaseModel):
     crop: bool = True
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
     crop_box: tuple[int, int, int, int] | None = None
+    focus: str = "off"
+    """Object-centred input (PreprocessSettings.focus): 'off', 'auto' (the object and target
+    colours the demo sidecars name) or '#rrggbb,#rrggbb'."""
     gap: int = 2
     input: Literal["change", "state"] | None = None
     """change: the paper's T(ds) of the state change; state: T(a, b) = g(b) - g(a), g seeing whole
@@ -453,7 +457,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         task = meta.get("task", s.task)
     else:
         crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
-        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap)
+        focus = resolve_focus(paths + eval_paths, s.focus, notes)
+        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus)
         demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
         if eval_paths:
             train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)

@@ -79,3 +79,27 @@ def test_no_change_is_zero(v):
 def test_state_change_shape_mismatch():
     with pytest.raises(PreprocessError, match="equal shapes"):
         state_change(np.zeros((1, 2, 2), np.uint8), np.zeros((1, 3, 2), np.uint8))
+
+
+RED_BLOCK, BLUE_TARGET = (0.85, 0.12, 0.10), (0.12, 0.32, 0.85)
+
+
+def test_focus_keeps_object_and_target_colours_and_hides_the_carrier():
+    """Shaded object and target survive; skin, a less saturated arm blue and the table turn gray."""
+    patches = {  # RGB 0..255 of each 8 px stripe, as rendered under some light
+        "red block lit": (217, 31, 26), "red block shaded": (110, 16, 13), "target": (31, 82, 217),
+        "skin": (160, 110, 77), "dark skin": (82, 54, 36), "arm link": (51, 82, 140), "table": (200, 180, 150),
+    }
+    side = 16 * len(patches)  # square, so the resize keeps every pixel
+    img = np.concatenate([np.full((16, side, 3), c, np.uint8) for c in patches.values()])
+    out = Preprocess(size=side, focus=(RED_BLOCK, BLUE_TARGET)).prep(img).transpose(1, 2, 0)
+    for i, (name, rgb) in enumerate(patches.items()):
+        seen = tuple(int(v) for v in out[i * 16 + 8, side // 2])
+        assert seen == (rgb if name in ("red block lit", "red block shaded", "target") else (128, 128, 128)), name
+
+
+def test_focus_colour_too_pale_is_refused():
+    with pytest.raises(ValidationError, match="too pale"):
+        PreprocessSettings(focus=((0.93, 0.93, 0.90),))
+    with pytest.raises(ValidationError, match="0..1"):
+        PreprocessSettings(focus=((1.5, 0.0, 0.0),))

@@ -12,7 +12,9 @@ from tools.train.dataset import (
     find_demos,
     load_cached,
     load_demo,
+    parse_colour,
     resolve_crop,
+    resolve_focus,
 )
 
 
@@ -73,6 +75,23 @@ def test_disagreeing_crops_are_an_error(square_demos, tmp_path):
     with pytest.raises(DemoError, match="disagree"):
         resolve_crop([a, b], True, None)
     assert resolve_crop([a, b], True, (1, 2, 3, 4)) == (1, 2, 3, 4)
+
+
+def test_focus_colours_from_sidecars_or_given(square_demos, tmp_path):
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    for src, dst in ((square_demos[0], a), (square_demos[1], b)):
+        os.symlink(src, dst)
+        dst.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.85, 0.12, 0.1], "target_rgb": [0.9, 0.9, 0.88]}))
+    notes = []
+    assert resolve_focus([a, b], "auto", notes) == ((0.85, 0.12, 0.1),)
+    assert "too pale" in notes[0]
+    assert resolve_focus([a, b], "off", notes) == ()
+    assert resolve_focus([a], "#ff0000, #0000ff", notes) == ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    b.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.1, 0.8, 0.1], "target_rgb": [0.1, 0.1, 0.8]}))
+    with pytest.raises(DemoError, match="same object_rgb"):
+        resolve_focus([a, b], "auto", notes)
+    with pytest.raises(DemoError, match="#rrggbb"):
+        parse_colour("red")
 
 
 def test_too_short_demo(tmp_path):
