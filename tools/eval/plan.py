@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 TASKS = ("stack_blocks", "plug_in", "screw_driver", "plug_in_6dof")
 VARIATIONS = ("change_target1", "change_target2", "background1", "background2", "object_occlusion",
               "target_occlusion", "change_illumination")
-TABLES = ("I", "II", "III", "ablation", "cameras")
+TABLES = ("I", "II", "III", "ablation", "cameras", "carriers")
 METHODS = ("paper", "hand", "tool", "engineered")
 TASK_DOF = {"stack_blocks": 3, "plug_in": 3, "screw_driver": 3, "plug_in_6dof": 6}
 
@@ -64,6 +64,8 @@ class TrainOptions(BaseModel):
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
     size: int = 160
+    focus: str = "off"
+    """Object-centred input (`eyehand train --focus`): off, auto (the sidecars' colours) or #rrggbb,..."""
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0
@@ -79,6 +81,8 @@ class TrainOptions(BaseModel):
             out.append("--antisymmetric" if self.antisymmetric else "--no-antisymmetric")
         out.append("--progress" if self.progress else "--no-progress")
         out.append("--crop" if self.crop else "--no-crop")
+        if self.focus != "off":
+            out += ["--focus", self.focus]
         return out
 
 
@@ -284,6 +288,14 @@ def build_plan(s: PlanSettings) -> Plan:
         for m in (ref, "engineered"):
             for cams in (("main",), ("main", "side")):
                 add("cameras", f"{m}, {len(cams)} camera{'s' if len(cams) > 1 else ''}", row(base_task, m, cameras=cams))
+    if "carriers" in s.tables:
+        # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
+        # side) and with object-centred input (main and left: side sees a robot finger, not the object).
+        focus = TrainOptions(epochs=s.epochs, focus="auto")
+        for m in ("hand", "tool"):
+            add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
+            add("carriers", f"{m}, object-centred (--focus auto), main+left",
+                row(base_task, m, cameras=("main", "left"), train=focus))
     if not rows:
         raise PlanError(f"tables {list(s.tables)} with tasks {list(s.tasks)} and variations {list(s.variations)} "
                         "plan no rows")

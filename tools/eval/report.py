@@ -21,6 +21,7 @@ TABLE_TITLES = {
     "III": "Table III: plug_in with more demos",
     "ablation": "Ablation: one improvement switched off at a time (stack_blocks, gripper-tool demos)",
     "cameras": "One versus two cameras (stack_blocks)",
+    "carriers": "Bare hand versus a hand-held gripper copy, whole frames versus object-centred input (stack_blocks)",
 }
 
 

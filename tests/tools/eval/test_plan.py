@@ -75,3 +75,15 @@ def test_ablation_rows_reach_the_trainer_and_the_controller():
     assert ctl[ctl.index("--refine") + 1] == "off"
     default = service_commands(by_label["default (all improvements)"], {"main": Path("m.safetensors")}, seed=0)
     assert "--refine" not in default["controller"]  # the controller's own default (on for learned)
+
+
+def test_carriers_table_pairs_each_carrier_with_and_without_focus():
+    plan = build_plan(PlanSettings(tables=("carriers",), demos=60))
+    rows = [plan.rows[e.row] for e in plan.tables["carriers"]]
+    assert [(r.models[0].demos.carrier, r.cameras, r.models[0].train.focus) for r in rows] == [
+        ("hand", ("main", "side"), "off"), ("hand", ("main", "left"), "auto"),
+        ("gripper-tool", ("main", "side"), "off"), ("gripper-tool", ("main", "left"), "auto")]
+    args = rows[1].models[1].train.cli_args()
+    assert args[args.index("--focus") + 1] == "auto" and "--focus" not in rows[0].models[0].train.cli_args()
+    needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
+    assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}
