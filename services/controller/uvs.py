@@ -46,6 +46,11 @@ goes on with Broyden alone until another stopping rule ends it). With ``line_sea
 first undone (a ``"return"`` move) and retried with half the trust region; the scale grows back
 after a good step; J0 is re-estimated only once the scale fell under ``min_scale``.
 
+A *blind* step (reward target, every component of r under 1e-3: the task function saw no change,
+e.g. the object left every view) is bad whatever ``r_thres`` says, is undone at once, and feeds no
+Broyden update; with refine the probes then run back where the object was seen. Without this a
+servo keeps stepping the same way on zero rewards (measured: 50 cm out of view).
+
 Stopping rules, checked in this order:
 
 - ``converged``: reward target: after a J0 estimate no probe move away from the start scored a
@@ -83,6 +88,9 @@ StopReason = Literal["converged", "singular_jacobian", "max_steps", "no_progress
 
 # Applied moves shorter than this carry no direction information (e.g. a joint at its limit).
 _MIN_MOVE = 1e-9
+# A servo step whose reward components are all under this saw no change at all: the task
+# function went blind (the object left every view, or an object-centred input hides it).
+_BLIND_R = 1e-3
 # A Jacobian whose largest singular value is under this is treated as zero.
 _ZERO_J = 1e-12
 
@@ -259,6 +267,7 @@ class UVS:
         self._bad_run = 0
         self._scale = 1.0
         self._undo: np.ndarray | None = None
+        self._after_undo: Literal["estimate", "converged"] | None = None
         self._returns: deque[np.ndarray] = deque()
         self._stopping: StopReason | None = None
         self._best_score = -math.inf
@@ -457,12 +466,19 @@ class UVS:
 
     def _observe_servo(self, move: Move, dq: np.ndarray, r: np.ndarray, e_before: np.ndarray | None) -> None:
         s = self.settings
-        self._broyden(dq, r)
+        blind = s.target == "reward" and move.kind == "step" and float(np.max(np.abs(r))) < _BLIND_R
+        if not blind:  # a blind step says nothing about J
+            self._broyden(dq, r)
         if move.kind == "return":
             if self._returns:
                 self._returns.popleft()
             else:
                 self._undo = None
+                after, self._after_undo = self._after_undo, None
+                if after == "estimate":
+                    self._start_estimate()
+                elif after == "converged":
+                    self._stopping_now("converged")
             return
         self.step += 1
         progress = self._progress(r, e_before)
@@ -474,17 +490,29 @@ class UVS:
             self._since_best = 0
         else:
             self._since_best += 1
-        if progress >= s.r_thres:
+        if progress >= s.r_thres and not blind:
             self._bad_run = 0
             self._scale = min(1.0, s.grow * self._scale)
             return
         self._bad_run += 1
+        if blind:
+            # Never go on without a signal: step back to where the task function saw the object,
+            # and only then probe (refine) or stop.
+            self._undo = -dq
         if self._refining():
             if self._scale / 2 < s.min_scale:
-                self._stopping_now("converged")
+                if blind:
+                    self._after_undo = "converged"
+                else:
+                    self._stopping_now("converged")
                 return
             self._scale /= 2
-            self._start_estimate()
+            if blind:
+                self._after_undo = "estimate"
+            else:
+                self._start_estimate()
+            return
+        if blind:
             return
         if s.line_search and self._scale / 2 >= s.min_scale:
             self._scale /= 2

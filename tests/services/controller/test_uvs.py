@@ -440,3 +440,22 @@ def test_stop_and_status():
     assert status["phase"] == "estimating" and status["j0_moves"] == 1 and len(status["J"]) == 2
     uvs.stop()
     assert uvs.phase == "done" and uvs.stop_reason == "stopped" and uvs.next_move() is None
+
+
+@pytest.mark.parametrize("refine", [True, False])
+def test_a_blind_step_is_undone_and_the_servo_never_walks_on_without_a_signal(refine):
+    """Past a radius the task function sees nothing (the object left the view): reward exactly 0."""
+    A = np.eye(3)
+
+    def plant(q_a, q_b):
+        return np.zeros(3) if np.linalg.norm(q_b) > 0.06 else A @ (q_b - q_a)
+
+    uvs = UVS(UVSSettings(refine=refine, max_steps=30, patience=30, return_to_best=False), n_joints=3, d=3)
+    trace = closed_loop(uvs, np.zeros(3), plant)  # rewards keep saying "more of the same": out it goes
+    kinds = [m.kind for m in trace.moves]
+    first_blind = next(i for i, q in enumerate(trace.q[1:]) if np.linalg.norm(q) > 0.06)
+    assert trace.moves[first_blind].kind == "step" and kinds[first_blind + 1] == "return"
+    np.testing.assert_allclose(trace.moves[first_blind + 1].dq, -trace.moves[first_blind].dq)
+    assert max(np.linalg.norm(q) for q in trace.q) < 0.06 + uvs.settings.max_step + 1e-9
+    assert np.linalg.norm(trace.q[-1]) <= 0.06  # it ends where the object is seen
+    assert_bounded(trace, uvs.settings.max_step)
