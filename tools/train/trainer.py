@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from tqdm import tqdm
 
 from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
-from services.reward.preprocess import PreprocessSettings
+from services.reward.preprocess import FOCUS_FILL, PreprocessSettings
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
 from tools.train.dataset import (
@@ -226,7 +226,9 @@ def _log(msg: str) -> None:
 class _Pool:
     """All training frames in one uint8 tensor plus anchor indices per gap."""
 
-    def __init__(self, demos: list[Demo], gap: int, gaps: tuple[int, ...], need_back: bool):
+    def __init__(self, demos: list[Demo], gap: int, gaps: tuple[int, ...], need_back: bool, focus: bool = False):
+        self.focus = focus
+        """Frames are object-centred (PreprocessSettings.focus): erasing then occludes (see _with_erasing)."""
         self.frames = torch.from_numpy(np.concatenate([d.frames for d in demos]))
         starts, lengths = [], []
         off = 0
@@ -287,23 +289,38 @@ def _shifter(n: int, max_shift: int, rng: np.random.Generator):
     return shift
 
 
-def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator):
+def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: bool = False):
     """Augmentation after `shift`: `boxes` rectangles per sample (sides up to a quarter of the image)
     painted one random colour, the same in both frames of a pair, so the change they score is kept
-    while whatever the boxes cover (a hand, a forearm, an arm link) cannot be relied on."""
+    while whatever the boxes cover (a hand, a forearm, an arm link) cannot be relied on.
+
+    occlude (object-centred input): smaller boxes (sides up to a tenth) in the focus fill gray,
+    each centred on a kept pixel, i.e. on the object or the target: under focus a carrier is such
+    a gray patch, and the robot's fingers cover other parts of the object than a hand does."""
     plan = rng.random((n, boxes, 7))
 
     def erase(pair, sel=None):
         a, b = (t.clone() for t in shift(pair, sel))
         p = plan if sel is None else plan[sel]
         size = a.shape[-1]
+        fill = torch.full((a.shape[1], 1, 1), FOCUS_FILL, dtype=torch.uint8)
         for i in range(a.shape[0]):
+            kept = torch.nonzero((b[i] != FOCUS_FILL).any(0)) if occlude else None
             for x0, y0, w, h, r, g, bl in p[i]:
-                w, h = 1 + int(w * size / 4), 1 + int(h * size / 4)
-                x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
-                colour = torch.tensor([r, g, bl][: a.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
-                a[i, :, y0:y0 + h, x0:x0 + w] = colour[:, None, None]
-                b[i, :, y0:y0 + h, x0:x0 + w] = colour[:, None, None]
+                if occlude:
+                    if not len(kept):
+                        break
+                    w, h = 1 + int(w * size / 10), 1 + int(h * size / 10)
+                    cy, cx = kept[int(r * len(kept))].tolist()
+                    x0, y0 = max(0, cx - w // 2), max(0, cy - h // 2)
+                    colour = fill
+                else:
+                    w, h = 1 + int(w * size / 4), 1 + int(h * size / 4)
+                    x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
+                    colour = torch.tensor([r, g, bl][: a.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
+                    colour = colour[:, None, None]
+                a[i, :, y0:y0 + h, x0:x0 + w] = colour
+                b[i, :, y0:y0 + h, x0:x0 + w] = colour
         return a, b
 
     return erase
@@ -320,7 +337,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     rng = rng or np.random.default_rng()
     shift = _shifter(len(idx), s.shift, rng)
     if s.erase:
-        shift = _with_erasing(shift, len(idx), s.erase, rng)
+        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
     r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
@@ -480,7 +497,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         raise TrainError(f"demos have different frame sizes {sorted(sizes)}: a crop box in pixels needs one size")
 
     model.to(device).train()
-    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric)
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=bool(pre.focus))
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)

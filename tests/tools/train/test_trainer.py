@@ -138,3 +138,21 @@ def test_erasing_paints_the_same_boxes_into_both_frames_of_a_pair():
     assert torch.all(diff[painted] == 0)  # the boxes are the same in a and b
     assert torch.all(diff[~painted] == 7)  # elsewhere the pair is untouched
     assert torch.equal(a, torch.zeros_like(a))  # the pool's frames are not modified in place
+
+
+def test_occluding_erase_covers_only_the_object_with_the_focus_gray():
+    import numpy as np
+    import torch
+
+    from services.reward.preprocess import FOCUS_FILL
+    from tools.train.trainer import _with_erasing
+
+    a = torch.full((4, 3, 64, 64), FOCUS_FILL, dtype=torch.uint8)
+    a[:, 0, 20:30, 40:50] = 200  # the object, the rest is focus gray
+    b = a.clone()
+    oa, ob = _with_erasing(lambda pair, sel=None: pair, 4, 3, np.random.default_rng(0), occlude=True)((a, b))
+    covered = (oa != a).any(1)
+    assert covered.any() and torch.equal(oa, ob)
+    ys, xs = torch.nonzero(covered.any(0), as_tuple=True)
+    assert ys.min() >= 20 - 4 and ys.max() < 30 + 4 and xs.min() >= 40 - 4 and xs.max() < 50 + 4
+    assert (oa[:, 0][covered] == FOCUS_FILL).all()
