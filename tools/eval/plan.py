@@ -66,6 +66,8 @@ class TrainOptions(BaseModel):
     size: int = 160
     focus: str = "off"
     """Object-centred input (`eyehand train --focus`): off, auto (the sidecars' colours) or #rrggbb,..."""
+    erase: int = Field(0, ge=0, le=8)
+    """`eyehand train --erase`: boxes per sample (under focus: gray occluders on the object or target)."""
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0
@@ -83,6 +85,8 @@ class TrainOptions(BaseModel):
         out.append("--crop" if self.crop else "--no-crop")
         if self.focus != "off":
             out += ["--focus", self.focus]
+        if self.erase:
+            out += ["--erase", str(self.erase)]
         return out
 
 
@@ -290,11 +294,12 @@ def build_plan(s: PlanSettings) -> Plan:
                 add("cameras", f"{m}, {len(cams)} camera{'s' if len(cams) > 1 else ''}", row(base_task, m, cameras=cams))
     if "carriers" in s.tables:
         # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
-        # side) and with object-centred input (main and left: side sees a robot finger, not the object).
-        focus = TrainOptions(epochs=s.epochs, focus="auto")
+        # side) and with object-centred input plus occluders (main and left: side sees a robot
+        # finger, not the object).
+        focus = TrainOptions(epochs=s.epochs, focus="auto", erase=2)
         for m in ("hand", "tool"):
             add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
-            add("carriers", f"{m}, object-centred (--focus auto), main+left",
+            add("carriers", f"{m}, object-centred (--focus auto --erase 2), main+left",
                 row(base_task, m, cameras=("main", "left"), train=focus))
     if not rows:
         raise PlanError(f"tables {list(s.tables)} with tasks {list(s.tasks)} and variations {list(s.variations)} "

@@ -84,6 +84,7 @@ def test_carriers_table_pairs_each_carrier_with_and_without_focus():
         ("hand", ("main", "side"), "off"), ("hand", ("main", "left"), "auto"),
         ("gripper-tool", ("main", "side"), "off"), ("gripper-tool", ("main", "left"), "auto")]
     args = rows[1].models[1].train.cli_args()
-    assert args[args.index("--focus") + 1] == "auto" and "--focus" not in rows[0].models[0].train.cli_args()
+    assert args[args.index("--focus") + 1] == "auto" and args[args.index("--erase") + 1] == "2"
+    assert "--focus" not in rows[0].models[0].train.cli_args() and "--erase" not in rows[0].models[0].train.cli_args()
     needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
     assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}
