@@ -31,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cameras", default="main,side", type=lambda v: tuple(c for c in v.split(",") if c),
                         help="comma-separated cameras, one task function per camera (default: %(default)s; one camera "
                              "cannot see depth)")
+    parser.add_argument("--focus", default="off", metavar="off|auto|#RRGGBB,...",
+                        help="object-centred input of the task functions (`eyehand train --focus`; use with "
+                             "--cameras main,left; default: %(default)s)")
+    parser.add_argument("--erase", type=int, default=0, metavar="N",
+                        help="`eyehand train --erase N` (under focus: gray occluders on the object; default: %(default)s)")
     parser.add_argument("--trials", type=int, default=3, help="trials per controller (default: %(default)s)")
     parser.add_argument("--train-budget", type=float, default=0.0,
                         help="training time budget in seconds per model (default 0: none, all 10 epochs)")
@@ -50,7 +55,8 @@ def _video_pattern(index: str, camera: str, cameras: tuple[str, ...]) -> str:
 
 
 def prepare_models(task: str, demos: int, carrier: str, budget: float, fresh: bool, codec: str = "mp4",
-                   cache: Path = CACHE, cameras: tuple[str, ...] = ("main",)) -> tuple[Path, dict[str, Path]]:
+                   cache: Path = CACHE, cameras: tuple[str, ...] = ("main",), focus: str = "off",
+                   erase: int = 0) -> tuple[Path, dict[str, Path]]:
     """Demos and one model per camera, from the cache when the same settings made them before."""
     from services.scene.demos import generate_demos
     from tools.train.trainer import TrainSettings, train
@@ -63,7 +69,7 @@ def prepare_models(task: str, demos: int, carrier: str, budget: float, fresh: bo
         (demo_dir / "done").write_text("ok\n")
     else:
         print(f"[1/4] demonstrations: cached in {demo_dir}", flush=True)
-    settings = TrainSettings(task=task, time_budget=budget or None)  # 0: no budget
+    settings = TrainSettings(task=task, time_budget=budget or None, focus=focus, erase=erase)  # budget 0: none
     models = {}
     for cam in cameras:
         key = _key(task=task, demos=demos, carrier=carrier, codec=codec, camera=cam,
@@ -141,7 +147,7 @@ def _f(x) -> str:
 def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     demo_dir, models = prepare_models(args.task, args.demos, args.carrier, args.train_budget, args.fresh, args.codec,
-                                      args.cache_dir, args.cameras)
+                                      args.cache_dir, args.cameras, args.focus, args.erase)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = args.out / stamp
     print("[3/4] starting robot-sim, camera, reward and controller as separate processes", flush=True)
@@ -160,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{s.get('stop_reason')}: {_f(s.get('pixel_error'))} px, {_f(None if s.get('error_3d_m') is None else 100 * s['error_3d_m'])} cm",
                       flush=True)
     meta = {"task": args.task, "demos": args.demos, "carrier": args.carrier, "codec": args.codec,
-            "cameras": list(args.cameras), "model": ", ".join(f"{c}={m}" for c, m in models.items()), "step": args.step,
+            "cameras": list(args.cameras), "focus": args.focus, "erase": args.erase, "model": ", ".join(f"{c}={m}" for c, m in models.items()), "step": args.step,
             "total_s": time.monotonic() - t0}
     write_report(out, trials, meta)
     print()

@@ -294,12 +294,13 @@ def build_plan(s: PlanSettings) -> Plan:
                 add("cameras", f"{m}, {len(cams)} camera{'s' if len(cams) > 1 else ''}", row(base_task, m, cameras=cams))
     if "carriers" in s.tables:
         # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
-        # side) and with object-centred input plus occluders (main and left: side sees a robot
-        # finger, not the object).
-        focus = TrainOptions(epochs=s.epochs, focus="auto", erase=2)
-        for m in ("hand", "tool"):
+        # side) and with object-centred input (main and left: side sees a robot finger, not the
+        # object). Occluders help the hand (its fingers cover other parts of the block than the
+        # robot's) and cost the tool precision (measured in-process: 6/10 vs 3/10, 5/10 vs 8/10).
+        for m, erase in (("hand", 2), ("tool", 0)):
+            focus = TrainOptions(epochs=s.epochs, focus="auto", erase=erase)
             add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
-            add("carriers", f"{m}, object-centred (--focus auto --erase 2), main+left",
+            add("carriers", f"{m}, object-centred (--focus auto{f' --erase {erase}' if erase else ''}), main+left",
                 row(base_task, m, cameras=("main", "left"), train=focus))
     if not rows:
         raise PlanError(f"tables {list(s.tables)} with tasks {list(s.tasks)} and variations {list(s.variations)} "

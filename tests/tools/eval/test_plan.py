@@ -86,5 +86,6 @@ def test_carriers_table_pairs_each_carrier_with_and_without_focus():
     args = rows[1].models[1].train.cli_args()
     assert args[args.index("--focus") + 1] == "auto" and args[args.index("--erase") + 1] == "2"
     assert "--focus" not in rows[0].models[0].train.cli_args() and "--erase" not in rows[0].models[0].train.cli_args()
+    assert "--erase" not in rows[3].models[0].train.cli_args()  # occluders cost the tool precision
     needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
     assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}
