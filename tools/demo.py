@@ -23,18 +23,19 @@ CACHE = ROOT / "cache" / "demo"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="stack_blocks", help="task (default: %(default)s)")
     parser.add_argument("--demos", type=int, default=60,
-                        help="number of demonstrations (default %(default)s: measured 9/10 with two cameras; the paper used 11)")
-    parser.add_argument("--carrier", choices=["gripper-tool", "hand"], default="gripper-tool",
+                        help="number of demonstrations (default %(default)s: measured 9/10 within 2 cm with the other defaults; "
+                             "the paper used 11)")
+    parser.add_argument("--carrier", choices=["gripper-tool", "hand"], default="hand",
                         help="what the demonstrator carries the object with (default: %(default)s)")
     parser.add_argument("--codec", choices=["mp4", "lossless"], default="lossless",
                         help="demo videos: lossless (default: no codec noise, like live frames) or mp4")
-    parser.add_argument("--cameras", default="main,side", type=lambda v: tuple(c for c in v.split(",") if c),
+    parser.add_argument("--cameras", default="main,left", type=lambda v: tuple(c for c in v.split(",") if c),
                         help="comma-separated cameras, one task function per camera (default: %(default)s; one camera "
                              "cannot see depth)")
-    parser.add_argument("--focus", default="off", metavar="off|auto|#RRGGBB,...",
+    parser.add_argument("--focus", default="auto", metavar="off|auto|#RRGGBB,...",
                         help="object-centred input of the task functions (`eyehand train --focus`; use with "
                              "--cameras main,left; default: %(default)s)")
-    parser.add_argument("--erase", type=int, default=0, metavar="N",
+    parser.add_argument("--erase", type=int, default=2, metavar="N",
                         help="`eyehand train --erase N` (under focus: gray occluders on the object; default: %(default)s)")
     parser.add_argument("--trials", type=int, default=3, help="trials per controller (default: %(default)s)")
     parser.add_argument("--train-budget", type=float, default=0.0,

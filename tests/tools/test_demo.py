@@ -1,5 +1,5 @@
 """`eyehand demo` end to end on a tiny setting: demos, training, four services, both controllers, report
-(two cameras, so one task function per camera)."""
+(its defaults: bare-hand demos, object-centred input, two cameras, so one task function per camera)."""
 
 import json
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 
 @pytest.mark.slow
 def test_demo_runs_the_whole_pipeline(eyehand_cmd, tmp_path):
-    out = subprocess.run([*eyehand_cmd, "demo", "--demos", "3", "--trials", "1", "--train-budget", "20", "--cameras", "main,side",
+    out = subprocess.run([*eyehand_cmd, "demo", "--demos", "3", "--trials", "1", "--train-budget", "20",
                           "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "runs")],
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -17,6 +17,8 @@ def test_demo_runs_the_whole_pipeline(eyehand_cmd, tmp_path):
     [report] = list((tmp_path / "runs").glob("*/report.md"))
     summary = json.loads(report.with_name("summary.json").read_text())
     assert {t["controller"] for t in summary["trials"]} == {"learned", "engineered"}
-    assert summary["meta"]["cameras"] == ["main", "side"] and "side=" in summary["meta"]["model"]
+    meta = summary["meta"]  # the defaults: bare hand, object-centred input, cameras main and left
+    assert meta["cameras"] == ["main", "left"] and "left=" in meta["model"] and meta["carrier"] == "hand"
+    assert meta["focus"] == "auto" and meta["erase"] == 2
     assert all(t["pixel_error"] is not None and t["j0_moves"] > 0 for t in summary["trials"])
     assert report.with_name("execution_curves.png").stat().st_size > 1000
