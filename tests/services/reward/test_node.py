@@ -28,8 +28,13 @@ def test_pair_queries_match_the_model_and_errors_say_why(procs, model_file):
             for c in ("main", "side"):
                 pubs[c].put_frame(c, imgs[c][i])
         q = RewardPairQuery(cameras=["main", "side"], seq_a=[1, 2], seq_b=[5, 6])
-        reply = bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
-        assert reply.ok, reply.error
+
+        def ask():
+            return bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
+
+        # Frames arrive asynchronously: on a busy machine the query can overtake the last ones.
+        assert wait_for(lambda: ask().ok, 10), ask().error
+        reply = ask()
         local = TaskFunctionRunner.from_file(model_file, device="cpu")
         expected = np.concatenate([local.reward(imgs["main"][0], imgs["main"][4]), local.reward(imgs["side"][1], imgs["side"][5])])
         assert np.allclose(reply.r, expected, atol=1e-5)  # stacked: main's 3 then side's 3
