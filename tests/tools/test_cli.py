@@ -77,7 +77,7 @@ def test_router_starts_and_stops(eyehand_cmd, free_port):
         wait_line(proc.stdout, "router up")
         assert proc.poll() is None
         proc.terminate()
-        out, _ = proc.communicate(timeout=10)
+        out, _ = proc.communicate(timeout=30)  # Zenoh close took over 10 s on a busy CI machine
         assert "router stopped" in out
     finally:
         if proc.poll() is None:
