@@ -37,14 +37,21 @@ def saturation(rgb) -> float:
     return 0.0 if hi <= 0 else 1.0 - min(rgb) / hi
 
 
-def focus_mask(img_rgb: np.ndarray, colours) -> np.ndarray:
-    """(H, W) bool: pixels whose hue and saturation match one of `colours` (RGB 0..1)."""
+def focus_refs(colours) -> list[tuple[float, float]]:
+    """(hue, saturation) in OpenCV uint8 HSV units of each RGB 0..1 colour (once per settings)."""
+    refs = []
+    for rgb in colours:
+        ref = cv2.cvtColor(np.array([[rgb]], np.float32), cv2.COLOR_RGB2HSV)[0, 0]
+        refs.append((ref[0] / 2.0, ref[1] * 255.0))  # float HSV: hue in degrees, saturation 0..1
+    return refs
+
+
+def focus_mask(img_rgb: np.ndarray, refs: list[tuple[float, float]]) -> np.ndarray:
+    """(H, W) bool: pixels whose hue and saturation match one of `refs` (from focus_refs)."""
     hsv = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2HSV)
     h, s, v = (hsv[..., i].astype(np.int16) for i in range(3))
     keep = np.zeros(img_rgb.shape[:2], bool)
-    for rgb in colours:
-        ref = cv2.cvtColor(np.array([[rgb]], np.float32), cv2.COLOR_RGB2HSV)[0, 0]
-        ref_h, ref_s = ref[0] / 2.0, ref[1] * 255.0  # float HSV: hue in degrees, saturation 0..1
+    for ref_h, ref_s in refs:
         dh = np.abs(h - ref_h)
         dh = np.minimum(dh, 180 - dh)  # hue is circular
         keep |= (dh <= FOCUS_HUE_TOL) & (np.abs(s - ref_s) <= FOCUS_SAT_TOL)
@@ -117,6 +124,7 @@ class Preprocess:
             settings = settings.model_copy(update=overrides)
             settings = PreprocessSettings.model_validate(settings.model_dump())
         self.settings = settings
+        self._focus_refs = focus_refs(settings.focus)  # not per frame: prep is the service's hot path
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -142,7 +150,7 @@ class Preprocess:
             img = img[y0:y1, x0:x1]
         if s.focus:
             # At source resolution, before the resize, so the mask follows the object's edges.
-            img = np.where(focus_mask(img, s.focus)[..., None], img, np.uint8(FOCUS_FILL))
+            img = np.where(focus_mask(img, self._focus_refs)[..., None], img, np.uint8(FOCUS_FILL))
         # INTER_AREA averages the covered source pixels: no aliasing of the fine texture of a
         # 580 px frame, and it is the fastest good-quality downscale in OpenCV.
         img = cv2.resize(img, (s.size, s.size), interpolation=cv2.INTER_AREA)
