@@ -1,5 +1,7 @@
 """Every CLI command gets a subprocess smoke test; the monitor watches a real publisher."""
 
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -71,13 +73,19 @@ def wait_line(stream, text: str, timeout: float = 60.0) -> str:
 
 
 def test_router_starts_and_stops(eyehand_cmd, free_port):
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}  # SIGABRT below dumps every thread's stack
     proc = subprocess.Popen([*eyehand_cmd, "run", "router", "--listen", f"tcp/127.0.0.1:{free_port}"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         wait_line(proc.stdout, "router up")
         assert proc.poll() is None
         proc.terminate()
-        out, _ = proc.communicate(timeout=30)  # Zenoh close took over 10 s on a busy CI machine
+        try:
+            out, _ = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            out, _ = proc.communicate(timeout=10)
+            raise AssertionError(f"router did not exit within 30 s of SIGTERM; its stacks:\n{out[-6000:]}") from None
         assert "router stopped" in out
     finally:
         if proc.poll() is None:

@@ -24,34 +24,43 @@ def test_pair_queries_match_the_model_and_errors_say_why(procs, model_file):
         assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "reward")), 30), procs.log("reward")
         pubs = {c: bus.publisher(K.camera_frame(bus.rig, c)) for c in ("main", "side")}
         imgs = {"main": frames(6, 1), "side": frames(6, 2)}
+
+        def held(cam, seq):
+            one = RewardPairQuery(cameras=[cam], seq_a=[seq], seq_b=[seq])
+            return bus.query(K.reward_pair(bus.rig), one, RewardPairReply, timeout=5).ok
+
+        # One frame at a time, each held before the next: puts drop on congestion (Zenoh's default, right for a
+        # live camera), so a burst of 12 on a busy machine lost the last ones.
         for i in range(6):
             for c in ("main", "side"):
-                pubs[c].put_frame(c, imgs[c][i])
+                seq = pubs[c].put_frame(c, imgs[c][i])
+                assert wait_for(lambda c=c, seq=seq: held(c, seq), 10), f"{c} frame {seq} never held"
         q = RewardPairQuery(cameras=["main", "side"], seq_a=[1, 2], seq_b=[5, 6])
-
-        def ask():
-            return bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
-
-        # Frames arrive asynchronously: on a busy machine the query can overtake the last ones.
-        assert wait_for(lambda: ask().ok, 10), ask().error
-        reply = ask()
+        reply = bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
+        assert reply.ok, reply.error
         local = TaskFunctionRunner.from_file(model_file, device="cpu")
         expected = np.concatenate([local.reward(imgs["main"][0], imgs["main"][4]), local.reward(imgs["side"][1], imgs["side"][5])])
         assert np.allclose(reply.r, expected, atol=1e-5)  # stacked: main's 3 then side's 3
         # unknown, expired, unserved camera: error replies that say so
         bad = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[999]), RewardPairReply)
         assert not bad.ok and "frame 999 unknown" in bad.error
-        for _ in range(10):
-            pubs["main"].put_frame("main", imgs["main"][0])
-        assert wait_for(lambda: bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2]),
-                                          RewardPairReply).error.find("expired") >= 0, 5)
+
+        sent = []
+
+        def one_more_then_expired():  # newer frames push frame 1 out of the 8-frame buffer
+            sent.append(pubs["main"].put_frame("main", imgs["main"][0]))
+            old = RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2])
+            return "expired" in bus.query(K.reward_pair(bus.rig), old, RewardPairReply).error
+
+        assert wait_for(one_more_then_expired, 20)
         nocam = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]), RewardPairReply)
         assert not nocam.ok and "not served" in nocam.error
         with pytest.raises(RemoteError, match="where RewardPairQuery was expected"):
             bus.query(K.reward_pair(bus.rig), JointCommand(robot="x", q=[1.0]), RewardPairReply)
         # still serving after all that
-        ok = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[14], seq_b=[16]), RewardPairReply)
-        assert ok.ok and len(ok.r) == 3
+        newest = RewardPairQuery(cameras=["main"], seq_a=[sent[-3]], seq_b=[sent[-1]])
+        ok = bus.query(K.reward_pair(bus.rig), newest, RewardPairReply)
+        assert ok.ok and len(ok.r) == 3, ok.error
         assert wait_for(lambda: len(stream) > 0, 3) and len(stream[-1].r) == 3
 
 
