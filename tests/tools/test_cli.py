@@ -130,3 +130,13 @@ def test_bench_bus_prints_ratios_against_bare_zenoh(eyehand_cmd, free_port, tmp_
     figures = json.loads((tmp_path / "b.json").read_text())
     assert {"bare-fresh", "bare-cached", "ours", "ratios"} <= set(figures)
     assert figures["ours"]["delivered"] > 0 and figures["ratios"]["rtt_median_ms"]["vs_cached"] > 0
+
+
+def test_bench_train_times_a_default_run_on_generated_hand_demos(eyehand_cmd):
+    out = run_cli(eyehand_cmd, "bench", "train", "--count", "3", "--size", "32", "--epochs", "1", "--threads", "2",
+                  timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "antisymmetric" in out.stdout and "samples/s" in out.stdout
+    line = next(ln for ln in out.stdout.splitlines() if ln.startswith("training on 3 generated stack_blocks demos (hand)"))
+    # train's defaults on generated bare-hand demos: object-centred input with occluders
+    assert "focus #" in line and "erase 2" in line, line

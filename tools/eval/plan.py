@@ -83,10 +83,7 @@ class TrainOptions(BaseModel):
             out.append("--antisymmetric" if self.antisymmetric else "--no-antisymmetric")
         out.append("--progress" if self.progress else "--no-progress")
         out.append("--crop" if self.crop else "--no-crop")
-        if self.focus != "off":
-            out += ["--focus", self.focus]
-        if self.erase:
-            out += ["--erase", str(self.erase)]
+        out += ["--focus", self.focus, "--erase", str(self.erase)]  # explicit: train's defaults depend on the demos
         return out
 
 

@@ -1,7 +1,7 @@
 """`eyehand bench train`: training samples per second and the time of a default training run.
 
-Runs on generated stack_blocks demos when services.scene can make them (or on demos given with
---demos), else on synthetic square videos. Prints raw network throughput (forward+backward of
+Runs on generated demos (bare hand, stack_blocks, as the paper's 11) or on demos given with
+--demos, with train's defaults unless told otherwise. Prints raw network throughput (forward+backward of
 the task function at the chosen size) beside the end-to-end training time, so a slow run can
 be told apart from a slow network.
 """
@@ -9,6 +9,7 @@ be told apart from a slow network.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -19,8 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", nargs="+", default=None, help="demo videos or folders (default: generate)")
     parser.add_argument("--count", type=int, default=11, help="demos to generate (default 11, as the paper)")
     parser.add_argument("--task", default="stack_blocks", help="task of the generated demos")
-    parser.add_argument("--carrier", default="gripper-tool", help="carrier of generated demos (hand|gripper-tool)")
-    parser.add_argument("--size", type=int, default=128, help="network input size (default 128)")
+    parser.add_argument("--carrier", default="hand", help="carrier of generated demos (hand|gripper-tool; default hand)")
+    parser.add_argument("--size", type=int, default=None, help="network input size (default: train's, 160)")
+    parser.add_argument("--focus", default=None, help="train's --focus (default: train's, auto for generated demos)")
+    parser.add_argument("--erase", type=int, default=None, help="train's --erase (default: train's, 2 for bare-hand demos)")
     parser.add_argument("--colour", choices=("gray", "rgb"), default="rgb")
     parser.add_argument("--epochs", type=int, default=10, help="epochs of the timed run (default 10, as train)")
     parser.add_argument("--objective", choices=("paper", "ranking"), default="ranking")
@@ -57,23 +60,20 @@ def _demo_paths(args, tmp: Path) -> tuple[list[Path], str]:
         from tools.train.dataset import find_demos
 
         return find_demos(args.demos), "given demos"
-    try:
-        from services.scene import generate_demos  # type: ignore[attr-defined]
-    except ImportError:
-        generate_demos = None
-    if generate_demos is not None:
-        paths = generate_demos(args.task, args.count, tmp, seed=0, carrier=args.carrier)
-        return [Path(p) for p in paths], f"{args.count} generated {args.task} demos ({args.carrier})"
-    from tools.train.synthetic import write_square_demos
+    from services.scene.demos import generate_demos
 
-    return write_square_demos(tmp, count=args.count, frames=100, size=256), f"{args.count} synthetic square demos"
+    paths = generate_demos(args.task, args.count, tmp, seed=0, carrier=args.carrier)
+    return [Path(p) for p in paths], f"{args.count} generated {args.task} demos ({args.carrier})"
 
 
 def bench_train(args: argparse.Namespace) -> int:
     import torch
 
+    from tools.train.trainer import TrainSettings, train
+
     if args.threads:
         torch.set_num_threads(args.threads)
+    args.size = args.size or TrainSettings().size
     channels = 1 if args.colour == "gray" else 3
     thr = _network_throughput(args.size, channels, args.device)
     print(
@@ -83,8 +83,6 @@ def bench_train(args: argparse.Namespace) -> int:
     )
     if args.no_train:
         return 0
-    from tools.train.trainer import TrainSettings, train
-
     with tempfile.TemporaryDirectory(prefix="eyehand-bench-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
@@ -92,16 +90,19 @@ def bench_train(args: argparse.Namespace) -> int:
         t_demos = time.perf_counter() - t0
         settings = TrainSettings(
             task=args.task, size=args.size, colour=args.colour, epochs=args.epochs, objective=args.objective,
-            device=args.device, cache_dir=tmp / "cache", threads=args.threads,
+            device=args.device, cache_dir=tmp / "cache", threads=args.threads, focus=args.focus, erase=args.erase,
         )
         t1 = time.perf_counter()
         result = train(paths, tmp / "bench.safetensors", settings)
         total = time.perf_counter() - t1
+        meta = json.loads(result.sidecar_path.read_text())
+    focus = ", ".join("#" + "".join(f"{round(c * 255):02x}" for c in rgb) for rgb in meta["input"].get("focus") or []) or "off"
     print(
         f"training on {what}: {result.samples} samples x {result.epochs} epochs, "
         f"{result.samples_per_s:.0f} samples/s, optimisation {result.train_s:.1f} s, "
         f"{total:.1f} s (incl. preprocessing, diagnostics, writing); demos took {t_demos:.1f} s; "
-        f"held-out ranking {result.metrics['rank_share']:.3f}",
+        f"held-out ranking {result.metrics['rank_share']:.3f}; input {args.size} px, focus {focus}, "
+        f"erase {meta['training']['erase']}",
     )
     return 0
 

@@ -11,7 +11,9 @@ Learn a task function T(ds) -> R in [-1,1]^d from demonstration videos (mp4/avi 
 frames) by InMaxEnt IRL. Samples are state changes ds+ = (s[t+k] - s[t]) mod 256 and their
 reverse ds-. Defaults are the variant that worked in our trials (DESIGN.md, "Known pitfalls"):
 logistic ranking with an antisymmetric network (T(0) = 0), temporal-progress ranking, colour
-input and the workspace crop from the demo sidecars. `--objective paper` is the paper's
+input, the workspace crop from the demo sidecars and, where the sidecars name the object's and
+target's colours, object-centred input (the carrier, hand or robot, hidden), with occluders for
+bare-hand demos. `--objective paper` is the paper's
 Algorithm 1 as written (maximise D + D^2/(2 sigma0^2); the network is then not antisymmetric
 unless --antisymmetric). Writes MODEL (safetensors), MODEL.json (metadata and diagnostics) and a
 learning-curve PNG beside it. Diagnostics are printed on held-out demos; select models by
@@ -52,10 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-crop", dest="crop", action="store_false", help="use whole frames")
     g.add_argument("--crop-box", type=_box, default=None, metavar="X0,Y0,X1,Y1",
                    help="explicit crop box in source pixels (e.g. for webcam videos)")
-    g.add_argument("--focus", default="off", metavar="off|auto|#RRGGBB,...",
+    g.add_argument("--focus", default=None, metavar="off|auto|#RRGGBB,...",
                    help="object-centred input: keep only pixels of the object's and target's colours, the rest "
                         "gray, so the carrier (hand or robot arm) is hidden; auto reads the colours from the "
-                        "demo sidecars (default off)")
+                        "demo sidecars (default: auto where the sidecars name two saturated colours, else off, "
+                        "e.g. for webcam videos: pass the colours then)")
     g.add_argument("--gap", type=int, default=2, help="frame gap k of the samples (default 2)")
     g.add_argument("--input", choices=("change", "state"), default=None,
                    help="state: T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in "
@@ -95,8 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "live frames lack (4 matches mp4v; default 0: off)")
     t.add_argument("--shift", type=int, default=4, metavar="PX",
                    help="augmentation: random shift of each state change by up to PX input pixels (default 4; 0 off)")
-    t.add_argument("--erase", type=int, default=0, metavar="N",
-                   help="augmentation: N random single-colour boxes per sample, the same in both frames (default 0: off)")
+    t.add_argument("--erase", type=int, default=None, metavar="N",
+                   help="augmentation: N boxes per sample, the same in both frames; under focus gray occluders on "
+                        "the object, else random single-colour boxes (default: 2 for object-centred bare-hand "
+                        "demos, else 0)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
     t.add_argument("--time-budget", type=float, default=150.0, metavar="SECONDS",
                    help="stop optimising after this many seconds (default 150; 0: no limit)")

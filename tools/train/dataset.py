@@ -251,18 +251,34 @@ def parse_colour(text: str) -> tuple[float, float, float]:
     return tuple(int(h[i:i + 2], 16) / 255.0 for i in (0, 2, 4))  # type: ignore[return-value]
 
 
-def resolve_focus(paths: list[Path], focus: str, notes: list[str]) -> tuple[tuple[float, float, float], ...]:
-    """Focus colours: 'off' -> none; 'auto' -> the object and target colours the demo sidecars name
-    (they must agree; colours too pale to pick out by hue are left out, with a note); else a
-    comma-separated list of #rrggbb."""
-    if focus == "off":
-        return ()
-    if focus != "auto":
-        return tuple(parse_colour(c) for c in focus.split(",") if c.strip())
+def _sidecar_colours(paths: list[Path]) -> set[tuple[tuple[float, float, float], ...]]:
     found = set()
     for p in paths:
         side = sidecar_of(p)
         found.add(tuple(tuple(float(c) for c in side[k]) for k in ("object_rgb", "target_rgb") if k in side))
+    return found
+
+
+def resolve_focus(paths: list[Path], focus: str | None, notes: list[str]) -> tuple[tuple[float, float, float], ...]:
+    """Focus colours: 'off' -> none; 'auto' -> the object and target colours the demo sidecars name
+    (they must agree; colours too pale to pick out by hue are left out, with a note); else a
+    comma-separated list of #rrggbb. None (the default) -> as 'auto' when every sidecar names the
+    same object and target colours and all can be picked out, else none, with a note: webcam videos
+    have no sidecar, and a target left out of view would leave the task function blind to it."""
+    if focus == "off":
+        return ()
+    if focus is None:
+        found = _sidecar_colours(paths)
+        colours = next(iter(found)) if len(found) == 1 else ()
+        if len(colours) == 2 and all(saturation(c) >= MIN_FOCUS_SATURATION for c in colours):
+            notes.append("focus: object-centred input, colours from the demo sidecars (--focus off: whole frames)")
+            return colours
+        notes.append("focus: off (the demos do not name two saturated object and target colours; "
+                     "--focus '#rrggbb,#rrggbb' picks them)")
+        return ()
+    if focus != "auto":
+        return tuple(parse_colour(c) for c in focus.split(",") if c.strip())
+    found = _sidecar_colours(paths)
     if len(found) != 1 or not next(iter(found)):
         raise DemoError("--focus auto needs demo sidecars that all name the same object_rgb and target_rgb "
                         f"(found {sorted(found)}): pass the colours, e.g. --focus '#d91f1a,#1f52d9'")
@@ -275,6 +291,19 @@ def resolve_focus(paths: list[Path], focus: str, notes: list[str]) -> tuple[tupl
     if not colours:
         raise DemoError("--focus auto: the sidecars' object and target colours are all too pale to pick out")
     return tuple(colours)
+
+
+def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list[str]) -> int:
+    """Occluder count: as given; None (the default) -> 2 for object-centred bare-hand demos (every
+    sidecar says carrier 'hand'), else 0. Measured in the loop: occluders on the object taught the
+    hand models to ignore the fingers over it (3/10 -> 6/10 within 2 cm) but cost the gripper-tool
+    models precision (8/10 -> 5/10); whole frames were not measured with them."""
+    if erase is not None:
+        return erase
+    if focus and paths and all(sidecar_of(p).get("carrier") == "hand" for p in paths):
+        notes.append("erase: 2 occluders per sample (object-centred bare-hand demos; --erase 0: none)")
+        return 2
+    return 0
 
 
 def load_demo(

@@ -34,6 +34,7 @@ from tools.train.dataset import (
     load_cached,
     load_demo,
     resolve_crop,
+    resolve_erase,
     resolve_focus,
 )
 from tools.train.metrics import evaluate, format_metrics
@@ -55,9 +56,10 @@ class TrainSettings(BaseModel):
     crop: bool = True
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""
     crop_box: tuple[int, int, int, int] | None = None
-    focus: str = "off"
+    focus: str | None = None
     """Object-centred input (PreprocessSettings.focus): 'off', 'auto' (the object and target
-    colours the demo sidecars name) or '#rrggbb,#rrggbb'."""
+    colours the demo sidecars name) or '#rrggbb,#rrggbb'. None: auto where the sidecars name two
+    saturated colours, else off (dataset.resolve_focus)."""
     gap: int = 2
     input: Literal["change", "state"] | None = None
     """change: the paper's T(ds) of the state change; state: T(a, b) = g(b) - g(a), g seeing whole
@@ -89,8 +91,10 @@ class TrainSettings(BaseModel):
     noise_floor: int = Field(0, ge=0, le=32, description="changes of at most this many grey levels are dropped "
                              "(codec noise of the demo videos; live frames are raw); 4 matches mp4v")
     """Dropout before the last layer (training only)."""
-    erase: int = Field(0, ge=0, le=8)
-    """Augmentation: this many random single-colour boxes per sample, the same in both frames (0: off)."""
+    erase: int | None = Field(None, ge=0, le=8)
+    """Augmentation: this many boxes per sample, the same in both frames (0: off); under focus, gray
+    occluders on the object or target, else random single-colour boxes. None: 2 for object-centred
+    bare-hand demos, else 0 (dataset.resolve_erase)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
     sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
@@ -496,6 +500,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     if len(sizes) > 1:
         raise TrainError(f"demos have different frame sizes {sorted(sizes)}: a crop box in pixels needs one size")
 
+    if s.erase is None and s.resume:  # continue with the occluders the model was trained with
+        s = s.model_copy(update={"erase": meta.get("training", {}).get("erase")})
+    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=bool(pre.focus))
     if len(pool) < 1:

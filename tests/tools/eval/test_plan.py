@@ -85,7 +85,9 @@ def test_carriers_table_pairs_each_carrier_with_and_without_focus():
         ("gripper-tool", ("main", "side"), "off"), ("gripper-tool", ("main", "left"), "auto")]
     args = rows[1].models[1].train.cli_args()
     assert args[args.index("--focus") + 1] == "auto" and args[args.index("--erase") + 1] == "2"
-    assert "--focus" not in rows[0].models[0].train.cli_args() and "--erase" not in rows[0].models[0].train.cli_args()
-    assert "--erase" not in rows[3].models[0].train.cli_args()  # occluders cost the tool precision
+    whole = rows[0].models[0].train.cli_args()  # explicit, since train's defaults follow the demos' sidecars
+    assert whole[whole.index("--focus") + 1] == "off" and whole[whole.index("--erase") + 1] == "0"
+    tool = rows[3].models[0].train.cli_args()
+    assert tool[tool.index("--erase") + 1] == "0"  # occluders cost the tool precision
     needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
     assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}

@@ -14,6 +14,7 @@ from tools.train.dataset import (
     load_demo,
     parse_colour,
     resolve_crop,
+    resolve_erase,
     resolve_focus,
 )
 
@@ -92,6 +93,30 @@ def test_focus_colours_from_sidecars_or_given(square_demos, tmp_path):
         resolve_focus([a, b], "auto", notes)
     with pytest.raises(DemoError, match="#rrggbb"):
         parse_colour("red")
+
+
+def test_default_focus_and_erase_follow_the_demos(square_demos, tmp_path):
+    """Default (None): object-centred only where the sidecars name two saturated colours; occluders
+    only for object-centred bare-hand demos; videos without sidecars (a webcam's) get whole frames."""
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    for src, dst in ((square_demos[0], a), (square_demos[1], b)):
+        os.symlink(src, dst)
+    notes = []
+    assert resolve_focus([a, b], None, notes) == () and "focus: off" in notes[-1]
+    assert resolve_erase([a, b], None, False, notes) == 0
+    for p in (a, b):
+        p.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.85, 0.12, 0.1], "target_rgb": [0.12, 0.32, 0.85],
+                                                      "carrier": "hand"}))
+    assert resolve_focus([a, b], None, notes) == ((0.85, 0.12, 0.1), (0.12, 0.32, 0.85))
+    assert resolve_erase([a, b], None, True, notes) == 2
+    assert resolve_erase([a, b], None, False, notes) == 0  # whole frames: occluders not measured there
+    assert resolve_erase([a, b], 0, True, notes) == 0  # given wins
+    b.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.85, 0.12, 0.1], "target_rgb": [0.12, 0.32, 0.85],
+                                                  "carrier": "gripper-tool"}))
+    assert resolve_erase([a, b], None, True, notes) == 0
+    for p in (a, b):  # a pale target: focus would hide it, so the default stays off (explicit auto keeps the object)
+        p.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.85, 0.12, 0.1], "target_rgb": [0.9, 0.9, 0.88]}))
+    assert resolve_focus([a, b], None, notes) == () and "focus: off" in notes[-1]
 
 
 def test_too_short_demo(tmp_path):
