@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-budget", type=float, default=0.0,
                         help="training time budget in seconds per model (default 0: none, all 10 epochs)")
     parser.add_argument("--step", choices=["transpose", "pinv"], default="transpose", help="UVS step rule")
+    parser.add_argument("--max-steps", type=int, default=60,
+                        help="servo steps per learned trial at most (default %(default)s, as eyehand eval)")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo", help="report folder root")
     parser.add_argument("--fresh", action="store_true", help="ignore cached demos and model")
     parser.add_argument("--cache-dir", type=Path, default=CACHE, help="where demos and models are kept (default: %(default)s)")
@@ -156,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = [100 + i for i in range(args.trials)]
     goal_videos = [str(next(demo_dir.glob(_video_pattern("000", c, args.cameras)))) for c in args.cameras]
     with ServiceStack(out / "logs", task=args.task, model=models, rig="demo", cameras=args.cameras) as stack:
-        for tf, extra in (("learned", ["--step", args.step]),
+        for tf, extra in (("learned", ["--step", args.step, "--max-steps", str(args.max_steps)]),
                           ("engineered", [a for g in goal_videos for a in ("--goal-image", g)])):
             stack.use_controller(tf, *extra)
             for seed in seeds:
@@ -168,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
                       flush=True)
     meta = {"task": args.task, "demos": args.demos, "carrier": args.carrier, "codec": args.codec,
             "cameras": list(args.cameras), "focus": args.focus, "erase": args.erase, "model": ", ".join(f"{c}={m}" for c, m in models.items()), "step": args.step,
+            "max_steps": args.max_steps,
             "total_s": time.monotonic() - t0}
     write_report(out, trials, meta)
     print()
