@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
+import os
 import signal
 import threading
 
@@ -21,16 +23,37 @@ def main(argv: list[str] | None = None) -> int:
     settings = BusSettings(profile=args.zenoh_profile, listen=args.listen, connect=args.connect, mode="router")
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with Bus(settings, service="router") as bus:
+    bus = Bus(settings, service="router")
+    try:
         log.info("router up, zid %s, listening on %s", bus.session.info.zid(), args.listen or "profile endpoints")
         bus.declare_alive(str(bus.session.info.zid())[:16])
-        try:
-            while not stop.wait(0.5):
-                pass
-        except KeyboardInterrupt:
+        while not stop.wait(0.5):
             pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        closed = close_within(bus, CLOSE_TIMEOUT_S)
+    if not closed:
+        # A supervisor stopping the router must not wait on it forever: say so, show where the close
+        # hangs, and leave the rest to the OS (its sockets close with the process).
+        log.warning("Zenoh session close still running after %.0f s; exiting without it", CLOSE_TIMEOUT_S)
+        faulthandler.dump_traceback(all_threads=True)
+        log.info("router stopped")
+        logging.shutdown()
+        os._exit(0)
     log.info("router stopped")
     return 0
+
+
+CLOSE_TIMEOUT_S = 10.0
+
+
+def close_within(bus: Bus, seconds: float) -> bool:
+    """Close `bus` in a helper thread; False if it is still closing after `seconds`."""
+    closer = threading.Thread(target=bus.close, name="router-close", daemon=True)
+    closer.start()
+    closer.join(seconds)
+    return not closer.is_alive()
 
 
 if __name__ == "__main__":

@@ -92,6 +92,28 @@ def test_router_starts_and_stops(eyehand_cmd, free_port):
             proc.kill()
 
 
+def test_router_close_is_bounded():
+    """A Zenoh close that hangs (seen in the full suite, not reproducible on demand, so a stand-in
+    with a blocking close) must not keep a stopped router alive."""
+    import threading
+
+    from services.router.__main__ import close_within
+
+    class Closing:
+        def __init__(self, hang: bool):
+            self.release = threading.Event()
+            self.hang = hang
+
+        def close(self):
+            if self.hang:
+                self.release.wait(5)
+
+    assert close_within(Closing(hang=False), 2.0)
+    stuck = Closing(hang=True)
+    assert not close_within(stuck, 0.2)
+    stuck.release.set()
+
+
 def test_demos_record_writes_a_live_camera_to_video(eyehand_cmd, free_port, tmp_path):
     import cv2
     import numpy as np
