@@ -11,10 +11,8 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import socket
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -23,6 +21,7 @@ from tqdm import tqdm
 from schemas import keys
 from schemas.codec import now_ns
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
+from services.runtime import stop_on_signals
 from tools.mcap_io import COMPRESSION, McapRecorder
 
 log = logging.getLogger("eyehand.record")
@@ -57,9 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.output.parent and not args.output.parent.exists():
         args.output.parent.mkdir(parents=True)
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     samples: queue.Queue = queue.Queue(QUEUE_DEPTH)
     dropped = 0
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
@@ -22,6 +21,7 @@ import zenoh
 from tqdm import tqdm
 
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
+from services.runtime import stop_on_signals
 from tools.mcap_io import Recorded, RecordingError, read_messages, rename_rig, summarize
 
 log = logging.getLogger("eyehand.replay")
@@ -99,9 +99,7 @@ def run(args: argparse.Namespace) -> int:
     target = {k: rename_rig(k, args.rig) if args.rig else k for k in topics}
     total = sum(summary.topics[k] for k in topics)
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Bus(settings, service="replay") as bus:
         pubs = {k: bus.session.declare_publisher(target[k], congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in topics}

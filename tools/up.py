@@ -28,6 +28,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from schemas.keys import check_name
+from services.runtime import stop_on_signals
 from tools.supervisor import RestartPolicy, State, Supervisor
 
 STACK_DIR = Path(__file__).resolve().parents[1] / "deploy" / "stacks"
@@ -414,15 +415,7 @@ def run(args: argparse.Namespace) -> int:
     except StackError as exc:
         print(f"eyehand up: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(*_):
-        if stop.is_set():
-            runner.hurry.set()
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
+    stop = stop_on_signals(on_again=runner.hurry.set)  # a second signal: stop at once
     runner.log.say(f"stack {stack.name}: {len(planned)} service(s) on host {args.host or planned[0].host}; Ctrl-C stops them (twice: at once)")
     return runner.run(stop)
 

@@ -27,6 +27,7 @@ import numpy as np
 from schemas import ControllerStatus, Frame, RewardVector, WorldState
 from schemas import keys as K
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
+from services.runtime import stop_on_signals
 
 log = logging.getLogger("eyehand.view")
 
@@ -406,10 +407,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"eyehand view: cannot listen on {args.host}:{args.port_http}: {exc}", file=sys.stderr)
         return 2
-    import signal
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     rig = bus_settings.rig
     with Bus(bus_settings, service="view") as bus, server:
         bus.subscribe(K.camera_frame(rig, args.camera), Frame, state.on_frame)

@@ -10,6 +10,7 @@ import signal
 import threading
 
 from services.bus import Bus, BusSettings
+from services.runtime import stop_on_signals
 
 log = logging.getLogger("eyehand.router")
 
@@ -21,8 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="other routers")
     args = parser.parse_args(argv)
     settings = BusSettings(profile=args.zenoh_profile, listen=args.listen, connect=args.connect, mode="router")
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = stop_on_signals(signals=(signal.SIGTERM,))  # Ctrl-C stays a KeyboardInterrupt
     bus = Bus(settings, service="router")
     try:
         log.info("router up, zid %s, listening on %s", bus.session.info.zid(), args.listen or "profile endpoints")
