@@ -26,17 +26,13 @@ import numpy as np
 
 from schemas import ControllerStatus, Frame, RewardVector, WorldState
 from schemas import keys as K
+from schemas.tasks import ERROR_IMAGE_SIZE, SUCCESS_PX  # ground truth is measured in this `main` image
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
 from services.runtime import stop_on_signals
 
 log = logging.getLogger("eyehand.view")
 
-# Ground-truth pixels (WorldState.object_px/goal_px) are measured in a 580x580 `main` image;
-# the same constant as services.scene.cameras.ERROR_IMAGE_SIZE, spelled here so the view does
-# not import MuJoCo.
-ERROR_IMAGE_SIZE = 580
 STALE_S = 2.0
-SUCCESS_PX = 20.0
 
 
 class ViewError(ValueError):

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ERROR_IMAGE_SIZE = 580  # pixel errors are measured in a 580x580 `main` image, as in the paper
+from schemas.tasks import ERROR_IMAGE_SIZE
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.tasks import TASKS as CATALOGUE
+
 from .errors import UnsupportedTask
 from .geom import add, quat_axis_angle, quat_mul
 from .robots import RobotInfo
@@ -151,28 +153,29 @@ def _paper_board(spec, world) -> None:
     add(world, "box", [0.15, 0.11, 0.0015], pos=(0, 0, 0.0015), material="paper", name="board")
 
 
+def _task(name: str, **geometry) -> TaskDef:
+    """The catalogue's entry (schemas.tasks: name, DOF, description, colours) with its geometry."""
+    t = CATALOGUE[name]
+    return TaskDef(t.name, t.dof, t.description, object_rgb=t.object_rgb, target_rgb=t.target_rgb, **geometry)
+
+
 TASKS: dict[str, TaskDef] = {
-    "stack_blocks": TaskDef(
-        "stack_blocks", 3, "put the small red block on top of the blue target block",
-        object_rgb=(0.85, 0.12, 0.10), target_rgb=(0.12, 0.32, 0.85), object_ref=(0.0, 0.0, 0.0),
-        build_object=_block_object, build_target=_block_target),
-    "plug_in": TaskDef(
-        "plug_in", 3, "plug the yellow plug into the white socket on a circuit board",
-        object_rgb=(0.95, 0.72, 0.08), target_rgb=(0.93, 0.93, 0.90), object_ref=(0.0, 0.0, -PLUG_HALF[2]),
-        target_z=BOARD_TOP, yaw_symmetric=True, grip_top=PLUG_HALF[2],
+    "stack_blocks": _task("stack_blocks", object_ref=(0.0, 0.0, 0.0), build_object=_block_object,
+                          build_target=_block_target),
+    "plug_in": _task(
+        "plug_in", object_ref=(0.0, 0.0, -PLUG_HALF[2]), target_z=BOARD_TOP, yaw_symmetric=True, grip_top=PLUG_HALF[2],
         build_object=_plug_object, build_target=_socket_target, build_board=_pcb_board),
-    "plug_in_6dof": TaskDef(
-        "plug_in_6dof", 6, "plug into a socket tilted 30 deg and turned 25 deg: position and orientation",
-        object_rgb=(0.95, 0.72, 0.08), target_rgb=(0.93, 0.93, 0.90), object_ref=(0.0, 0.0, -PLUG_HALF[2]),
+    "plug_in_6dof": _task(
+        "plug_in_6dof", object_ref=(0.0, 0.0, -PLUG_HALF[2]),
         target_z=0.045, target_tilt_deg=30.0, target_yaw_deg=25.0, yaw_symmetric=True,
         start_lo=(-0.12, -0.12, 0.04), start_hi=(0.12, 0.05, 0.12), start_tilt_deg=(12.0, 30.0),
         grip_top=PLUG_HALF[2],
         build_object=_plug_object, build_target=_tilted_socket_target, build_board=_pcb_board),
-    "screw_driver": TaskDef(
-        "screw_driver", 3, "point with the tip of a thin screwdriver at a small blue mark",
-        object_rgb=(0.85, 0.22, 0.06), target_rgb=(0.10, 0.15, 0.70), object_ref=(0.0, 0.0, SHAFT_END),
-        target_z=0.003, grip_top=0.03, grip_half_x=0.012, build_object=_screwdriver_object, build_target=_mark_target, build_board=_paper_board),
+    "screw_driver": _task(
+        "screw_driver", object_ref=(0.0, 0.0, SHAFT_END), target_z=0.003, grip_top=0.03, grip_half_x=0.012,
+        build_object=_screwdriver_object, build_target=_mark_target, build_board=_paper_board),
 }
+assert set(TASKS) == set(CATALOGUE), "every catalogue task has its geometry here"
 
 
 def sample_start_offset(task: TaskDef, rng: np.random.Generator) -> np.ndarray:

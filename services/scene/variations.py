@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.tasks import VARIATIONS as CATALOGUE
+
 # change_target moves the target along this fixed table direction (toward the camera's left), so
 # the workspace crop, computed once per task, contains every variation's goal.
 SHIFT_DIR = np.array([-0.8, -0.6])
@@ -28,17 +30,23 @@ class VariationDef:
         return float(s[0]), float(s[1])
 
 
+def _variation(name: str, **changes) -> VariationDef:
+    """The catalogue's entry (schemas.tasks: name, description) with what it changes in the scene."""
+    return VariationDef(name, CATALOGUE[name].description, **changes)
+
+
 VARIATIONS: dict[str, VariationDef] = {
     v.name: v
     for v in [
-        VariationDef("change_target1", "target moved 45 mm and turned 20 deg", target_shift_m=0.045, target_yaw_deg=20.0),
-        VariationDef("change_target2", "target moved 75 mm and turned 40 deg", target_shift_m=0.075, target_yaw_deg=40.0),
-        VariationDef("background1", "a very messy background: clutter texture and objects", messy_background=True),
-        VariationDef("background2", "one extra object near the target", extra_object=True),
-        VariationDef("object_occlusion", "one face of the held object taped over", object_occluded=True),
-        VariationDef("target_occlusion", "one face of the target taped over", target_occluded=True),
-        VariationDef("change_illumination", "an extra light directly opposite the scene", extra_light=True),
+        _variation("change_target1", target_shift_m=0.045, target_yaw_deg=20.0),
+        _variation("change_target2", target_shift_m=0.075, target_yaw_deg=40.0),
+        _variation("background1", messy_background=True),
+        _variation("background2", extra_object=True),
+        _variation("object_occlusion", object_occluded=True),
+        _variation("target_occlusion", target_occluded=True),
+        _variation("change_illumination", extra_light=True),
     ]
 }
+assert set(VARIATIONS) == set(CATALOGUE), "every catalogue variation is built here"
 
 NO_VARIATION = VariationDef("none", "the task as demonstrated")

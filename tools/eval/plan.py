@@ -19,12 +19,13 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-TASKS = ("stack_blocks", "plug_in", "screw_driver", "plug_in_6dof")
-VARIATIONS = ("change_target1", "change_target2", "background1", "background2", "object_occlusion",
-              "target_occlusion", "change_illumination")
+from schemas.tasks import TASKS as CATALOGUE_TASKS
+from schemas.tasks import VARIATIONS as CATALOGUE_VARIATIONS
+
+TASKS = tuple(CATALOGUE_TASKS)
+VARIATIONS = tuple(CATALOGUE_VARIATIONS)
 TABLES = ("I", "II", "III", "ablation", "cameras", "carriers")
 METHODS = ("paper", "hand", "tool", "engineered")
-TASK_DOF = {"stack_blocks": 3, "plug_in": 3, "screw_driver": 3, "plug_in_6dof": 6}
 
 Method = Literal["paper", "hand", "tool", "engineered"]
 
@@ -244,7 +245,7 @@ def build_plan(s: PlanSettings) -> Plan:
                 train = (TrainOptions(objective="paper", antisymmetric=False, colour="gray", crop=False, epochs=s.epochs)
                          if method == "paper" else TrainOptions(epochs=s.epochs))
             carrier = "gripper-tool" if method == "tool" else "hand"
-            models = tuple(ModelSpec(demos=demo_set(task, carrier), count=count, camera=c, d=TASK_DOF[task], train=train)
+            models = tuple(ModelSpec(demos=demo_set(task, carrier), count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
                            for c in cameras)
             r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cameras,
                         step=step or ("pinv" if method == "paper" else "transpose"), models=models,
