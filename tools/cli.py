@@ -35,6 +35,7 @@ def _optional_commands() -> None:
         "scenes": ("tools.scenes", "snapshot every task and variation to PNG"),
         "train": ("tools.train.cli", "learn a task function from demonstration videos (InMaxEnt IRL)"),
         "inspect": ("tools.inspect", "draw a model's reward for small moves around a place (paper Fig. 2B)"),
+        "lab": ("tools.lab", "research loop: train per camera on demo draws, field check, in-process seeded trials"),
         "eval": ("tools.eval", "run seeded trials through the services and write the report"),
         "demo": ("tools.demo", "the whole pipeline on this machine: demos, training, closed loop, report"),
         "up": ("tools.up", "start and supervise the services of a stack file"),

@@ -80,6 +80,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--cross-demo", type=float, default=0.5, metavar="MARGIN",
                    help="state input: also rank frames of different demos when one is MARGIN further through its "
                         "demo (all demos end at the same goal; default 0.5; 0: off)")
+    o.add_argument("--goal-peak", type=float, default=1.0, metavar="WEIGHT",
+                   help="object-centred RGB input: the last frames of each demo with the object moved a few pixels "
+                        "out of its goal must score lower, twice as far lower again, so the reward peaks at the goal "
+                        "(default weight 1; 0: off)")
+    o.add_argument("--goal-frames", type=int, default=3, metavar="N",
+                   help="how many of each demo's last frames show the object at its goal (default 3)")
+    o.add_argument("--goal-reach", type=float, default=0.08, metavar="SHARE",
+                   help="goal-peak moves reach this share of the input side (default 0.08)")
     o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
     o.add_argument("--sigma0-sq", type=float, default=0.16,
                    help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
@@ -116,6 +124,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="preprocessed-frame cache (default $EYEHAND_CACHE/prep or ~/.cache/eyehand/prep)")
     t.add_argument("--no-probe", dest="probe", action="store_false",
                    help="skip the robot probe (reward of 1 cm moves of the robot-carried object, incl. the depth cue)")
+    t.add_argument("--no-field", dest="field", action="store_false",
+                   help="skip the field check (the reward of the robot-carried object on a grid of places around the "
+                        "goal: where the optimum lies)")
     t.add_argument("--no-progress-bar", dest="progress_bar", action="store_false", help="no tqdm bar")
     t.add_argument("--json", action="store_true", help="print a JSON summary on stdout at the end")
 
@@ -127,11 +138,12 @@ def settings_from_args(args: argparse.Namespace):
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box, focus=args.focus,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
+        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
-        threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe,
+        threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe, field=args.field,
     )
     if args.resume:
         # With --resume, input and objective settings come from the model; only options the

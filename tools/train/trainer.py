@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
 from services.reward.preprocess import FOCUS_FILL, PreprocessSettings
+from tools.train import goal_peak
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
 from tools.train.dataset import (
@@ -95,6 +96,13 @@ class TrainSettings(BaseModel):
     """Augmentation: this many boxes per sample, the same in both frames (0: off); under focus, gray
     occluders on the object or target, else random single-colour boxes. None: 2 for object-centred
     bare-hand demos, else 0 (dataset.resolve_erase)."""
+    goal_peak: float = Field(1.0, ge=0)
+    """Weight of the goal-peak negatives (tools.train.goal_peak; object-centred RGB input only; 0: off):
+    the last frames of each demo with the object moved out of its goal score lower."""
+    goal_frames: int = Field(3, ge=1, le=30)
+    """How many of each demo's last frames show the object at its goal (demos end there)."""
+    goal_reach: float = Field(0.08, gt=0, le=0.5)
+    """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
     sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
@@ -116,6 +124,9 @@ class TrainSettings(BaseModel):
     probe: bool = True
     """After training, the robot probe (tools.train.probe) when services.scene knows the task."""
     probe_starts: int = 5
+    field: bool = True
+    """After training, the field check (tools.train.field) on this model's camera when services.scene
+    knows the task and the camera."""
 
     @field_validator("d")
     @classmethod
@@ -254,6 +265,8 @@ class _Pool:
         self.need_back = need_back
         # Per frame: which demo, and how far through it (frame index scaled to [0, 1]: what any
         # video has, no ground truth needed), for ranking frames of different demos.
+        self.goal_idx = np.zeros(0, np.int64)
+        self.goal_masks: torch.Tensor | None = None
         self.demo_of = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)]) if lengths else np.zeros(0, int)
         self.time_frac = np.concatenate([np.arange(n) / max(n - 1, 1) for n in lengths]) if lengths else np.zeros(0)
 
@@ -268,6 +281,12 @@ class _Pool:
         i, j = i[ok][:n], j[ok][:n]
         later = self.time_frac[i] > self.time_frac[j]
         return np.where(later, j, i), np.where(later, i, j)
+
+    def set_goal_frames(self, demos: list[Demo], last: int, focus) -> None:
+        """The last `last` frames of every demo (the object at its goal) and their object masks."""
+        ends = np.cumsum([len(d) for d in demos])
+        self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
+        self.goal_masks = torch.from_numpy(goal_peak.object_masks(self.frames[self.goal_idx].numpy(), focus))
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -369,12 +388,29 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
                 r_back = -steps[0]
             p = obj.progress_loss(steps, r_back, s.tau)
             loss = loss + s.progress_weight * p.sum() / len(idx)
+    if s.goal_peak > 0 and len(pool.goal_idx):
+        loss = loss + s.goal_peak * _goal_peak_loss(model, pool, len(idx), s, device, rng)
     if s.cross_demo > 0 and model.input == "state":
         ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng)
         if len(ea):
             r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)
             loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
     return loss, float(loss.detach()), hits
+
+
+def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, device, rng) -> torch.Tensor:
+    """Mean goal-peak ranking loss of n displaced goal frames: R(near -> goal) > 0, R(far -> near) > 0."""
+    pick = rng.integers(0, len(pool.goal_idx), n)
+    goal = pool.frames[torch.as_tensor(pool.goal_idx[pick])]
+    masks = pool.goal_masks[torch.as_tensor(pick)]
+    near_off, far_off = goal_peak.sample_offsets(n, s.goal_reach * goal.shape[-1], rng)
+    near, far = goal_peak.displace(goal, masks, near_off), goal_peak.displace(goal, masks, far_off)
+    shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
+    if s.erase:
+        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus)
+    to_goal = _score(model, shift((near, goal)), device)
+    inward = _score(model, shift((far, near)), device)
+    return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
 
 
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
@@ -426,6 +462,32 @@ def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) ->
     return result
 
 
+def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str]) -> dict | None:
+    if not s.field:
+        return None
+    try:
+        from services.scene import CAMERAS, TASKS
+    except ImportError:
+        return None
+    if task not in TASKS or camera not in CAMERAS:
+        notes.append(f"field check: skipped (task {task!r} or camera {camera!r} is not a simulated one)")
+        return None
+    from services.reward.model import TaskFunctionRunner
+    from tools.train.field import field_check, format_field
+
+    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
+    try:
+        runner = TaskFunctionRunner(model, meta, device=next(model.parameters()).device)
+        result = field_check({camera: runner}, task, seed=s.seed)
+    except Exception as e:  # a diagnostic must not lose a trained model; say why it is missing
+        notes.append(f"field check failed: {type(e).__name__}: {e}")
+        return None
+    finally:
+        model.train()
+    _log(format_field(result))
+    return result
+
+
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
     s = settings or TrainSettings()
@@ -460,7 +522,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         prev = meta.get("objective", {})
         carry = {"objective": prev.get("name"), "tau": prev.get("tau"), "sigma0_sq": prev.get("sigma0_sq"),
                  "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
-                 "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo")}
+                 "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
+                 "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
+                 "goal_reach": prev.get("goal_reach")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -505,6 +569,11 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=bool(pre.focus))
+    if s.goal_peak > 0 and s.objective == "ranking":
+        if pre.focus and pre.colour == "rgb":
+            pool.set_goal_frames(train_demos, s.goal_frames, pre.focus)
+        else:
+            notes.append("goal peak: off (needs object-centred RGB input to find the object's pixels)")
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)
@@ -567,10 +636,17 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     probe = _robot_probe(model, pre, task, sizes, s, notes)
     if probe is not None:
         metrics["robot_probe"] = probe
+    camera = next((d.sidecar.get("_camera") for d in train_demos if d.sidecar.get("_camera")), None)
+    if camera is None and s.resume:
+        camera = meta.get("camera")
+    field = _field_check(model, pre, task, camera, sizes, s, notes) if camera else None
+    if field is not None:
+        metrics["field"] = field
     total_s = time.perf_counter() - t_start
     final_cost = history[-1]["cost"]
     meta = {
         "task": task,
+        "camera": camera,
         "d": model.d,
         "input": pre.model_dump(mode="json"),
         "source_size": next(iter(sizes)) if sizes else None,
@@ -586,6 +662,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "progress_gaps": list(s.progress_gaps),
             "progress_weight": s.progress_weight,
             "cross_demo": s.cross_demo if model.input == "state" else 0.0,
+            "goal_peak": s.goal_peak if len(pool.goal_idx) else 0.0,
+            "goal_frames": s.goal_frames,
+            "goal_reach": s.goal_reach,
         },
         "training": {
             "epochs": epochs_done,

@@ -9,7 +9,7 @@ from tools.train.trainer import TrainError, TrainSettings, train
 
 def tiny(tmp_path, **kw):
     base = dict(size=32, gap=4, epochs=8, seed=1, batch_size=16, cache_dir=tmp_path / "cache", progress_bar=False,
-                probe=False)
+                probe=False, field=False)
     return TrainSettings(**(base | kw))
 
 

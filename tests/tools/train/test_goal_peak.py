@@ -1,0 +1,41 @@
+import numpy as np
+import torch
+
+from services.reward.preprocess import FOCUS_FILL
+from tools.train.goal_peak import displace, object_masks, sample_offsets
+
+RED, BLUE = (0.85, 0.12, 0.1), (0.12, 0.32, 0.85)
+
+
+def _scene(size=40):
+    """A prepared focus frame: a red object resting on a blue target, the rest the focus fill."""
+    img = np.full((size, size, 3), FOCUS_FILL, np.uint8)
+    img[20:30, 10:30] = (31, 82, 217)  # target
+    img[12:20, 14:24] = (160, 22, 18)  # object, shaded darker than its reference colour
+    return img.transpose(2, 0, 1)[None].copy()
+
+
+def test_object_mask_is_the_object_colour_only():
+    f = _scene()
+    m = object_masks(f, (RED, BLUE))[0]
+    assert m.sum() == 8 * 10
+    assert m[12:20, 14:24].all() and not m[20:30].any()
+
+
+def test_displace_moves_the_object_and_fills_its_old_place():
+    f = _scene()
+    m = torch.from_numpy(object_masks(f, (RED, BLUE)))
+    out = displace(torch.from_numpy(f), m, np.array([[0, 5]]))[0].numpy()
+    assert (out[:, 12:20, 19:29] == f[0][:, 12:20, 14:24]).all()  # moved 5 px right
+    assert (out[:, 12:20, 14:19] == FOCUS_FILL).all()  # uncovered: fill
+    assert (out[:, 20:30] == f[0][:, 20:30]).all()  # the target stays
+    up = displace(torch.from_numpy(f), m, np.array([[4, 0]]))[0].numpy()
+    assert (up[:, 20:24, 14:24] == f[0][:, 12:16, 14:24]).all()  # moved down over the target
+
+
+def test_offsets_far_is_twice_near_and_never_zero():
+    near, far = sample_offsets(500, 12.0, np.random.default_rng(0))
+    assert not (near == 0).all(1).any()
+    rn, rf = np.linalg.norm(near, axis=1), np.linalg.norm(far, axis=1)
+    assert rn.max() <= 6.6 and rf.max() <= 12.6
+    assert np.all(rf >= 2 * rn - 1.5)

@@ -1,0 +1,131 @@
+"""`eyehand lab`: one recipe on demo draws, in-process: train per camera, field check, seeded trials.
+
+For research on the task function: it trains one model per camera on each demo draw with the
+given train options, runs the field check of each pair (tools.train.field) and seeded servo trials
+on the in-process rig (tools.simrig: the same World, renderer, task function, command gate and
+servo loop as the services, without the bus). `eyehand eval` is the through-the-services
+measurement; this is the fast loop that chooses what eval should measure. Writes one JSON per
+run and prints a row per draw plus the mean and the worst draw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("draws", nargs="+", type=Path,
+                   help="demo folders, one per draw, each with main and left videos (eyehand demos generate "
+                        "--cameras main,left)")
+    p.add_argument("--train-args", default="", help="extra `eyehand train` options, quoted, e.g. '--goal-peak 0'")
+    p.add_argument("--tag", default="default", help="name of this recipe in the output")
+    p.add_argument("--cameras", default="main,left", help="comma-separated cameras, one model each (default main,left)")
+    p.add_argument("--robot", default="arm6", help="robot of the trials and the field check (default arm6)")
+    p.add_argument("--starts", type=int, default=10, help="seeded starts per draw (default 10: seeds 0-9)")
+    p.add_argument("--max-steps", type=int, default=60, help="servo steps per trial (default 60, as eval)")
+    p.add_argument("--out", type=Path, default=Path("runs/lab"), help="models and results go here")
+    p.add_argument("--no-trials", dest="trials", action="store_false", help="train and field check only")
+
+
+def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str]) -> dict[str, Path]:
+    from tools.train.cli import add_arguments as train_arguments
+    from tools.train.cli import settings_from_args
+    from tools.train.trainer import train
+
+    models = {}
+    for i, cam in enumerate(cams):
+        # the generator writes the first camera as demo_XXX.<ext>, the others as demo_XXX_<cam>.<ext>
+        videos = sorted(v for v in draw.iterdir() if v.suffix in (".avi", ".mp4") and v.stem.startswith("demo_"))
+        pick = [v for v in videos if (v.stem.count("_") == 1 if i == 0 else v.stem.endswith("_" + cam))]
+        if not pick:
+            raise SystemExit(f"eyehand lab: {draw} has no {cam} videos")
+        path = out / f"{draw.name}_{cam}.safetensors"
+        parser = argparse.ArgumentParser()
+        train_arguments(parser)
+        args = parser.parse_args([*map(str, pick), "--out", str(path), "--no-progress-bar", *extra])
+        train(args.demos, path, settings_from_args(args))
+        models[cam] = path
+    return models
+
+
+def _trials(models: dict[str, Path], robot: str, starts: int, max_steps: int) -> list[dict]:
+    from services.controller.servo import LearnedTaskFunction, run_servo
+    from services.controller.uvs import UVSSettings
+    from services.reward.model import TaskFunctionRunner
+    from tools.simrig import SimRig
+
+    runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
+    task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
+    rows = []
+    for seed in range(starts):
+        rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(models), runners=runners)
+        try:
+            res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=max_steps))
+        finally:
+            rig.close()
+        e = res.end
+        rows.append({"seed": seed, "stop": res.stop_reason, "moves": res.moves, "j0_moves": res.j0_moves,
+                     "px": e.pixel_error, "cm": e.error_3d_m * 100})
+    return rows
+
+
+def summarise(per_draw: list[dict]) -> dict:
+    """Mean and worst over draws of the success counts (within 20 px, 1 cm, 2 cm) and field figures."""
+    keys = ("px20", "cm1", "cm2")
+    counts = {k: [d["counts"][k] for d in per_draw if "counts" in d] for k in keys}
+    out = {k: {"mean": float(np.mean(v)), "worst": int(min(v))} for k, v in counts.items() if v}
+    out["field_max_cm"] = {"mean": float(np.mean([d["field"]["max_offset_cm"] for d in per_draw])),
+                           "worst": float(max(d["field"]["max_offset_cm"] for d in per_draw))}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.reward.model import TaskFunctionRunner
+    from tools.train.field import field_check, format_field
+
+    cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
+    extra = shlex.split(args.train_args)
+    out = args.out / args.tag
+    out.mkdir(parents=True, exist_ok=True)
+    per_draw = []
+    for draw in args.draws:
+        t0 = time.perf_counter()
+        models = _train_pair(draw, cams, out, extra)
+        t_train = time.perf_counter() - t0
+        runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
+        field = field_check(runners, robot=args.robot)
+        print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)
+        row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) for c, p in models.items()}}
+        if args.trials:
+            trials = _trials(models, args.robot, args.starts, args.max_steps)
+            row["trials"] = trials
+            row["counts"] = {"px20": sum(t["px"] < 20 for t in trials), "cm1": sum(t["cm"] < 1 for t in trials),
+                             "cm2": sum(t["cm"] < 2 for t in trials), "n": len(trials)}
+            c = row["counts"]
+            print(f"[{args.tag}] {draw.name}: {c['px20']}/{c['n']} < 20 px, {c['cm1']}/{c['n']} < 1 cm, "
+                  f"{c['cm2']}/{c['n']} < 2 cm; median end {np.median([t['cm'] for t in trials]):.1f} cm, "
+                  f"median moves {np.median([t['moves'] for t in trials]):.0f}", file=sys.stderr)
+        per_draw.append(row)
+    result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
+              "starts": args.starts, "max_steps": args.max_steps, "draws": per_draw, "summary": summarise(per_draw)}
+    path = out / "result.json"
+    path.write_text(json.dumps(result, indent=2))
+    print(json.dumps({"tag": args.tag, **result["summary"]}))
+    print(f"results: {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="python -m tools.lab", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(run(parser.parse_args()))

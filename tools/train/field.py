@@ -1,0 +1,172 @@
+"""The field check: where a task function's optimum lies, measured on exact robot renders.
+
+The simulator puts the robot-carried object on a grid of places around the goal and renders
+every camera; each place scores ``R(goal -> place)``, summed over the cameras' models. A task
+function whose optimum is the goal scores every other place below the goal (below 0). Three
+figures summarise it:
+
+- ``max_offset_cm``: distance from the best-scoring place to the goal (0 when the goal wins);
+- ``above_goal_share``: share of the grid that scores above the goal;
+- ``toward_share``: share of seeded start poses where a small move toward the goal outscores
+  the same move away from it (the direction the servo must find first).
+
+The grid covers only places at or above the goal's height: below it the object would be inside
+the target (stack_blocks' lower block, plug_in's socket), where no robot can put it.
+Closed-loop success decides; this check says *why* a loop stops where it stops, before any trial.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@dataclass(frozen=True)
+class FieldGrid:
+    """Places around the goal: x, y in [-half, +half], z in [0, +half] (metres, `points` per axis in x, y)."""
+
+    half_m: float = 0.06
+    points: int = 9
+
+    def offsets(self) -> np.ndarray:
+        xy = np.linspace(-self.half_m, self.half_m, self.points)
+        z = xy[xy >= -1e-9]
+        return np.array([(x, y, h) for x in xy for y in xy for h in z])
+
+    @property
+    def spacing_m(self) -> float:
+        return 2 * self.half_m / (self.points - 1)
+
+
+def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", grid: FieldGrid | None = None,
+                starts: int = 10, step_m: float = 0.01, seed: int = 0, keep_grid: bool = False) -> dict:
+    """Field figures of one task function per camera (``runners``: camera name -> TaskFunctionRunner).
+
+    Returns a JSON-ready dict; with keep_grid also the offsets and scores of every place
+    (``grid_offsets_m``, ``grid_scores``) for plotting."""
+    from services.scene import IKError, Renderer, SceneSpec, World
+
+    if not runners:
+        raise ValueError("field_check needs at least one camera's task function")
+    grid = grid or FieldGrid()
+    first = next(iter(runners.values()))
+    task = task or first.metadata.get("task", "stack_blocks")
+    src = first.metadata.get("source_size") or (580, 580)
+    spec = SceneSpec(robot=robot, task=task, seed=seed)
+    world = World(spec)
+    cams = list(runners)
+    renderers = {c: Renderer(spec, width=int(src[0]), height=int(src[1])) for c in cams}
+    try:
+        def prepped(cam: str) -> np.ndarray:
+            return runners[cam].prep(renderers[cam].render(world.snapshot(), cam))
+
+        def views_at(position: np.ndarray, q0: np.ndarray) -> dict[str, np.ndarray] | None:
+            try:
+                q = world.solve_ik(position, q0=q0)
+            except IKError:
+                return None
+            world.teleport(q)
+            if np.linalg.norm(world.object_pos - position) > 2e-3:  # the IK stopped short: not this place
+                return None
+            return {c: prepped(c) for c in cams}
+
+        def score(frm: dict[str, list[np.ndarray]], to: dict[str, list[np.ndarray]]) -> np.ndarray:
+            total = 0.0
+            for c in cams:
+                total = total + runners[c].rewards_prepped(np.stack(frm[c]), np.stack(to[c])).mean(1)
+            return np.asarray(total)
+
+        goal_q = world.goal_q
+        world.teleport(goal_q)
+        goal_pos = world.object_pos.copy()
+        goal_view = {c: prepped(c) for c in cams}
+        offsets, views = [], {c: [] for c in cams}
+        for off in grid.offsets():
+            v = views_at(goal_pos + off, goal_q)
+            if v is None:
+                continue
+            offsets.append(off)
+            for c in cams:
+                views[c].append(v[c])
+        offsets = np.asarray(offsets)
+        scores = score({c: [goal_view[c]] * len(offsets) for c in cams}, views)
+        best = int(np.argmax(scores))
+        # The goal itself scores exactly 0 (R(a -> a) = 0): it wins unless some place scores above it.
+        at_goal = scores[best] <= 0
+        best_off = np.zeros(3) if at_goal else offsets[best]
+
+        toward_wins, moves = [], []
+        for i in range(starts):
+            q0 = world.reset(seed + i)
+            start = world.object_pos.copy()
+            a = {c: prepped(c) for c in cams}
+            u = (goal_pos - start) / np.linalg.norm(goal_pos - start)
+            fwd, back = views_at(start + step_m * u, q0), views_at(start - step_m * u, q0)
+            world.teleport(q0)
+            if fwd is None or back is None:
+                continue
+            r = score({c: [a[c], a[c]] for c in cams}, {c: [fwd[c], back[c]] for c in cams})
+            toward_wins.append(bool(r[0] > r[1]))
+            moves.append([float(r[0]), float(r[1])])
+    finally:
+        for r in renderers.values():
+            r.close()
+    out = {
+        "task": task,
+        "robot": robot,
+        "cameras": cams,
+        "grid": {"half_cm": grid.half_m * 100, "spacing_cm": grid.spacing_m * 100, "places": len(offsets)},
+        "max_offset_cm": float(np.linalg.norm(best_off) * 100),
+        "max_at_cm": [float(v * 100) for v in best_off],
+        "max_score": float(max(scores[best], 0.0)),
+        "above_goal_share": float(np.mean(scores > 0)),
+        "toward_share": float(np.mean(toward_wins)) if toward_wins else None,
+        "starts": len(toward_wins),
+        "step_cm": step_m * 100,
+    }
+    if keep_grid:
+        out["grid_offsets_m"] = offsets.tolist()
+        out["grid_scores"] = scores.tolist()
+        out["moves"] = moves
+    return out
+
+
+def format_field(f: dict) -> str:
+    cams = "+".join(f["cameras"])
+    toward = "n/a" if f["toward_share"] is None else f"{f['toward_share']:.2f} of {f['starts']} starts"
+    return (f"field check ({cams}, {f['grid']['places']} places, {f['grid']['spacing_cm']:.1f} cm apart): "
+            f"maximum {f['max_offset_cm']:.1f} cm from the goal, {f['above_goal_share'] * 100:.1f}% of places "
+            f"above the goal, {f['step_cm']:.0f} cm toward beats away on {toward}")
+
+
+def plot_field(f: dict, out, title: str = "") -> None:
+    """Two slices of the field (needs keep_grid): the table plane at the goal's height, and the
+    vertical plane through the goal along y (toward and away from the main camera)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    off = np.asarray(f["grid_offsets_m"]) * 100
+    s = np.asarray(f["grid_scores"])
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.3))
+    lim = max(float(np.max(np.abs(s))), 1e-3)
+    for ax, (i, j, fixed, label) in zip(axes, [(0, 1, 2, "z = goal"), (1, 2, 0, "x = goal")], strict=True):
+        sel = np.abs(off[:, fixed]) < 1e-6
+        sc = ax.scatter(off[sel, i], off[sel, j], c=s[sel], cmap="coolwarm", vmin=-lim, vmax=lim, s=140,
+                        marker="s")
+        ax.scatter([0], [0], marker="*", s=260, c="gold", edgecolors="k", label="goal")
+        m = f["max_at_cm"]
+        ax.scatter([m[i]], [m[j]], marker="x", s=120, c="k", label="maximum")
+        ax.set(xlabel="xyz"[i] + " (cm)", ylabel="xyz"[j] + " (cm)", title=f"{label}", aspect="equal")
+        ax.legend(loc="lower right", fontsize=8)
+        fig.colorbar(sc, ax=ax, shrink=0.8, label="R(goal -> place)")
+    fig.suptitle(title or format_field(f), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,80 @@
+"""Goal-peak negatives: teach that every way out of the goal scores lower.
+
+The ranking objectives only order frames along the demonstrations, all of which approach the
+goal and stop there; past the goal the network extrapolates, and its field kept rising there
+(the optimum of the learned reward sat 2-11 cm off the goal). Here the last frames of each demo
+(the object at its goal) are copied with the object moved a few pixels in a random direction:
+``R(displaced -> goal) > 0``, and, graded, a move twice as far scores lower again
+(``R(far -> near) > 0``), so the goal is a peak whose slopes point to it.
+
+Only object-centred input (PreprocessSettings.focus) tells object pixels apart: they are the
+kept pixels whose hue is nearest the first focus colour (the object's; the others are targets).
+Where the object was, the displaced copy shows the focus fill gray, as anything uncovered does
+under focus when it is not the target's colour.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from services.reward.preprocess import FOCUS_FILL, focus_refs
+
+KEPT_MIN_DIFF = 12
+"""A prepared pixel is kept (not the focus fill) when a channel differs from the fill by more:
+resizing blends the object's edge with the fill, so a few levels of difference are edge noise."""
+
+
+def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ...]) -> np.ndarray:
+    """(N, H, W) bool: object pixels of prepared RGB frames (N, 3, H, W) uint8 under focus.
+
+    A kept pixel belongs to the focus colour of nearest hue; the first colour is the object's."""
+    if frames.ndim != 4 or frames.shape[1] != 3:
+        raise ValueError(f"object masks need RGB frames (N, 3, H, W), got {frames.shape}")
+    if not focus:
+        raise ValueError("object masks need object-centred input (focus colours)")
+    hues = np.array([2.0 * h for h, _ in focus_refs(focus)])  # OpenCV hue units (0..180) -> degrees
+    out = np.zeros((frames.shape[0], *frames.shape[2:]), bool)
+    for i, f in enumerate(frames):
+        hwc = np.ascontiguousarray(f.transpose(1, 2, 0))
+        kept = (np.abs(hwc.astype(np.int16) - FOCUS_FILL) > KEPT_MIN_DIFF).any(-1)
+        hue = cv2.cvtColor(hwc, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(np.float32) * (360.0 / 256.0)
+        d = np.abs(hue[..., None] - hues)
+        d = np.minimum(d, 360.0 - d)
+        out[i] = kept & (np.argmin(d, -1) == 0)
+    return out
+
+
+def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
+    """Frames (N, C, H, W) uint8 with their object (masks (N, H, W)) moved by offsets (N, 2) = (dy, dx)
+    whole pixels; the object's old place turns the focus fill, the moved object covers what is there."""
+    out = frames.clone()
+    for i, (dy, dx) in enumerate(np.asarray(offsets, int)):
+        m = masks[i]
+        base = torch.where(m, torch.tensor(FOCUS_FILL, dtype=frames.dtype), frames[i])
+        moved_m = _shift(m, dy, dx)
+        moved = _shift(frames[i], dy, dx)
+        out[i] = torch.where(moved_m, moved, base)
+    return out
+
+
+def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
+    """x shifted by (dy, dx) on its last two axes, zero-filled (no wrap-around)."""
+    out = torch.zeros_like(x)
+    h, w = x.shape[-2:]
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    out[..., yd, xd] = x[..., ys, xs]
+    return out
+
+
+def sample_offsets(n: int, reach_px: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(near, far) offsets (n, 2) in whole pixels: a random direction, near at 1..reach/2 pixels, far twice as far."""
+    angle = rng.uniform(0, 2 * np.pi, n)
+    r = rng.uniform(1.0, max(reach_px / 2, 1.0), n)
+    unit = np.stack([np.sin(angle), np.cos(angle)], 1)
+    near = np.rint(unit * r[:, None]).astype(int)
+    far = np.rint(unit * 2 * r[:, None]).astype(int)
+    near[(near == 0).all(1)] = [0, 1]  # never a zero move: it would be scored against itself
+    return near, far
