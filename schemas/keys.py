@@ -21,53 +21,81 @@ def rig_root(rig: str) -> str:
     return f"{ROOT}/{check_name('rig', rig)}"
 
 
+# Every data key of a rig: name -> (path under eyehand/<rig>/ with {placeholders}, message type).
+# The builders below and the key -> type lookup of monitor and record both come from this table.
+KEYS: dict[str, tuple[str, str]] = {
+    "camera_frame": ("camera/{camera}/frame", "Frame"),
+    "robot_state": ("robot/{robot}/state", "JointState"),
+    "robot_command": ("robot/{robot}/command", "JointCommand"),
+    "robot_info": ("robot/{robot}/info", "RobotInfo"),  # queryable
+    "robot_reset": ("robot/{robot}/reset", "SimReset"),  # queryable of simulated robots: SimReset -> JointState
+    "world_state": ("world/state", "WorldState"),
+    "reward_vector": ("reward/vector", "RewardVector"),
+    "reward_pair": ("reward/pair", "RewardPairQuery"),  # queryable
+    "controller_status": ("controller/status", "ControllerStatus"),
+    "controller_goal": ("controller/goal", "ServoGoal"),  # queryable and subscribed
+}
+_PLACEHOLDER = re.compile(r"\{(\w+)\}")
+
+
+def _key(name: str, rig: str, **parts: str) -> str:
+    """A concrete key of the table; each part is checked as a name (`check_name`)."""
+    path = KEYS[name][0]
+    return f"{rig_root(rig)}/" + _PLACEHOLDER.sub(lambda m: check_name(m.group(1), parts[m.group(1)]), path)
+
+
+def _any(name: str, rig: str) -> str:
+    """The key expression of one table entry over every camera or robot (placeholders as `*`)."""
+    return f"{rig_root(rig)}/" + _PLACEHOLDER.sub("*", KEYS[name][0])
+
+
 def camera_frame(rig: str, camera: str) -> str:
-    return f"{rig_root(rig)}/camera/{check_name('camera', camera)}/frame"
+    return _key("camera_frame", rig, camera=camera)
 
 
 def camera_frames(rig: str) -> str:
-    return f"{rig_root(rig)}/camera/*/frame"
+    return _any("camera_frame", rig)
 
 
 def robot_state(rig: str, robot: str) -> str:
-    return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/state"
+    return _key("robot_state", rig, robot=robot)
 
 
 def robot_command(rig: str, robot: str) -> str:
-    return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/command"
+    return _key("robot_command", rig, robot=robot)
 
 
 def robot_commands(rig: str) -> str:
-    return f"{rig_root(rig)}/robot/*/command"
+    return _any("robot_command", rig)
 
 
 def robot_info(rig: str, robot: str) -> str:
-    return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/info"
+    return _key("robot_info", rig, robot=robot)
 
 
 def robot_reset(rig: str, robot: str) -> str:
     """Queryable of simulated robots: SimReset -> JointState (evaluation)."""
-    return f"{rig_root(rig)}/robot/{check_name('robot', robot)}/reset"
+    return _key("robot_reset", rig, robot=robot)
 
 
 def world_state(rig: str) -> str:
-    return f"{rig_root(rig)}/world/state"
+    return _key("world_state", rig)
 
 
 def reward_vector(rig: str) -> str:
-    return f"{rig_root(rig)}/reward/vector"
+    return _key("reward_vector", rig)
 
 
 def reward_pair(rig: str) -> str:
-    return f"{rig_root(rig)}/reward/pair"
+    return _key("reward_pair", rig)
 
 
 def controller_status(rig: str) -> str:
-    return f"{rig_root(rig)}/controller/status"
+    return _key("controller_status", rig)
 
 
 def controller_goal(rig: str) -> str:
-    return f"{rig_root(rig)}/controller/goal"
+    return _key("controller_goal", rig)
 
 
 def alive(rig: str, service: str, ident: str) -> str:
@@ -86,19 +114,9 @@ def everything(rig: str | None = None) -> str:
     return f"{ROOT}/**" if rig is None else f"{rig_root(rig)}/**"
 
 
-# Which message type a concrete key carries: (pattern, type name). Used by monitor/record.
-_KEY_TYPES = [
-    (re.compile(r"^eyehand/[^/]+/camera/[^/]+/frame$"), "Frame"),
-    (re.compile(r"^eyehand/[^/]+/robot/[^/]+/state$"), "JointState"),
-    (re.compile(r"^eyehand/[^/]+/robot/[^/]+/command$"), "JointCommand"),
-    (re.compile(r"^eyehand/[^/]+/robot/[^/]+/info$"), "RobotInfo"),
-    (re.compile(r"^eyehand/[^/]+/robot/[^/]+/reset$"), "SimReset"),
-    (re.compile(r"^eyehand/[^/]+/world/state$"), "WorldState"),
-    (re.compile(r"^eyehand/[^/]+/reward/vector$"), "RewardVector"),
-    (re.compile(r"^eyehand/[^/]+/reward/pair$"), "RewardPairQuery"),
-    (re.compile(r"^eyehand/[^/]+/controller/status$"), "ControllerStatus"),
-    (re.compile(r"^eyehand/[^/]+/controller/goal$"), "ServoGoal"),
-]
+# Which message type a concrete key carries: (pattern, type name), from KEYS. Used by monitor/record.
+_KEY_TYPES = [(re.compile(f"^{re.escape(ROOT)}/[^/]+/" + _PLACEHOLDER.sub("[^/]+", path) + "$"), type_name)
+              for path, type_name in KEYS.values()]
 
 
 def message_type_for(key: str) -> str | None:
