@@ -1,10 +1,14 @@
-"""`eyehand inspect MODEL --task T`: the paper's Fig. 2B for a model.
+"""`eyehand inspect MODEL --task T`: the paper's Fig. 2B for a model; `--field`: where its optimum lies.
 
 From a start place (a seeded robot start pose), the robot-carried object makes a small move in
 each of N directions (solved by inverse kinematics); the reward of each move colours a point
 on a sphere, the direction to the goal is marked. A useful task function is high around the
 goal direction. Printed beside it: the best direction's angle to the goal, and the reward of
 moves toward the goal, along the camera ray and away.
+
+With ``--field`` (one model per camera, e.g. main and left) it draws the field check of
+tools.train.field instead: the summed reward of the object at each place of a grid around the
+goal, in two slices, with the goal and the maximum marked.
 """
 
 from __future__ import annotations
@@ -79,6 +83,14 @@ def plot(result: dict, out: Path, title: str) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", type=Path, help="task-function model (.safetensors)")
+    parser.add_argument("more", type=Path, nargs="*", metavar="MODEL",
+                        help="--field: the other cameras' models (each model's camera is named in its sidecar)")
+    parser.add_argument("--field", action="store_true",
+                        help="draw the field check: summed reward of the object on a grid of places around the goal")
+    parser.add_argument("--cameras", default=None,
+                        help="--field: comma-separated camera of each model, in order (default: from the sidecars)")
+    parser.add_argument("--grid", type=int, default=9, help="--field: places per axis in x and y (default 9)")
+    parser.add_argument("--half", type=float, default=0.06, help="--field: half side of the grid in metres")
     parser.add_argument("--task", default=None, help="task (default: the model's)")
     parser.add_argument("--robot", default="arm6")
     parser.add_argument("--seed", type=int, default=0, help="start place: the robot's seeded start pose")
@@ -96,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"eyehand inspect: {exc}", file=sys.stderr)
         return 2
     task = args.task or runner.metadata.get("task", "stack_blocks")
+    if args.field:
+        return _run_field(args, runner, task)
     res = probe_directions(runner, task, args.robot, args.seed, args.step, args.directions)
     out = args.out or args.model.with_name(f"{args.model.stem}.inspect-seed{args.seed}.png")
     plot(res, out, f"{task}, seed {args.seed}: reward of {args.step * 100:.1f} cm moves")
@@ -105,5 +119,32 @@ def run(args: argparse.Namespace) -> int:
           f"corr(reward, cos to goal) {res['corr_with_goal']:+.2f}")
     print(f"mean reward within 37 deg of: goal {along(res['to_goal']):+.2f} | away {along(-res['to_goal']):+.2f} | "
           f"toward camera {along(res['ray']):+.2f} | away from camera {along(-res['ray']):+.2f}")
+    print(f"plot: {out}")
+    return 0
+
+
+def _run_field(args: argparse.Namespace, first, task: str) -> int:
+    from services.reward.model import ModelFileError, TaskFunctionRunner
+    from tools.train.field import FieldGrid, field_check, format_field, plot_field
+
+    paths = [args.model, *args.more]
+    try:
+        runners = [first] + [TaskFunctionRunner.from_file(p, device="cpu") for p in args.more]
+    except ModelFileError as exc:
+        print(f"eyehand inspect: {exc}", file=sys.stderr)
+        return 2
+    cams = args.cameras.split(",") if args.cameras else [r.metadata.get("camera") for r in runners]
+    if len(cams) != len(runners) or not all(cams) or len(set(cams)) != len(cams):
+        print(f"eyehand inspect: need one distinct camera per model, got {cams} for {len(runners)} models: "
+              "pass --cameras main,left", file=sys.stderr)
+        return 2
+    if not 3 <= args.grid <= 31:
+        print(f"eyehand inspect: --grid {args.grid} is out of range: use 3..31", file=sys.stderr)
+        return 2
+    grid = FieldGrid(half_m=args.half, points=args.grid)
+    res = field_check(dict(zip(cams, runners, strict=True)), task, robot=args.robot, grid=grid, keep_grid=True)
+    out = args.out or paths[0].with_name(f"{paths[0].stem}.field.png")
+    plot_field(res, out, f"{task}, {'+'.join(cams)}: " + format_field(res).split(": ", 1)[1])
+    print(format_field(res))
     print(f"plot: {out}")
     return 0

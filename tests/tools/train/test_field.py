@@ -1,0 +1,49 @@
+"""The field check on real robot renders, with an oracle task function whose optimum is known."""
+
+import numpy as np
+import pytest
+
+from tools.train.field import FieldGrid, field_check, format_field
+
+
+class CentroidOracle:
+    """Scores a frame by how close the red block's centroid is to a chosen pixel: its optimum is
+    wherever the block shows at that pixel in this camera. A stand-in for a trained model with the
+    same interface (prep, rewards_prepped, metadata), so the check's arithmetic is what is tested."""
+
+    def __init__(self, aim_px):
+        self.aim = np.asarray(aim_px, float)
+        self.metadata = {"task": "stack_blocks", "source_size": [580, 580]}
+
+    def prep(self, rgb):
+        red = (rgb[..., 0] > 120) & (rgb[..., 1] < 70) & (rgb[..., 2] < 70)
+        ys, xs = np.nonzero(red)
+        c = np.array([xs.mean(), ys.mean()]) if len(xs) else np.array([1e4, 1e4])
+        return c.astype(np.float32)[None, None, None, :]  # a (1, 1, 2) "prepared frame"
+
+    def rewards_prepped(self, pa, pb):
+        pot = lambda p: -np.linalg.norm(p.reshape(len(p), 2) - self.aim, axis=1) / 50.0  # noqa: E731
+        return np.repeat(np.tanh(pot(pb) - pot(pa))[:, None], 3, 1)
+
+
+def _goal_px():
+    from services.scene import Renderer, SceneSpec, World
+
+    spec = SceneSpec(robot="arm6", task="stack_blocks", seed=0)
+    world = World(spec)
+    world.teleport(world.goal_q)
+    with Renderer(spec) as ren:
+        return {c: CentroidOracle((0, 0)).prep(ren.render(world.snapshot(), c)).reshape(2) for c in ("main", "left")}
+
+
+@pytest.mark.slow
+def test_field_check_finds_the_optimum_of_a_known_field():
+    goal = _goal_px()
+    grid = FieldGrid(half_m=0.04, points=5)
+    right = field_check({c: CentroidOracle(goal[c]) for c in goal}, grid=grid, starts=3)
+    assert right["max_offset_cm"] == 0.0 and right["above_goal_share"] == 0.0, right
+    assert right["toward_share"] == 1.0 and right["starts"] == 3
+    assert "maximum 0.0 cm from the goal" in format_field(right)
+    # aim 40 px to the right of the goal in both views: the optimum moves off the goal
+    off = field_check({c: CentroidOracle(goal[c] + (40, 0)) for c in goal}, grid=grid, starts=3)
+    assert off["max_offset_cm"] >= 2.0 and off["above_goal_share"] > 0.0, off
