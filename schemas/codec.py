@@ -110,7 +110,7 @@ def _decode_frame_fast(payload: bytes, key: str | None) -> Frame | None:
 
 def _check_envelope(body: dict, cls: type[Message], key: str | None) -> None:
     version = body.pop("_v", None)
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:  # True == 1 in Python: a bool is no version
         raise SchemaError(f"unknown schema version {version!r} (this build speaks {SCHEMA_VERSION})", key=key, field="_v")
     type_name = body.pop("_t", None)
     if type_name != cls.__name__:

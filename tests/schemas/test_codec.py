@@ -118,6 +118,8 @@ def _frame_body(**over):
         (_frame_body(width="2"), "width", "integer"),
         (_frame_body(extra=1), "extra", "Extra inputs"),
         (_frame_body(_v=99), "_v", "unknown schema version 99"),
+        (_frame_body(_v=True), "_v", "unknown schema version True"),  # True == 1 in Python, not in the JSON Schema
+        (_frame_body(_v=1.0), "_v", "unknown schema version 1.0"),
         (_frame_body(_t="JointState"), "_t", "where Frame was expected"),
         (_frame_body()[:-3], None, "malformed or truncated"),
         (b"\x93\x01\x02\x03", None, "expected a msgpack map"),
@@ -155,7 +157,7 @@ def test_lengths_are_cross_checked():
 def test_ten_thousand_random_and_mutated_payloads_raise_only_schema_error():
     rng = np.random.default_rng(1)
     seeds = [
-        encode(JointCommand(robot="arm6", q=[0.1, 0.2, 0.3])),
+        encode(JointCommand(session="test", robot="arm6", q=[0.1, 0.2, 0.3])),
         encode(ControllerStatus(phase="servoing", J=[[1.0, 2.0]], dq=[0.1])),
         encode(RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2])),
         encode_frame("main", np.zeros((4, 4, 3), np.uint8), seq=1),
