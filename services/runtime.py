@@ -50,3 +50,21 @@ def run_until_signal(body: Callable[[threading.Event], int | None]) -> int:
     except (ValueError, FileNotFoundError) as exc:
         log.error("%s", exc)
         return 2
+
+
+def wait_until(pred: Callable[[], object], timeout: float, *, check: Callable[[], None] | None = None,
+               sleep: Callable[[float], object] = time.sleep, step: float = 0.05) -> bool:
+    """True as soon as `pred()` is true, False once `timeout` seconds pass without it.
+
+    Between tries `check()` may raise to give up early (a child process that died), and
+    `sleep(s)` waits: pass a held Condition's `wait` to wake on `notify` instead of polling."""
+    end = time.monotonic() + timeout
+    while True:
+        if pred():
+            return True
+        if check is not None:
+            check()
+        left = end - time.monotonic()
+        if left <= 0:
+            return False
+        sleep(min(step, left))

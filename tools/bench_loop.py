@@ -1,8 +1,8 @@
 """`eyehand bench loop`: where the time of a servo step goes, and steps per second in lockstep.
 
 Runs the engineered controller (no model needed) and, with --model, the learned one through
-the real services: realtime clock for the per-section latency (command includes the robot's
-motion), lockstep for throughput.
+the real services, in the trial harness of `eyehand eval` (tools/eval/runner.py): realtime clock
+for the per-section latency (command includes the robot's motion), lockstep for throughput.
 """
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from tools.trials import ServiceStack
+from tools.eval.plan import RowSpec
+from tools.eval.runner import RowRig
 
 SECTIONS = ("command", "capture", "reward", "inference", "transport", "control")
 
@@ -30,15 +31,16 @@ def _row(name: str, summary: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     rows, rates = [], []
-    controllers = [("engineered", [])] + ([("learned", [])] if args.model else [])
+    controllers = ["engineered"] + (["learned"] if args.model else [])
+    models = {"main": args.model} if args.model else {}
     with tempfile.TemporaryDirectory() as tmp:
         for clock in ("realtime", "lockstep"):
-            with ServiceStack(Path(tmp) / clock, model=args.model, rig=f"bench-{clock}", clock=clock) as stack:
-                for tf, extra in controllers:
-                    stack.use_controller(tf, *extra)
+            for tf in controllers:
+                row = RowSpec(task="stack_blocks", method="engineered" if tf == "engineered" else "hand", controller=tf)
+                with RowRig(row, models, Path(tmp) / clock / tf, seed=args.seed, clock=clock) as rig:
                     for i in range(args.trials):
-                        trial = stack.run_trial(args.seed + i)
-                        s = trial.summary
+                        res, _start, _end = rig.trial(i, args.seed + i)
+                        s = res.summary
                         if clock == "realtime":
                             rows.append(_row(f"{tf} seed {args.seed + i}", s))
                         else:

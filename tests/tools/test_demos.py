@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+from images import assert_picture
+
 
 def _run(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "tools.demos", *args], capture_output=True, text=True, timeout=120)
@@ -22,7 +24,7 @@ def test_generate_then_sheet(tmp_path):
     assert side["task"] == "screw_driver" and side["carrier"] == "gripper-tool" and side["size"] == 48
     sheet = _run("sheet", str(tmp_path / "demo_000.mp4"), "--out", str(tmp_path / "s.png"))
     assert sheet.returncode == 0, sheet.stderr
-    assert (tmp_path / "s.png").stat().st_size > 0
+    assert_picture(tmp_path / "s.png", 48, 48)  # tiles of the 48 px demo, not a blank canvas
 
 
 def test_bad_input_exits_2(tmp_path):

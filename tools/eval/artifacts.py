@@ -19,8 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tools.eval.plan import DemoSet, ModelSpec, Plan
-
-ROOT = Path(__file__).resolve().parents[2]
+from tools.processes import ROOT, run_cli
 
 
 class ArtifactError(RuntimeError):
@@ -50,17 +49,13 @@ def default_cache_dir() -> Path:
 
 
 def _cli(args: list[str], log: Path, timeout_s: float) -> None:
-    log.parent.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    with open(log, "w") as f:
-        try:
-            proc = subprocess.run([sys.executable, "-m", "tools.cli", *args], stdout=f, stderr=subprocess.STDOUT,
-                                  cwd=ROOT, env=env, timeout=timeout_s)
-        except subprocess.TimeoutExpired as exc:
-            raise ArtifactError(f"`eyehand {' '.join(args[:2])}` ran over {timeout_s:.0f} s; log: {log}") from exc
-    if proc.returncode != 0:
+    try:
+        code = run_cli(args, log, timeout_s)
+    except subprocess.TimeoutExpired as exc:
+        raise ArtifactError(f"`eyehand {' '.join(args[:2])}` ran over {timeout_s:.0f} s; log: {log}") from exc
+    if code != 0:
         tail = "".join(log.read_text(errors="replace").splitlines(keepends=True)[-15:])
-        raise ArtifactError(f"`eyehand {' '.join(args)}` exited {proc.returncode}; log {log}:\n{tail}")
+        raise ArtifactError(f"`eyehand {' '.join(args)}` exited {code}; log {log}:\n{tail}")
 
 
 def demo_video(folder: Path, index: int, camera: str, codec: str = "mp4") -> Path:
@@ -146,3 +141,26 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
             bar.update()
         bar.close()
     return out
+
+
+# Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
+COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
+COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # at 60 servo steps, one camera, measured per trial
+COST_ROW_START_S = 8.0
+
+
+def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
+    """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
+    demos = 0.0
+    for ds, n, cams in plan.demo_needs().values():
+        done = demos_dir(cache, ds) / "done.json"
+        info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
+        if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
+            demos += max(n, info["count"]) * len(set(cams) | set(info["cameras"])) * ds.max_frames * COST_DEMO_S_PER_FRAME
+    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
+                for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
+    trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
+                 for r in plan.rows.values())
+    par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
+    return {"demos_s": demos / par, "train_s": train / par, "trials_s": trials / par}

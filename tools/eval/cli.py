@@ -3,12 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import shlex
 import sys
-import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 DESCRIPTION = """\
@@ -25,13 +20,6 @@ OUT/report.md, OUT/report.html, OUT/results.json (every trial's raw result) and 
   eyehand eval --tables I --tasks stack_blocks,plug_in --trials 10
   eyehand eval --report-only                # rebuild the report from OUT/results.json
 """
-
-# Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
-COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
-COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
-COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # at 60 servo steps, one camera, measured per trial
-COST_ROW_START_S = 8.0
-
 
 def _csv(text: str) -> tuple[str, ...]:
     return tuple(p.strip() for p in text.split(",") if p.strip())
@@ -97,65 +85,13 @@ def settings_from_args(args: argparse.Namespace):
     return PlanSettings(**fields)
 
 
-def estimate_s(plan, cache: Path, jobs: int) -> dict[str, float]:
-    """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
-    from tools.eval.artifacts import demos_dir, model_path
-
-    demos = 0.0
-    for ds, n, cams in plan.demo_needs().values():
-        done = demos_dir(cache, ds) / "done.json"
-        info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
-        if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
-            demos += max(n, info["count"]) * len(set(cams) | set(info["cameras"])) * ds.max_frames * COST_DEMO_S_PER_FRAME
-    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
-                for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
-    trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
-                 for r in plan.rows.values())
-    par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
-    return {"demos_s": demos / par, "train_s": train / par, "trials_s": trials / par}
-
-
-def _plan_json(plan) -> dict:
-    rows = {}
-    for k, r in plan.rows.items():
-        d = r.model_dump(mode="json")
-        d["model_keys"] = [m.key() for m in r.models]
-        d["label"] = r.label()
-        rows[k] = d
-    return {"rows": rows, "tables": {t: [e.model_dump(mode="json") for e in es] for t, es in plan.tables.items()},
-            "seeds": plan.seeds}
-
-
-def _code_version() -> dict:
-    """Which code made the numbers: the commit, whether the tree had local changes, and the hashes the cache uses."""
-    import subprocess
-
-    from tools.eval.artifacts import ROOT, SCENE_CODE, TRAIN_CODE, code_hash
-
-    def git(*a: str) -> str:
-        try:
-            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            return ""
-
-    return {"commit": git("rev-parse", "HEAD"), "local_changes": bool(git("status", "--porcelain", "--untracked-files=no")),
-            "scene_code": code_hash(SCENE_CODE), "train_code": code_hash(SCENE_CODE + TRAIN_CODE)}
-
-
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from tools.eval.artifacts import (
-        ArtifactError,
-        default_cache_dir,
-        demo_video,
-        demos_dir,
-        model_info,
-        prepare,
-    )
+    from tools.eval.artifacts import default_cache_dir, estimate_s
+    from tools.eval.pipeline import PipelineError, command_line, execute
     from tools.eval.plan import PlanError, build_plan
     from tools.eval.report import dump_results, load_results, write_report
-    from tools.eval.runner import EvalError, run_plan
 
     out: Path = args.out
     if args.report_only:
@@ -192,51 +128,18 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {t:9s} {e.label:55s} row {e.row}")
         return 0
 
-    started = datetime.now(UTC).isoformat(timespec="seconds")
-    t0 = time.perf_counter()
     try:
-        model_paths = prepare(plan, cache, jobs=args.jobs, progress=args.progress)
-    except ArtifactError as e:
+        results = execute(plan, cache, out, jobs=args.jobs, progress=args.progress, trial_timeout_s=args.trial_timeout,
+                          command=command_line("eval"), quick=args.quick, estimate_s=est,
+                          settings=settings.model_dump(mode="json"), notes=list(args.note))
+    except PipelineError as e:
         print(f"eyehand eval: {e}", file=sys.stderr)
         return 1
-    t_prep = time.perf_counter() - t0
-
-    def goal_images(row):
-        if row.goal_demos is None:
-            return []
-        return [demo_video(demos_dir(cache, row.goal_demos), 0, c, row.goal_demos.codec) for c in row.cameras]
-
-    out.mkdir(parents=True, exist_ok=True)
-    frames_dir = out / "figures" / "frames"
-    if frames_dir.exists():  # thumbnails of an earlier run would be orphans
-        for f in frames_dir.glob("*.jpg"):
-            f.unlink()
-    run_id = time.strftime("%Y%m%d-%H%M%S")
-    try:
-        trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=args.jobs,
-                          progress=args.progress, trial_timeout_s=args.trial_timeout, goal_images=goal_images)
-    except EvalError as e:
-        print(f"eyehand eval: {e}", file=sys.stderr)
-        return 1
-    wall = time.perf_counter() - t0
-    for t in trials:
-        for k, p in t.frames.items():
-            t.frames[k] = Path(p).resolve().relative_to(out.resolve()).as_posix()
-    results = {
-        "command": "eyehand eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["eval"]
-        else "eyehand eval " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-        "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep, "quick": args.quick,
-        "machine": {"cpus": os.cpu_count(), "jobs": args.jobs}, "estimate_s": est,
-        "settings": settings.model_dump(mode="json"), "plan": _plan_json(plan),
-        "models": {k: model_info(p) for k, p in model_paths.items()},
-        "service_logs": str(cache / "logs" / run_id), "code": _code_version(),
-        "notes": list(args.note),
-        "trials": [t.to_json() for t in trials],
-    }
-    dump_results(results, out / "results.json")
     files = write_report(results, out)
-    ok = sum(t.success_px for t in trials)
-    print(f"{len(trials)} trials in {wall / 60:.1f} min: {ok} pixel successes; report {files['md']}", file=sys.stderr)
+    trials = results["trials"]
+    ok = sum(t["success_px"] for t in trials)
+    print(f"{len(trials)} trials in {results['wall_s'] / 60:.1f} min: {ok} pixel successes; report {files['md']}",
+          file=sys.stderr)
     return 0
 
 

@@ -1,4 +1,6 @@
-"""Seeded trials through the real services: one set of OS processes per row, a reset per trial.
+"""The trial harness: seeded trials through the real services, one set of OS processes per row.
+
+`eyehand eval`, `eyehand demo` and `eyehand bench loop` all run their trials here.
 
 Per row: robot-sim (lockstep clock), one sim camera per view (a frame for every world state), the
 reward service (learned rows) and the controller waiting for a start goal, all on a private
@@ -6,16 +8,16 @@ loopback bus (own port and rig name, so two rows run side by side with `--jobs 2
 `robot/<id>/reset` with the trial's seed puts the robot at the seeded start, a `start` goal runs
 one servo, and the controller's final `done` status carries its summary. Ground truth comes from
 the simulator's world state (exact pixel error in the 580x580 main image and 3D error), never
-from the controller's view; it is used for scoring only.
+from the controller's view; it is used for scoring only (schemas.tasks.judge). A trial waits for
+the frame and world state of its reset (world seq), sends its goal by query (so the controller has
+taken it), and ends on the controller's summary, an error, `holding` (robot lost) or its timeout.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import queue
-import subprocess
 import sys
 import threading
 import time
@@ -27,27 +29,18 @@ import numpy as np
 
 from schemas import ControllerStatus, Frame, JointState, ServoGoal, SimReset, WorldState
 from schemas import keys as K
+from schemas.tasks import judge
 from services.bus import Bus, BusSettings, QueryTimeout, RemoteError, free_loopback_port
+from services.runtime import wait_until
 from tools.eval.plan import Plan, RowSpec
+from tools.processes import Processes
 
 log = logging.getLogger("eyehand.eval")
-ROOT = Path(__file__).resolve().parents[2]
 ROBOT = "arm6"
-SUCCESS_PX = 20.0  # the paper's Fig. 4 criterion, in the 580x580 main image
-SUCCESS_3D_M = 0.01
-SUCCESS_3D_LOOSE_M = 0.02
 
 
 class EvalError(RuntimeError):
     """A row's services did not come up or stopped answering (their logs say why)."""
-
-
-def judge(pixel_error: float | None, error_3d_m: float | None) -> dict[str, bool]:
-    """Success flags of one trial; a trial without a measured end counts as failed."""
-    px = pixel_error is not None and pixel_error < SUCCESS_PX
-    return {"success_px": px,
-            "success_3d": error_3d_m is not None and error_3d_m < SUCCESS_3D_M,
-            "success_3d_2cm": error_3d_m is not None and error_3d_m < SUCCESS_3D_LOOSE_M}
 
 
 @dataclass
@@ -73,57 +66,26 @@ class TrialResult:
     message: str = ""
     curve: list[dict] = field(default_factory=list)  # per move: phase, mean reward, accumulated, errors
     frames: dict[str, str] = field(default_factory=dict)  # "start"/"end" -> image path (examples only)
+    summary: dict = field(default_factory=dict)
+    """The controller's own summary of a normal end (per-section timings, ...): for `bench loop`,
+    not written to results.json (the fields above are what a report shows)."""
 
     def to_json(self) -> dict:
-        return asdict(self)
+        return {k: v for k, v in asdict(self).items() if k != "summary"}
 
 
 
-class Services:
-    """The row's service processes (`python -m tools.cli run ...`), logs in `log_dir`."""
-
-    def __init__(self, port: int, rig: str, log_dir: Path):
-        self.port, self.rig, self.log_dir = port, rig, log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-        log_dir.mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str, *args: str) -> None:
-        out = open(self.log_dir / f"{name}.log", "w")
-        env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-        self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "run", *args, "--port", str(self.port), "--rig", self.rig],
-            stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
-        out.close()
-
-    def dead(self) -> list[str]:
-        return [n for n, p in self.procs.items() if p.poll() is not None]
-
-    def tail(self, name: str, lines: int = 12) -> str:
-        path = self.log_dir / f"{name}.log"
-        return "".join(path.read_text(errors="replace").splitlines(keepends=True)[-lines:]) if path.exists() else ""
-
-    def stop(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-        self.procs.clear()
-
-
-def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_images: list[Path] = ()) -> dict[str, list[str]]:
+def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_images: list[Path] = (),
+                     clock: str = "lockstep") -> dict[str, list[str]]:
     """The `eyehand run` argument lists of a row's services (camera name -> model path in `models`;
-    engineered: one goal image or video per camera)."""
-    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", "lockstep"]
+    engineered: one goal image or video per camera). Lockstep renders every world state; the
+    realtime clock (latency benchmarks) runs physics at wall speed and the cameras at 30 fps."""
+    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", clock]
     if row.variation:
         robot += ["--variation", row.variation]
     cmds = {"robot-sim": robot}
     for cam in row.cameras:
-        cmds[f"camera-{cam}"] = ["camera", "--source", "sim", "--camera", cam, "--fps", "0"]
+        cmds[f"camera-{cam}"] = ["camera", "--source", "sim", "--camera", cam, "--fps", "0" if clock == "lockstep" else "30"]
     cam_args = [a for c in row.cameras for a in ("--camera", c)]
     if row.controller == "learned":
         cmds["reward"] = ["reward", *[a for c in row.cameras for a in ("--model", f"{c}={models[c]}")], *cam_args,
@@ -142,11 +104,11 @@ class RowRig:
 
     def __init__(self, row: RowSpec, models: dict[str, Path], log_dir: Path, seed: int = 0,
                  port: int | None = None, rig: str | None = None, ready_timeout_s: float = 120.0,
-                 goal_images: list[Path] = ()):
-        self.row, self.goal_images = row, list(goal_images)
+                 goal_images: list[Path] = (), clock: str = "lockstep"):
+        self.row, self.goal_images, self.clock = row, list(goal_images), clock
         self.port = port or free_loopback_port()
         self.rig = rig or f"eval{self.port}"
-        self.services = Services(self.port, self.rig, log_dir)
+        self.services = Processes(log_dir, port=self.port, rig=self.rig, OMP_NUM_THREADS="1")
         self.models, self.seed, self.ready_timeout_s = models, seed, ready_timeout_s
         self.cond = threading.Condition()
         self.world: WorldState | None = None
@@ -157,8 +119,8 @@ class RowRig:
 
     def __enter__(self) -> RowRig:
         try:
-            for name, args in service_commands(self.row, self.models, self.seed, self.goal_images).items():
-                self.services.start(name, *args)
+            for name, args in service_commands(self.row, self.models, self.seed, self.goal_images, self.clock).items():
+                self.services.start(name, "run", *args)
             self.bus = Bus(BusSettings.loopback(self.port, self.rig), service="eval")
             rig = self.rig
             self.bus.subscribe(K.world_state(rig), WorldState, self._on_world)
@@ -203,35 +165,31 @@ class RowRig:
             self.cond.notify_all()
 
     # -- waiting ---------------------------------------------------------------------------
+    def _check_alive(self, what: str) -> None:
+        dead = self.services.dead()
+        if dead:
+            raise EvalError(f"service {dead[0]} exited while waiting for {what}:\n{self.services.tail(dead[0])}")
+
     def _wait(self, pred: Callable[[], bool], timeout: float, what: str) -> None:
-        end = time.monotonic() + timeout
-        with self.cond:
-            while not pred():
-                dead = self.services.dead()
-                if dead:
-                    raise EvalError(f"service {dead[0]} exited while waiting for {what}:\n{self.services.tail(dead[0])}")
-                left = end - time.monotonic()
-                if left <= 0:
-                    raise EvalError(f"timed out after {timeout:.0f} s waiting for {what} (logs: {self.services.log_dir})")
-                self.cond.wait(min(left, 0.1))
+        with self.cond:  # the callbacks notify, so the wait wakes on each message
+            if not wait_until(pred, timeout, check=lambda: self._check_alive(what), sleep=self.cond.wait, step=0.1):
+                raise EvalError(f"timed out after {timeout:.0f} s waiting for {what} (logs: {self.services.log_dir})")
 
     def _wait_ready(self) -> None:
         want = {K.alive(self.rig, "robot", ROBOT), K.alive(self.rig, "controller", "controller")}
         want |= {K.alive(self.rig, "camera", c) for c in self.row.cameras}
         if self.row.controller == "learned":
             want.add(K.alive(self.rig, "reward", "reward"))
-        end = time.monotonic() + self.ready_timeout_s
-        while True:
-            dead = self.services.dead()
-            if dead:
-                raise EvalError(f"service {dead[0]} exited at start:\n{self.services.tail(dead[0])}")
-            missing = want - set(self.bus.alive_now(K.alive_all(self.rig), timeout=0.5))
-            if not missing:
-                break
-            if time.monotonic() > end:
-                raise EvalError(f"services not up after {self.ready_timeout_s:.0f} s: missing {sorted(missing)} "
-                                f"(logs: {self.services.log_dir})")
-            time.sleep(0.2)
+        missing = set(want)
+
+        def up() -> bool:
+            missing.clear()
+            missing.update(want - set(self.bus.alive_now(K.alive_all(self.rig), timeout=0.5)))
+            return not missing
+
+        if not wait_until(up, self.ready_timeout_s, check=lambda: self._check_alive("the services to start"), step=0.2):
+            raise EvalError(f"services not up after {self.ready_timeout_s:.0f} s: missing {sorted(missing)} "
+                            f"(logs: {self.services.log_dir})")
         self._wait(lambda: self.frame is not None and self.world is not None, 30.0, "first frame and world state")
 
     # -- one trial -------------------------------------------------------------------------
@@ -278,7 +236,7 @@ class RowRig:
                           ok=end.phase == "done", start_pixel_error=start_world.pixel_error,
                           start_error_3d_m=start_world.error_3d_m, wall_s=wall, curve=points)
         if end.phase == "done":
-            summary = json.loads(end.message)
+            summary = res.summary = json.loads(end.message)
             res.steps, res.moves = summary["steps"], summary["moves"]
             res.j0_moves, res.j0_time_s, res.reestimates = summary["j0_moves"], summary["j0_time_s"], summary["reestimates"]
         else:

@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+from images import assert_picture
 
 from services.scene.demos import contact_sheet, generate_demos, read_video
 from services.scene.trajectory import human_motion, min_jerk
@@ -49,7 +50,7 @@ def test_tiny_demo_video_matches_its_sidecar(tmp_path, carrier):
     diff = np.abs(frames[len(frames) // 2].astype(int) - frames[0]).sum()
     assert diff > 0
     sheet = contact_sheet(paths[0], tmp_path / "sheet.png", n=4, cols=2, tile=32)
-    assert sheet.stat().st_size > 0
+    assert_picture(sheet, 2 * 32, 2 * 32)  # four 32 px tiles in two columns, showing the scene
 
 
 def test_varied_hands_differ_and_fixed_hands_do_not(tmp_path):

@@ -1,0 +1,103 @@
+"""One path from a plan to a report: artifacts (demos, models) -> runner (trials) -> results.json -> report.
+
+`eyehand eval` (the paper's tables) and `eyehand demo` (a two-row plan) both go through `execute`,
+so a demo's models are cached by the same keys as eval's (training code included) and its trials
+run in the same harness.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from tools.eval.plan import Plan, RowSpec
+
+
+class PipelineError(RuntimeError):
+    """Demos, training or a row's services failed (the message names the log)."""
+
+
+def plan_json(plan: Plan) -> dict:
+    """The plan as results.json keeps it: rows with their model keys and labels, tables, seeds."""
+    rows = {}
+    for k, r in plan.rows.items():
+        d = r.model_dump(mode="json")
+        d["model_keys"] = [m.key() for m in r.models]
+        d["label"] = r.label()
+        rows[k] = d
+    return {"rows": rows, "tables": {t: [e.model_dump(mode="json") for e in es] for t, es in plan.tables.items()},
+            "seeds": plan.seeds}
+
+
+def code_version() -> dict:
+    """Which code made the numbers: the commit, whether the tree had local changes, and the hashes the cache uses."""
+    from tools.eval.artifacts import ROOT, SCENE_CODE, TRAIN_CODE, code_hash
+
+    def git(*a: str) -> str:
+        try:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    return {"commit": git("rev-parse", "HEAD"), "local_changes": bool(git("status", "--porcelain", "--untracked-files=no")),
+            "scene_code": code_hash(SCENE_CODE), "train_code": code_hash(SCENE_CODE + TRAIN_CODE)}
+
+
+def command_line(name: str) -> str:
+    """How this process was started, as `eyehand NAME ...` (through the CLI or the module)."""
+    args = sys.argv[2:] if sys.argv[1:2] == [name] else sys.argv[1:]
+    return f"eyehand {name} " + " ".join(shlex.quote(a) for a in args)
+
+
+def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool = True, trial_timeout_s: float = 600.0,
+            **meta) -> dict:
+    """Make the plan's demos and models (cached), run its trials, write OUT/results.json; the results.
+
+    `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
+    from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare
+    from tools.eval.report import dump_results
+    from tools.eval.runner import EvalError, run_plan
+
+    started = datetime.now(UTC).isoformat(timespec="seconds")
+    t0 = time.perf_counter()
+    try:
+        model_paths = prepare(plan, cache, jobs=jobs, progress=progress)
+    except ArtifactError as e:
+        raise PipelineError(str(e)) from e
+    t_prep = time.perf_counter() - t0
+
+    def goal_images(row: RowSpec) -> list[Path]:
+        if row.goal_demos is None:
+            return []
+        return [demo_video(demos_dir(cache, row.goal_demos), 0, c, row.goal_demos.codec) for c in row.cameras]
+
+    out.mkdir(parents=True, exist_ok=True)
+    frames_dir = out / "figures" / "frames"
+    if frames_dir.exists():  # thumbnails of an earlier run would be orphans
+        for f in frames_dir.glob("*.jpg"):
+            f.unlink()
+    run_id = time.strftime("%Y%m%d-%H%M%S")
+    try:
+        trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=jobs, progress=progress,
+                          trial_timeout_s=trial_timeout_s, goal_images=goal_images)
+    except EvalError as e:
+        raise PipelineError(str(e)) from e
+    wall = time.perf_counter() - t0
+    for t in trials:
+        for k, p in t.frames.items():
+            t.frames[k] = Path(p).resolve().relative_to(out.resolve()).as_posix()
+    results = {
+        **meta, "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep,
+        "machine": {"cpus": os.cpu_count(), "jobs": jobs}, "plan": plan_json(plan),
+        "models": {k: model_info(p) for k, p in model_paths.items()},
+        "service_logs": str(cache / "logs" / run_id), "code": code_version(),
+        "trials": [t.to_json() for t in trials],
+    }
+    results.setdefault("notes", [])
+    dump_results(results, out / "results.json")
+    return results

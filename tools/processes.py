@@ -1,0 +1,83 @@
+"""eyehand's own CLI as child processes, with logs, and their clean stop: the one place that does it.
+
+The trial runner starts a row's services with it (`eyehand run <service> --port P --rig R`), the
+artifact cache its one-shot `eyehand demos generate` and `eyehand train`, and the process tests
+their services. A stop sends SIGTERM to every child first and then waits for each (10 s, then
+SIGKILL), so a stack of services shuts down in parallel.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """This process's environment for a child: headless MuJoCo (EGL unless set) plus `extra`."""
+    return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **extra}
+
+
+def cli_argv(*args: str) -> list[str]:
+    """`eyehand ARGS` with this interpreter (no installed entry point needed)."""
+    return [sys.executable, "-m", "tools.cli", *args]
+
+
+def run_cli(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
+    """Run `eyehand ARGS` to its end, output in `log`; its exit code (subprocess.TimeoutExpired past `timeout_s`)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as f:
+        return subprocess.run(cli_argv(*args), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=child_env(**env),
+                              timeout=timeout_s).returncode
+
+
+class Processes:
+    """Named `eyehand` child processes on one bus (`--port`, `--rig` added when given), logs `log_dir/<name>.log`."""
+
+    def __init__(self, log_dir: Path, port: int | None = None, rig: str | None = None, **env: str):
+        self.log_dir, self.port, self.rig, self.env = Path(log_dir), port, rig, env
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        bus = [*(["--port", str(self.port)] if self.port else []), *(["--rig", self.rig] if self.rig else [])]
+        with open(self.log_dir / f"{name}.log", "w") as out:
+            proc = subprocess.Popen(cli_argv(*args, *bus), stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
+                                    env=child_env(**self.env))
+        self.procs[name] = proc
+        return proc
+
+    def dead(self) -> list[str]:
+        """The children that have exited."""
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text(errors="replace")
+
+    def tail(self, name: str, lines: int = 12) -> str:
+        path = self.log_dir / f"{name}.log"
+        return "".join(path.read_text(errors="replace").splitlines(keepends=True)[-lines:]) if path.exists() else ""
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one child (a crash, as tests stage it)."""
+        proc = self.procs.pop(name)
+        proc.kill()
+        proc.wait(10)
+
+    def stop(self, *names: str) -> None:
+        """SIGTERM these children (all when none are named), then wait: 10 s each before SIGKILL."""
+        procs = [self.procs.pop(n) for n in (names or list(self.procs)) if n in self.procs]
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+    stop_all = stop
