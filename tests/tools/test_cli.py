@@ -1,11 +1,14 @@
 """Every CLI command gets a subprocess smoke test; the monitor watches a real publisher."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 PEER = Path(__file__).resolve().parents[1] / "services" / "bus" / "peer_process.py"
 
@@ -14,11 +17,30 @@ def run_cli(eyehand_cmd, *args, timeout=60, **kw):
     return subprocess.run([*eyehand_cmd, *args], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-def test_help_lists_commands(eyehand_cmd):
+def all_commands() -> dict[str, tuple[str, str]]:
+    from tools import cli
+
+    cli.build_parser()  # adds the commands whose modules are present
+    return dict(cli.COMMANDS)
+
+
+def test_help_lists_every_command_with_its_help(eyehand_cmd):
     out = run_cli(eyehand_cmd, "--help")
-    assert out.returncode == 0
-    for cmd in ("run", "monitor", "schemas", "bench"):
-        assert cmd in out.stdout
+    assert out.returncode == 0, out.stderr
+    listed = dict(re.findall(r"^ {4}(\S+)\s{2,}(.+)$", out.stdout, re.M))  # argparse's sub-command table
+    commands = all_commands()
+    assert len(commands) >= 14 and {"run", "train", "eval", "demo", "view"} <= set(commands)
+    for name, (_module, help_text) in commands.items():
+        assert name in listed, f"{name} not listed in:\n{out.stdout}"
+        assert help_text.startswith(listed[name].strip()[:40]), (name, listed[name])
+
+
+@pytest.mark.parametrize("command", sorted(all_commands()))
+def test_every_command_answers_help(eyehand_cmd, command):
+    out = run_cli(eyehand_cmd, command, "--help")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith(f"usage: eyehand {command}"), out.stdout[:300]
+    assert "-h, --help" in out.stdout and "Traceback" not in out.stderr
 
 
 def test_run_unknown_service_lists_known_ones(eyehand_cmd):
@@ -30,7 +52,10 @@ def test_run_unknown_service_lists_known_ones(eyehand_cmd):
 def test_schemas_export(eyehand_cmd, tmp_path):
     out = run_cli(eyehand_cmd, "schemas", "export", str(tmp_path / "s"))
     assert out.returncode == 0
-    assert len(list(Path(tmp_path / "s").glob("*.schema.json"))) == 11
+    from schemas import MESSAGE_TYPES
+
+    assert sorted(p.name for p in Path(tmp_path / "s").glob("*.schema.json")) == sorted(
+        f"{n}.schema.json" for n in MESSAGE_TYPES)
 
 
 def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):

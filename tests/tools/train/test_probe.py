@@ -1,10 +1,7 @@
-import pytest
 import torch
 
 from services.reward.model import TaskFunction, TaskFunctionRunner
 from services.reward.preprocess import PreprocessSettings
-
-scene = pytest.importorskip("services.scene")
 
 
 def test_robot_probe_reports_every_direction():
