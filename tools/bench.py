@@ -12,6 +12,7 @@ TOPICS = {
     "train": ("tools.train.bench", "task-function training: samples per second and training time"),
     "loop": ("tools.bench_loop", "closed-loop step latency by section, and lockstep steps per second"),
     "fleet": ("tools.bench_fleet", "how many 30 fps rigs one reward service sustains"),
+    "servo": ("tools.bench_servo", "servo trials in-process: moves, probes, J0 time, stops checked against ground truth"),
 }
 
 

@@ -16,20 +16,23 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="transpose: gradient step J^T R_max (default, measured best); pinv: the paper's J^+ R_max")
     g.add_argument("--max-step", type=float, default=0.05, help="trust region on ||dq|| per step (rad or m)")
     g.add_argument("--probe", type=float, default=0.02, help="J0 exploration amplitude (rad or m)")
+    g.add_argument("--j0", choices=["one_sided", "central", "random"], default="one_sided",
+                   help="J0 probes: one_sided staircase, n + 1 moves (default); central -p/+2p/-p per joint, 3n moves")
     g.add_argument("--max-steps", type=int, default=60, help="servo steps before stopping")
     g.add_argument("--patience", type=int, default=15, help="steps without improvement before stopping")
-    g.add_argument("--max-reestimates", type=int, default=3, help="cap on J0 re-estimates")
-    g.add_argument("--tolerance", type=float, default=2.0, help="engineered: converged below this error (px)")
+    g.add_argument("--max-reestimates", type=int, default=3, help="cap on convergence checks and J0 re-probes")
+    g.add_argument("--tolerance", type=float, default=2.0,
+                   help="engineered: converged when every camera's point error is at most this (px)")
     g.add_argument("--refine", choices=["auto", "on", "off"], default="auto",
-                   help="learned: after a bad step halve the trust region and re-probe at that scale, converged under "
-                        "--min-scale (auto: on for the learned task function, whose rewards saturate; measured 9/10 "
-                        "vs 2/10 within 20 px)")
-    g.add_argument("--min-scale", type=float, default=0.125, help="refine: smallest trust-region scale")
+                   help="learned: the convergence check probes at the trust-region scale that failed, not at --probe "
+                        "(auto: on for the learned task function, whose rewards saturate)")
+    g.add_argument("--min-scale", type=float, default=0.125,
+                   help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
 
 def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     refine = args.refine == "on" or (args.refine == "auto" and getattr(args, "task_function", "learned") == "learned")
-    return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, max_steps=args.max_steps,
+    return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale)
 

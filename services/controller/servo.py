@@ -21,6 +21,10 @@ from services.controller.uvs import UVS, UVSSettings
 
 log = logging.getLogger("eyehand.controller")
 
+# The paper's success criterion (Fig. 4, pixels in the 580x580 main image); used only to report the
+# robot time to success from the ground truth a simulated rig provides, never for control.
+REPORT_SUCCESS_PX = 20.0
+
 
 class ServoError(RuntimeError):
     """The servo cannot go on (robot gone, reward service failing, no frames)."""
@@ -106,39 +110,77 @@ class LearnedTaskFunction:
 
 
 class EngineeredTaskFunction:
-    """The classic baseline: colour-blob point-to-point features, f* fixed once at the start.
+    """The classic baseline: colour-blob point-to-point features, f* fixed once it is valid.
 
     f* = target centroid + the object-minus-target offset seen in a goal image (for instance the
     last frame of a demonstration: "teaching by showing" the desired feature configuration), one
     offset per camera; without goal images, the feature module's geometric guess is used.
+
+    f* is only *valid* when measured with what it is pinned to in view: the target's bottom edge
+    (goal images), or the whole target (the geometric guess, which uses its height). A held object
+    in front of the target hides part of it and moves those (after a hot swap the new robot may
+    well start there; measured: f* 45 px off, a false `converged`). Until f* is valid it is
+    re-measured in every new view and the servo may not claim convergence.
     """
 
     target = "error"
     needs_images = True
+    # Object and target blobs closer than this (bounding boxes, pixels) count as overlapping.
+    CLEAR_PX = 3
 
     def __init__(self, p2p: PointToPoint, goal_offsets: list[np.ndarray] | None = None):
         self.p2p = p2p
         self.goal_offsets = goal_offsets
         self.f_star: np.ndarray | None = None
+        self.goal_valid = False
 
     @staticmethod
-    def offsets_from_goal_images(p2p: PointToPoint, images: Sequence[np.ndarray]) -> list[np.ndarray]:
-        f = p2p.features(images)
-        t = np.array([c for i, img in enumerate(images) for c in p2p._centre(p2p._blob(img, "target", i))])
-        return list((f - t).reshape(-1, 2))
+    def target_anchor(p2p: PointToPoint, images: Sequence[np.ndarray]) -> np.ndarray:
+        """The bottom centre of the target's blob per camera, stacked: where the goal is pinned.
+
+        Not the centroid: in a goal image the object sits on the target and hides its top, which
+        moves the centroid but not the bottom edge (measured: goal features 7 px inconsistent
+        between the two views, a floor the servo could not get under, 0.8 cm from the goal)."""
+        out = []
+        for i, img in enumerate(images):
+            t = p2p._blob(img, "target", i)
+            out += [t.x + t.w / 2, float(t.y + t.h)]
+        return np.array(out)
+
+    @classmethod
+    def offsets_from_goal_images(cls, p2p: PointToPoint, images: Sequence[np.ndarray]) -> list[np.ndarray]:
+        return list((p2p.features(images) - cls.target_anchor(p2p, images)).reshape(-1, 2))
+
+    def _clear(self, images: Sequence[np.ndarray]) -> bool:
+        """In every camera the object's blob keeps clear of the target's (geometric guess), or of
+        its bottom edge (goal images: an object resting on top hides only the top)."""
+        m = self.CLEAR_PX
+        for i, img in enumerate(images):
+            o, t = self.p2p._blob(img, "object", i), self.p2p._blob(img, "target", i)
+            overlap = o.x - m < t.x + t.w and t.x - m < o.x + o.w and o.y - m < t.y + t.h and t.y - m < o.y + o.h
+            if overlap and (self.goal_offsets is None or o.y + o.h > t.y + t.h - m):
+                return False
+        return True
+
+    def _measure_goal(self, images: Sequence[np.ndarray]) -> None:
+        if self.goal_offsets is None:
+            self.f_star = self.p2p.measure(images).f_star
+        else:
+            self.f_star = self.target_anchor(self.p2p, images) + np.concatenate(self.goal_offsets)
+        self.goal_valid = self._clear(images)
 
     def start(self, rig: Rig, first: Capture) -> int:
-        if self.goal_offsets is None:
-            self.f_star = self.p2p.measure(first.images).f_star
-        else:
-            t = np.array([c for i, img in enumerate(first.images) for c in self.p2p._centre(self.p2p._blob(img, "target", i))])
-            self.f_star = t + np.concatenate(self.goal_offsets)
+        self._measure_goal(first.images)
         return len(self.f_star)
 
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
         return self.p2p.features(b.images) - self.p2p.features(a.images)
 
     def desired(self, b: Capture) -> np.ndarray | None:
+        if not self.goal_valid:
+            self._measure_goal(b.images)
+            if self.goal_valid:
+                log.info("desired features valid now (target in full view): f* = %s", np.round(self.f_star, 1))
         return self.p2p.measure(b.images, goal=self.f_star).e
 
 
@@ -152,6 +194,19 @@ class StepRecord:
     accumulated_reward: float
     pixel_error: float | None = None
     error_3d_m: float | None = None
+    robot_time_s: float = 0.0  # robot time (sum of settle times) after this move
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """A J0 from a finished run, for the next run on the same robot and cameras (checked by one move)."""
+
+    key: tuple
+    J: np.ndarray
+
+
+def warm_key(desc: RobotDesc, target: str, d: int) -> tuple:
+    return (desc.robot, desc.joint_names, desc.task_joints, target, d)
 
 
 @dataclass
@@ -167,11 +222,35 @@ class ServoResult:
     start: Truth | None = None
     end: Truth | None = None
     wall_s: float = 0.0
+    j0_source: str = "probes"
+    warm_start: WarmStart | None = None
+    """The J the servo started servoing with, to warm-start the next run."""
+
+    def move_kinds(self) -> dict[str, int]:
+        """Robot moves by kind: probe (J0 and checks), step (servo steps), return (undo and back to best)."""
+        kinds = {"probe": 0, "step": 0, "return": 0}
+        for r in self.records:
+            kinds[r.kind] = kinds.get(r.kind, 0) + 1
+        return kinds
+
+    def time_to_success_s(self, limit_px: float = REPORT_SUCCESS_PX) -> float | None:
+        """Robot time until the ground-truth pixel error fell under limit_px for good (None: not at the end)."""
+        t = 0.0 if self.start is not None and self.start.pixel_error < limit_px else None
+        for r in self.records:
+            if r.pixel_error is None:
+                return None
+            if r.pixel_error >= limit_px:
+                t = None
+            elif t is None:
+                t = r.robot_time_s
+        return t
 
     def summary(self) -> dict[str, Any]:
         return {
             "stop_reason": self.stop_reason, "steps": self.steps, "moves": self.moves, "j0_moves": self.j0_moves,
             "j0_time_s": self.j0_time_s, "reestimates": self.reestimates, "wall_s": self.wall_s,
+            "j0_source": self.j0_source, "move_kinds": self.move_kinds(), "robot_time_s": self.records[-1].robot_time_s if self.records else 0.0,
+            "time_to_success_s": self.time_to_success_s(),
             "start_pixel_error": None if self.start is None else self.start.pixel_error,
             "start_error_3d_m": None if self.start is None else self.start.error_3d_m,
             "pixel_error": None if self.end is None else self.end.pixel_error,
@@ -217,8 +296,12 @@ def run_servo(
     *,
     should_stop: Callable[[], bool] = lambda: False,
     on_move: Callable[[UVS, StepRecord], None] | None = None,
+    warm_start: WarmStart | None = None,
 ) -> ServoResult:
-    """Servo until the UVS stops (converged, no progress, max steps) or `should_stop()`."""
+    """Servo until the UVS stops (converged, no progress, max steps, lost view) or `should_stop()`.
+
+    ``warm_start``: the J0 of an earlier run; used (after a one-move check) when it was measured on
+    the same robot, task joints, target kind and observation size."""
     t_wall = time.perf_counter()
     desc = rig.robot()
     idx = desc.task_index
@@ -226,14 +309,17 @@ def run_servo(
     d = task_function.start(rig, a)
     settings = settings.model_copy(update={"target": task_function.target})
     clock = RobotClock()
-    uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock)
+    key = warm_key(desc, task_function.target, d)
+    warm_J = warm_start.J if warm_start is not None and warm_start.key == key else None
+    uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock, views=len(a.seqs) if d % len(a.seqs) == 0 else 1,
+              warm_J=warm_J)
     desired = task_function.desired(a)
     if desired is not None:
-        uvs.set_desired(desired)
+        uvs.set_desired(desired, valid=getattr(task_function, "goal_valid", True))
+    j0: np.ndarray | None = None
     start = rig.truth()
     records: list[StepRecord] = []
     moves = 0
-    lost = ""
     timer = CycleTimer()
     while not should_stop():
         t0 = time.perf_counter()
@@ -250,43 +336,46 @@ def run_servo(
         b = rig.capture(task_function.needs_images)
         t3 = time.perf_counter()
         moves += 1
+        applied = settled.q[idx] - q0[idx]
         try:
             r = task_function.observe(rig, a, b)
             t4 = time.perf_counter()
-            uvs.observe(settled.q[idx] - q0[idx], r)
             desired = task_function.desired(b)
-            t5 = time.perf_counter()
-            timer.add("command", t2 - t1)
-            timer.add("capture", t3 - t2)
-            timer.add("reward", t4 - t3)
-            infer = getattr(rig, "last_infer_ms", None)
-            if infer is not None:
-                timer.add("inference", infer / 1e3)
-                timer.add("transport", max(t4 - t3 - infer / 1e3, 0.0))
-            timer.add("control", (t1 - t0) + (t5 - t4))
         except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
-            log.warning("servo stops: %s", exc)
-            uvs.stop("stopped")
-            lost = str(exc)
-            break
+            log.warning("object out of view (%s): back to the best pose, then stop", exc)
+            uvs.lost_view(applied)
+            r, desired, t4 = np.zeros(uvs.d), None, time.perf_counter()
+        else:
+            uvs.observe(applied, r)
+        t5 = time.perf_counter()
+        timer.add("command", t2 - t1)
+        timer.add("capture", t3 - t2)
+        timer.add("reward", t4 - t3)
+        infer = getattr(rig, "last_infer_ms", None)
+        if infer is not None:
+            timer.add("inference", infer / 1e3)
+            timer.add("transport", max(t4 - t3 - infer / 1e3, 0.0))
+        timer.add("control", (t1 - t0) + (t5 - t4))
         if desired is not None and uvs.phase != "done":
-            uvs.set_desired(desired)
+            uvs.set_desired(desired, valid=getattr(task_function, "goal_valid", True))
+        if j0 is None and uvs.phase == "servoing":
+            j0 = uvs.J.copy()
         truth = rig.truth()
         status = uvs.status()
-        rec = StepRecord(move=moves, kind=move.kind, phase=uvs.phase, dq=[float(x) for x in settled.q[idx] - q0[idx]],
+        rec = StepRecord(move=moves, kind=move.kind, phase=uvs.phase, dq=[float(x) for x in applied],
                          r=[float(x) for x in r], accumulated_reward=float(status.get("accumulated_reward", 0.0)),
                          pixel_error=None if truth is None else truth.pixel_error,
-                         error_3d_m=None if truth is None else truth.error_3d_m)
+                         error_3d_m=None if truth is None else truth.error_3d_m, robot_time_s=clock.t)
         records.append(rec)
         if on_move is not None:
             on_move(uvs, rec)
         a = b
     if uvs.phase != "done":
         uvs.stop("stopped")
-    return ServoResult(stop_reason="features_lost" if lost else (uvs.stop_reason or "stopped"), steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
+    return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
-                       timings=timer.summary(), start=start,
-                       end=rig.truth(), wall_s=time.perf_counter() - t_wall)
+                       timings=timer.summary(), start=start, end=rig.truth(), wall_s=time.perf_counter() - t_wall,
+                       j0_source=uvs.j0_source, warm_start=None if j0 is None else WarmStart(key, j0))
 
 
 def point_to_point_for(object_rgb: Sequence[int], target_rgb: Sequence[int]) -> PointToPoint:

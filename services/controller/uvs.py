@@ -16,58 +16,74 @@ Two ways of targeting, one class (``UVSSettings.target``):
   desired change is the current error e = f* - f, given by ``set_desired(e)`` before ``next_move()``
   (between calls the error is predicted exactly as e - r, which holds while f* stands still).
 
-Phases: ``estimating`` (J0 from exploratory probe moves), ``servoing`` (steps + Broyden updates),
-``done`` (``stop_reason`` says why; ``next_move()`` returns None).
+r stacks ``views`` equal blocks (one per camera): a view whose block is all (near) zero after a
+servo step of probe size saw no change, i.e. the object left that view.
 
-J0 scheme: along each of n orthonormal directions u (the joint axes for ``"central"``, a seeded
-random orthonormal basis for ``"random"``) the robot moves -p u, +2p u, -p u (the last one returns to
-the start, kind ``"return"``), 3n moves in all. J0 is the least-squares fit of r = J dq over all of
-them; for a noise-free plant this equals the central difference (g(q+pu) - g(q-pu)) / 2p, and noise
-averages over three observations. The first and the reversed last move are the two one-sided
-moves away from the start, so the same probes tell whether any direction improves at all.
+Phases: ``estimating`` (probe moves: J0, a warm-start check or a convergence check), ``servoing``
+(steps, Broyden updates, undos), ``done`` (``stop_reason`` says why; ``next_move()`` returns None).
 
-Servo step (bounded by the trust region ``max_step`` on ||dq||, times the line-search scale):
+Probes cost robot time (about a second a move on a real arm), so the servo probes as little as
+the evidence allows:
+
+- **J0** (``j0_scheme``): ``"one_sided"`` (default) moves +p along each joint axis in turn, a
+  staircase, then back to the start in one move (n + 1 moves; n + 1 observations of n columns,
+  least squares): forward differences, the start is reached again. ``"central"`` moves -p, +2p,
+  -p along each axis (3n moves, the central difference), ``"random"`` the same along a seeded
+  random orthonormal basis.
+- **Warm start**: a J0 from the last run (same robot and cameras) is checked by one move, a step
+  along its direction: trusted when that step makes progress and the observed change points where
+  J predicted (cosine >= ``warm_cos``); otherwise the move is undone and J0 probed afresh.
+- **Broyden instead of re-probing**: every move with an observation updates J by the rank-1 secant
+  rule J += alpha (r - J dq) dq^T / (dq^T dq), a bad step too (it tells where J is wrong). A bad
+  step (progress under ``r_thres``) is undone (a ``"return"`` move) and the trust region halved;
+  a good step grows it back (times ``grow``, at most 1). For the error target, when even J's
+  least-squares step would remove less than 10% of the error, J cannot reach the goal from here
+  (it is wrong, or this is a local minimum): J0 is re-probed at the best pose instead of creeping.
+- **Re-probe only when a check fails, at the scale that failed**: once the trust region would fall
+  under ``min_scale`` the servo first returns to the best pose, then (reward target) checks it
+  with central probes of amplitude ``probe * scale`` (``refine``; else ``probe``): if no probe
+  move away from it scores a mean reward above ``converge_progress`` the pose is an optimum of the
+  task function at that scale: ``converged``. Otherwise J is taken from those probes and the servo
+  goes on at that scale. For the error target J0 is re-probed at the best pose. Checks and
+  re-probes together are capped by ``max_reestimates``; after that ``no_progress``.
+
+Servo step (bounded by the trust region ``max_step`` on ||dq||, times the scale; for the reward
+target the step is always that long, as R_max = ones asks for more change than any move gives and
+a saturating learned R's J holds a direction, not a size):
 
 - ``"pinv"``: dq = gain * J^+ desired with a damped pseudo-inverse (damped least squares, damping
-  relative to the largest singular value, so a singular or tiny J gives no giant step).
+  relative to the largest singular value, so a singular or tiny J gives no giant step): the
+  paper's step, kept as the reference.
 - ``"transpose"``: dq = gain * t * J^T desired with t = ||g||^2 / ||J g||^2, g = J^T desired: the
   exact minimiser of ||desired - J dq|| along the gradient (the Cauchy point), so the gain has the
   same meaning as for pinv and J's units (reward/rad, px/rad) do not matter.
 
 A learned task function trains only the mean of its vector, so J is nearly rank 1 and pinv follows
-its noisy smallest singular direction; the gradient step does not (see DESIGN.md, "the step rule"),
-which is why ``transpose`` is the default.
+its noisy smallest singular direction (measured 71-92 degrees off the goal, the gradient step
+33-37), which is why ``transpose`` is the default.
 
-After every servo step the Broyden rank-1 update J += alpha (r - J dq) dq^T / (dq^T dq) runs.
 A step's *progress* is mean(r) (reward target) or the relative error reduction
-(||e|| - ||e - r||) / ||e|| (error target). Progress under ``r_thres`` for ``bad_steps`` steps in a
-row re-estimates J0 where the robot stands (at most ``max_reestimates`` times; after that the servo
-goes on with Broyden alone until another stopping rule ends it). With ``line_search`` a bad step is
-first undone (a ``"return"`` move) and retried with half the trust region; the scale grows back
-after a good step; J0 is re-estimated only once the scale fell under ``min_scale``.
+(||e|| - ||e - r||) / ||e|| (error target). The *score* of a pose, the controller's own evidence
+of how good it is, is the accumulated mean reward (reward target) or -||e|| (error target); the
+best pose is the servo pose (start, steps, trusted checks) with the highest score.
 
-A *blind* step (reward target, every component of r under 1e-3: the task function saw no change,
-e.g. the object left every view) is bad whatever ``r_thres`` says, is undone at once, and feeds no
-Broyden update; with refine the probes then run back where the object was seen. Without this a
-servo keeps stepping the same way on zero rewards (measured: 50 cm out of view).
+Stopping rules:
 
-Stopping rules, checked in this order:
-
-- ``converged``: reward target: after a J0 estimate no probe move away from the start scored a
-  mean reward above ``converge_progress`` (an optimum of the task function at the probe scale);
-  error target: ||e|| <= ``tolerance`` (the probe rule is not used there: an error has an absolute
-  zero, and a local minimum of ||e|| is no success, it ends by ``no_progress``).
+- ``converged``: reward target: a check found no improving probe (above); error target: every
+  view's point error ||e_view|| <= ``tolerance`` (pixels) while the desired features are valid
+  (``set_desired(e, valid=False)`` says they are not yet, e.g. the target is occluded). A local
+  minimum of ||e|| is no success: it ends by ``no_progress``.
+- ``lost_view``: the object left a view (a blind view after a probe-size step, or the caller's
+  ``lost_view()`` when its features vanished): back to the best pose, then stop.
 - ``singular_jacobian``: J (nearly) zero, or it maps the desired change to no motion, and no
   re-estimate is left.
 - ``max_steps``: ``max_steps`` servo steps taken.
 - ``no_progress``: ``patience`` servo steps without the score improving by more than
-  ``min_improvement`` (score: accumulated mean reward for the reward target, -||e|| for the error
-  target).
+  ``min_improvement``, or no check/re-probe left.
 - ``stopped``: the caller called ``stop()``.
 
-With ``return_to_best`` a ``max_steps`` or ``no_progress`` stop first moves back (``"return"``
-moves, each within the trust region) to the joint offset where the score was best, because an
-oscillating or drifting servo otherwise ends wherever the last step left it.
+With ``return_to_best`` every stop but ``converged`` and ``stopped`` first moves back (``"return"``
+moves, each within the trust region) to the best pose, so a run ends at the best place it saw.
 """
 
 from __future__ import annotations
@@ -76,7 +92,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -84,15 +100,20 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Phase = Literal["estimating", "servoing", "done"]
 MoveKind = Literal["probe", "step", "return"]
-StopReason = Literal["converged", "singular_jacobian", "max_steps", "no_progress", "stopped"]
+StopReason = Literal["converged", "lost_view", "singular_jacobian", "max_steps", "no_progress", "stopped"]
 
 # Applied moves shorter than this carry no direction information (e.g. a joint at its limit).
 _MIN_MOVE = 1e-9
-# A servo step whose reward components are all under this saw no change at all: the task
-# function went blind (the object left every view, or an object-centred input hides it).
-_BLIND_R = 1e-3
+# A view whose reward components are all under this after a probe-size move saw no change at all
+# (an unchanged input gives exactly T(0) = 0; a real change, however small, gives more):
+# the object left it (or an object-centred input hides it).
+_BLIND_R = 1e-6
 # A Jacobian whose largest singular value is under this is treated as zero.
 _ZERO_J = 1e-12
+# Error target: when even the least-squares step of J would cut the error by less than this share,
+# J cannot reach the goal from here (it is wrong, or this is a local minimum of ||e||): re-probe
+# instead of creeping.
+_MIN_PREDICTED = 0.1
 
 
 class UVSError(Exception):
@@ -100,7 +121,7 @@ class UVSError(Exception):
 
 
 class InvalidObservation(UVSError, ValueError):
-    """An observation, applied move or desired vector is NaN/inf or has the wrong shape."""
+    """An observation, applied move, desired vector or warm-start J is NaN/inf or has the wrong shape."""
 
 
 class ProtocolError(UVSError, RuntimeError):
@@ -120,9 +141,9 @@ class UVSSettings(BaseModel):
     max_step: float = Field(0.05, gt=0, le=1.0)
     """Trust region on ||dq|| of every move, in joint units (rad or m)."""
     probe: float = Field(0.02, gt=0, le=0.5)
-    """Exploration amplitude p of the J0 probes; the middle probe move is 2p long."""
-    j0_scheme: Literal["central", "random"] = "central"
-    """Probe directions: joint axes or a seeded random orthonormal basis."""
+    """Exploration amplitude p of the probes; a central probe's middle move is 2p long."""
+    j0_scheme: Literal["one_sided", "central", "random"] = "one_sided"
+    """J0 probes: one_sided staircase (n + 1 moves), central along the axes or a random basis (3n)."""
     seed: int = Field(0, ge=0)
     """Seed of the random probe basis."""
     gain: float = Field(1.0, gt=0, le=10.0)
@@ -132,45 +153,38 @@ class UVSSettings(BaseModel):
     broyden_alpha: float = Field(0.5, gt=0, le=1.0)
     """Broyden update rate; 1 is the classic secant update, less averages noise."""
     r_thres: float = Field(0.0, ge=-1.0, le=1.0)
-    """A servo step whose progress is under this is bad (re-estimate or halve)."""
-    bad_steps: int = Field(1, ge=1, le=100)
-    """Bad steps in a row before J0 is re-estimated."""
+    """A servo step whose progress is not above this is bad: undone, trust region halved."""
     max_reestimates: int = Field(3, ge=0, le=100)
-    """Cap on J0 re-estimates after the first estimate."""
+    """Cap on checks and J0 re-probes after the first estimate."""
     max_steps: int = Field(100, ge=1, le=100_000)
-    """Servo steps (probes not counted) before stopping with max_steps."""
+    """Servo steps (probes and returns not counted) before stopping with max_steps."""
     patience: int = Field(15, ge=1, le=100_000)
     """Servo steps without score improvement before stopping with no_progress."""
     min_improvement: float = Field(0.0, ge=0)
     """A score must beat the best by more than this to count as improvement."""
     tolerance: float = Field(2.0, ge=0)
-    """Error target: converged when ||e|| <= tolerance (feature units, e.g. px)."""
+    """Error target: converged when every view's point error is at most this (feature units: px)."""
     converge_progress: float = Field(0.0, ge=-1.0, le=1.0)
-    """Reward target: converged when no probe move away from the start scored a mean reward above this."""
-    line_search: bool = False
-    """Undo a bad step and retry with half the trust region before re-estimating J0."""
+    """Reward target: converged when no check probe away from the best pose scored a mean reward above this."""
     min_scale: float = Field(0.125, gt=0, le=1.0)
-    """Line search: re-estimate J0 once the trust-region scale falls under this. Refine: converged
-    once the scale would fall under this."""
+    """The trust-region scale never falls under this: a bad step there triggers a check (reward) or a re-probe (error)."""
     grow: float = Field(2.0, ge=1.0, le=4.0)
-    """Line search and refine: the trust-region scale is multiplied by this after a good step (at most 1)."""
+    """The trust-region scale is multiplied by this after a good step (at most 1)."""
     refine: bool = False
-    """Reward target: a bad step (or probes of which none improves) halves the trust region and
-    re-estimates J0 where the robot stands with probes scaled alike, so J is measured at the scale
-    of the next step; a good step doubles the scale back (at most 1). Converged once the scale
-    would fall under min_scale: an optimum of the task function to that resolution. Meant for a
-    task function that saturates (+-1 for moves of the probe size), whose J from full-size probes
-    only holds signs, and whose optimum a fixed trust region keeps stepping across. Refinement
-    re-estimates are not counted against max_reestimates (min_scale bounds them)."""
+    """Reward target: checks probe at the amplitude probe * scale (the scale that failed), not at probe:
+    meant for a task function that saturates (+-1 for moves of the probe size), whose J from
+    full-size probes only holds signs."""
+    warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
+    """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
-    """On max_steps/no_progress, move back to the joint offset with the best score."""
+    """Before stopping (but converged and stopped), move back to the pose with the best score."""
 
     @model_validator(mode="after")
     def _probes_fit_trust_region(self) -> UVSSettings:
         if 2 * self.probe > self.max_step + 1e-12:
             raise ValueError(
                 f"probe={self.probe} needs 2*probe <= max_step={self.max_step} "
-                f"(the middle probe move is 2*probe long); allowed probe: (0, {self.max_step / 2}]"
+                f"(a central probe's middle move is 2*probe long); allowed probe: (0, {self.max_step / 2}]"
             )
         return self
 
@@ -181,16 +195,6 @@ class Move:
 
     dq: np.ndarray
     kind: MoveKind
-
-
-@dataclass
-class _Probe:
-    """Book-keeping of one J0 estimate in progress."""
-
-    planned: deque[tuple[np.ndarray, MoveKind]]
-    moves: list[np.ndarray] = field(default_factory=list)
-    obs: list[np.ndarray] = field(default_factory=list)
-    started: float | None = None
 
 
 def damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
@@ -214,6 +218,26 @@ def broyden_update(J: np.ndarray, dq: np.ndarray, r: np.ndarray, alpha: float) -
     return J + alpha * np.outer(r - J @ dq, dq) / n2
 
 
+def fit_jacobian(moves: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """Least squares r_k = J m_k over K moves (K x n) and observations (K x d); a direction no move
+    explored gets a zero column, not NaN."""
+    Jt, *_ = np.linalg.lstsq(moves, obs, rcond=None)
+    return Jt.T
+
+
+def one_sided_probes(basis: np.ndarray, p: float, max_step: float) -> list[np.ndarray]:
+    """+p along each column of ``basis`` in turn, then back to the start in moves within ``max_step``."""
+    moves = [p * u for u in basis.T]
+    back = -np.sum(moves, axis=0)
+    n = max(1, math.ceil(float(np.linalg.norm(back)) / max_step - 1e-9))
+    return moves + [back / n] * n
+
+
+def central_probes(basis: np.ndarray, p: float) -> list[np.ndarray]:
+    """-p, +2p, -p along each column of ``basis`` (the last move of each returns to the start)."""
+    return [m for u in basis.T for m in (-p * u, 2 * p * u, -p * u)]
+
+
 def _finite_vector(name: str, x: Any, size: int) -> np.ndarray:
     v = np.asarray(x, dtype=float)
     if v.shape != (size,):
@@ -223,8 +247,22 @@ def _finite_vector(name: str, x: Any, size: int) -> np.ndarray:
     return v
 
 
+@dataclass
+class _Plan:
+    """Moves to execute before the servo decides anything, and what to do with their observations."""
+
+    moves: deque[tuple[np.ndarray, MoveKind]]
+    purpose: Literal["j0", "check", "warm", "undo", "return"]
+    done: Callable[[list[np.ndarray], list[np.ndarray]], None]
+    applied: list[np.ndarray]
+    obs: list[np.ndarray]
+    anchor_score: float | None = None
+    """Reward target: the accumulated reward where the plan ends (a pose seen before), or None."""
+    started: float | None = None
+
+
 class UVS:
-    """The UVS state machine: J0 estimation, bounded steps, Broyden updates, re-estimates, stops."""
+    """The UVS state machine: J0 estimation, bounded steps, Broyden updates, checks, stops."""
 
     def __init__(
         self,
@@ -232,14 +270,19 @@ class UVS:
         n_joints: int,
         d: int,
         clock: Callable[[], float] = time.monotonic,
+        views: int = 1,
+        warm_J: Any = None,
     ) -> None:
         if not 1 <= n_joints <= 32:
             raise ValueError(f"n_joints={n_joints} is out of range 1..32")
         if not 1 <= d <= 64:
             raise ValueError(f"d={d} is out of range 1..64")
+        if views < 1 or d % views:
+            raise ValueError(f"views={views} must be >= 1 and divide d={d}")
         self.settings = settings
         self.n_joints = n_joints
         self.d = d
+        self.views = views
         self._clock = clock
         self._rng = np.random.default_rng(settings.seed)
 
@@ -248,10 +291,13 @@ class UVS:
         self.step = 0
         self.stop_reason: StopReason | None = None
         self.j0_moves = 0
-        """Probe moves executed for all J0 estimates together."""
+        """Probe moves executed (J0 estimates, warm-start check, convergence checks)."""
         self.reestimates = 0
+        """Checks and J0 re-probes after the first estimate."""
         self.j0_time_s = 0.0
-        """Time (by the injected clock) spent in J0 estimates, first probe to J0, all estimates."""
+        """Time (by the injected clock) spent probing, first probe to decision, all probe sets."""
+        self.j0_source: Literal["probes", "warm"] = "probes"
+        """Where the J the servo started from came from: fresh probes or a checked warm start."""
         self.last_reward: np.ndarray | None = None
         self.last_dq: np.ndarray | None = None
         self.last_progress: float | None = None
@@ -261,19 +307,23 @@ class UVS:
         """Sum of mean(r) over all observed moves (the paper's Fig. 2C curve)."""
 
         self._desired: np.ndarray | None = np.ones(d) if settings.target == "reward" else None
+        self._desired_valid = True
         self._pending: Move | None = None
-        self._pending_error: np.ndarray | None = None
-        self._probe: _Probe | None = None
-        self._bad_run = 0
+        self._plan: _Plan | None = None
         self._scale = 1.0
-        self._undo: np.ndarray | None = None
-        self._after_undo: Literal["estimate", "converged"] | None = None
-        self._returns: deque[np.ndarray] = deque()
         self._stopping: StopReason | None = None
-        self._best_score = -math.inf
+        self._best_score = 0.0 if settings.target == "reward" else -math.inf
         self._best_offset = np.zeros(n_joints)
         self._since_best = 0
-        self._start_estimate()
+        if warm_J is not None:
+            J = np.asarray(warm_J, dtype=float)
+            if J.shape != (d, n_joints) or not np.all(np.isfinite(J)):
+                raise InvalidObservation(f"warm-start J must be finite with shape ({d}, {n_joints}), got {J.shape}")
+            self.J = J.copy()
+            self._warm = True  # the check step needs the first desired vector: planned at next_move()
+        else:
+            self._warm = False
+            self._start_j0(settings.j0_scheme)
 
     # ----------------------------------------------------------------------------------- public
 
@@ -282,13 +332,22 @@ class UVS:
         """Current error e = f* - f (error target), as given or predicted; None for the reward target."""
         return None if self.settings.target == "reward" else self._desired
 
-    def set_desired(self, e: Any) -> None:
-        """Error target: the current error e = f* - f (feature units), before next_move()."""
+    @property
+    def best_offset(self) -> np.ndarray:
+        """The joint offset (from the start) of the best pose seen, by the servo's own score."""
+        return self._best_offset.copy()
+
+    def set_desired(self, e: Any, valid: bool = True) -> None:
+        """Error target: the current error e = f* - f (feature units), before next_move().
+
+        ``valid=False``: f* is provisional (e.g. measured while the object hid the target), so the
+        servo steps toward it but does not claim convergence."""
         if self.settings.target != "error":
             raise ProtocolError("set_desired() is for target='error'; the reward target desires ones(d)")
         if self._pending is not None:
             raise ProtocolError("set_desired() while a move awaits observe(); measure after the move")
         self._desired = _finite_vector("desired error", e, self.d)
+        self._desired_valid = bool(valid)
 
     def next_move(self) -> Move | None:
         """The next move to execute, or None once done. Call observe() after executing it."""
@@ -296,11 +355,14 @@ class UVS:
             raise ProtocolError("next_move() called again before observe() of the previous move")
         if self.phase == "done":
             return None
-        if self.phase == "estimating":
-            assert self._probe is not None
-            if self._probe.started is None:
-                self._probe.started = self._clock()
-            dq, kind = self._probe.planned[0]
+        if self._warm:
+            self._warm = False
+            self._start_warm_check()
+        if self._plan is not None:
+            plan = self._plan
+            if plan.started is None:
+                plan.started = self._clock()
+            dq, kind = plan.moves[0]
             return self._emit(dq, kind)
         return self._next_servo_move()
 
@@ -318,10 +380,39 @@ class UVS:
         if e_before is not None:
             # f* fixed: e(b) = f* - f(b) = e(a) - (f(b) - f(a)); set_desired() may overwrite it.
             self._desired = e_before - r
-        if self.phase == "estimating":
-            self._observe_probe(dq, r)
-        else:
-            self._observe_servo(move, dq, r, e_before)
+        plan = self._plan
+        if move.kind == "probe":
+            self.j0_moves += 1
+        if self._blind(move, dq, r):
+            self._lose_view()
+            return
+        if plan is not None:
+            plan.moves.popleft()
+            plan.applied.append(dq)
+            plan.obs.append(r)
+            if plan.purpose in ("undo", "return"):
+                self._broyden(dq, r)
+            if not plan.moves:
+                self._plan = None
+                self._end_probe_time(plan)
+                if plan.anchor_score is not None and self.settings.target == "reward":
+                    # Back at a pose seen before: its score is what it was, not the sum of the
+                    # detour's rewards (a learned R is not exactly additive, so that sum drifts).
+                    self.accumulated_reward = plan.anchor_score
+                plan.done(plan.applied, plan.obs)
+            return
+        self._observe_step(dq, r, e_before)
+
+    def lost_view(self, dq_applied: Any) -> None:
+        """The pending move was applied but gave no observation: the object left a view (the caller's
+        features vanished). The servo returns to the best pose and stops with ``lost_view``."""
+        if self._pending is None:
+            raise ProtocolError("lost_view() without a pending move; call next_move() first")
+        dq = _finite_vector("applied dq", dq_applied, self.n_joints)
+        self._pending = None
+        self.offset = self.offset + dq
+        self.last_dq = dq
+        self._lose_view()
 
     def stop(self, reason: StopReason = "stopped") -> None:
         """End the servo now (a stop goal); a pending move is forgotten."""
@@ -335,12 +426,14 @@ class UVS:
             "step": self.step,
             "j0_moves": self.j0_moves,
             "j0_time_s": self.j0_time_s,
+            "j0_source": self.j0_source,
             "reestimates": self.reestimates,
             "J": self.J.tolist(),
             "last_reward": [] if self.last_reward is None else self.last_reward.tolist(),
             "dq": [] if self.last_dq is None else self.last_dq.tolist(),
             "last_progress": self.last_progress,
             "accumulated_reward": self.accumulated_reward,
+            "best_score": self._best_score,
             "scale": self._scale,
             "stop_reason": self.stop_reason or "",
         }
@@ -367,53 +460,90 @@ class UVS:
         self._pending = move
         return move
 
-    def _start_estimate(self) -> None:
-        refine = self._refining()
-        p = self.settings.probe * (self._scale if refine else 1.0)
-        if self.settings.j0_scheme == "central":
-            basis = np.eye(self.n_joints)
-        else:
-            q, rr = np.linalg.qr(self._rng.standard_normal((self.n_joints, self.n_joints)))
-            basis = q * np.sign(np.diag(rr))
-        planned: deque[tuple[np.ndarray, MoveKind]] = deque()
-        for u in basis.T:
-            planned.extend([(-p * u, "probe"), (2 * p * u, "probe"), (-p * u, "return")])
-        self._probe = _Probe(planned=planned)
-        self.phase = "estimating"
-        self._bad_run = 0
-        if not refine:
-            self._scale = 1.0
-        self._undo = None
+    def _set_plan(self, moves: list[tuple[np.ndarray, MoveKind]], purpose, done,
+                  anchor_score: float | None = None) -> None:
+        self._plan = _Plan(moves=deque(moves), purpose=purpose, done=done, applied=[], obs=[],
+                           anchor_score=anchor_score)
+        self.phase = "estimating" if purpose in ("j0", "check", "warm") else "servoing"
 
-    def _observe_probe(self, dq: np.ndarray, r: np.ndarray) -> None:
-        probe = self._probe
-        assert probe is not None
-        probe.planned.popleft()
-        probe.moves.append(dq)
-        probe.obs.append(r)
-        self.j0_moves += 1
-        if probe.planned:
-            return
-        M = np.array(probe.moves)  # K x n
-        R = np.array(probe.obs)  # K x d
-        # Least squares r_k = J m_k; a direction the robot could not move in gets a zero column.
-        Jt, *_ = np.linalg.lstsq(M, R, rcond=None)
-        self.J = Jt.T
-        assert probe.started is not None
-        self.j0_time_s += self._clock() - probe.started
-        self._probe = None
+    def _end_probe_time(self, plan: _Plan) -> None:
+        if plan.purpose in ("j0", "check", "warm") and plan.started is not None:
+            self.j0_time_s += self._clock() - plan.started
+
+    def _basis(self, scheme: str) -> np.ndarray:
+        if scheme != "random":
+            return np.eye(self.n_joints)
+        q, rr = np.linalg.qr(self._rng.standard_normal((self.n_joints, self.n_joints)))
+        return q * np.sign(np.diag(rr))
+
+    def _start_j0(self, scheme: str) -> None:
+        """Probe J0 where the robot stands, at the full probe amplitude."""
+        p = self.settings.probe
+        basis = self._basis(scheme)
+        if scheme == "one_sided":
+            moves = one_sided_probes(basis, p, self.settings.max_step)
+        else:
+            moves = central_probes(basis, p)
+        self._scale = 1.0
+        self.j0_source = "probes"
+        central = scheme != "one_sided"
+        self._set_plan([(m, "probe") for m in moves], "j0",
+                       lambda a, o: self._j0_done(a, o, central), anchor_score=self.accumulated_reward)
+
+    def _j0_done(self, applied: list[np.ndarray], obs: list[np.ndarray], central: bool) -> None:
+        self.J = fit_jacobian(np.array(applied), np.array(obs))
         self.phase = "servoing"
-        if self.settings.target == "reward":
-            # Moves away from the start: each direction's first move and its reversed last move.
-            away = []
-            for i in range(0, len(probe.obs), 3):
-                away.extend([probe.obs[i], -probe.obs[i + 2]])
-            if max(float(o.mean()) for o in away) <= self.settings.converge_progress:
-                if self._refining() and self._scale / 2 >= self.settings.min_scale:
-                    self._scale /= 2  # nothing better at this scale: look closer
-                    self._start_estimate()
-                else:
-                    self._finish("converged")
+        if central and self.settings.target == "reward" and not self._any_improves(obs):
+            self._finish("converged")  # central probes around the start: it is an optimum already
+
+    def _any_improves(self, obs: list[np.ndarray]) -> bool:
+        """Central probes (-p, +2p, -p per direction): did any move away from the start score above
+        converge_progress? Away: each direction's first move and its reversed last move."""
+        away = []
+        for i in range(0, len(obs) - 2, 3):
+            away.extend([obs[i], -obs[i + 2]])
+        return max(float(o.mean()) for o in away) > self.settings.converge_progress
+
+    def _start_warm_check(self) -> None:
+        dq = self._bounded_step()
+        if dq is None:
+            self._start_j0(self.settings.j0_scheme)
+            return
+        self._set_plan([(dq, "probe")], "warm", self._warm_done)
+
+    def _warm_done(self, applied: list[np.ndarray], obs: list[np.ndarray]) -> None:
+        dq, r = applied[0], obs[0]
+        predicted = self.J @ dq
+        denom = float(np.linalg.norm(r) * np.linalg.norm(predicted))
+        cos = float(r @ predicted) / denom if denom > 0 else -1.0
+        e_before = None if self.settings.target == "reward" else self._desired + r
+        progress = self._progress(r, e_before)
+        self.last_progress = progress
+        if progress > max(self.settings.r_thres, 0.0) and cos >= self.settings.warm_cos:
+            self.j0_source = "warm"
+            self._broyden(dq, r)
+            self._update_best()
+            self.phase = "servoing"
+            return
+        # Not trusted: undo the check move, then probe J0 afresh.
+        self._set_plan([(-dq, "return")], "undo", lambda a, o: self._start_j0(self.settings.j0_scheme),
+                       anchor_score=self.accumulated_reward - float(r.mean()))
+
+    def _blind(self, move: Move, dq: np.ndarray, r: np.ndarray) -> bool:
+        """Reward target: a view saw no change after a servo step of probe size."""
+        if self.settings.target != "reward" or move.kind != "step":
+            return False  # a probe along a joint that moves nothing in one view is no sign of it
+        if float(np.linalg.norm(dq)) < 0.5 * self.settings.probe:
+            return False  # small moves may be under the task function's resolution
+        blocks = np.abs(r).reshape(self.views, -1).max(axis=1)
+        return bool(np.any(blocks < _BLIND_R))
+
+    def _lose_view(self) -> None:
+        if self._plan is not None:
+            self._end_probe_time(self._plan)
+        self._plan = None
+        self.phase = "servoing"
+        self._stop_after_return("lost_view", force_return=True)
 
     def _progress(self, r: np.ndarray, e_before: np.ndarray | None) -> float:
         if self.settings.target == "reward":
@@ -430,127 +560,151 @@ class UVS:
         assert self._desired is not None
         return -float(np.linalg.norm(self._desired))
 
-    def _next_servo_move(self) -> Move | None:
-        s = self.settings
-        if self._returns:
-            return self._emit(self._returns[0], "return")
-        if self._stopping is not None:
-            self._finish(self._stopping)
-            return None
-        if self._undo is not None:
-            return self._emit(self._undo, "return")
-        if s.target == "error":
-            if self._desired is None:
-                raise ProtocolError("target='error' needs set_desired(e) before the first servo step")
-            if float(np.linalg.norm(self._desired)) <= s.tolerance:
-                self._finish("converged")
-                return None
-        if self.step >= s.max_steps:
-            return self._begin_stop("max_steps")
-        if self._since_best >= s.patience:
-            return self._begin_stop("no_progress")
-        dq = self.step_direction()
-        norm = float(np.linalg.norm(dq))
-        if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
-            # J is (nearly) zero or blind to the desired change: fresh probes, or give up.
-            if self.reestimates < s.max_reestimates:
-                self.reestimates += 1
-                self._start_estimate()
-                return self.next_move()
-            self._finish("singular_jacobian")
-            return None
-        bound = s.max_step * self._scale
-        if norm > bound:
-            dq = dq * (bound / norm)
-        return self._emit(dq, "step")
-
-    def _observe_servo(self, move: Move, dq: np.ndarray, r: np.ndarray, e_before: np.ndarray | None) -> None:
-        s = self.settings
-        blind = s.target == "reward" and move.kind == "step" and float(np.max(np.abs(r))) < _BLIND_R
-        if not blind:  # a blind step says nothing about J
-            self._broyden(dq, r)
-        if move.kind == "return":
-            if self._returns:
-                self._returns.popleft()
-            else:
-                self._undo = None
-                after, self._after_undo = self._after_undo, None
-                if after == "estimate":
-                    self._start_estimate()
-                elif after == "converged":
-                    self._stopping_now("converged")
-            return
-        self.step += 1
-        progress = self._progress(r, e_before)
-        self.last_progress = progress
+    def _update_best(self) -> None:
         score = self._score()
-        if score > self._best_score + s.min_improvement:
+        if score > self._best_score + self.settings.min_improvement:
             self._best_score = score
             self._best_offset = self.offset.copy()
             self._since_best = 0
         else:
             self._since_best += 1
-        if progress >= s.r_thres and not blind:
-            self._bad_run = 0
+
+    def _view_errors(self) -> np.ndarray:
+        assert self._desired is not None
+        return np.linalg.norm(self._desired.reshape(self.views, -1), axis=1)
+
+    def _bounded_step(self) -> np.ndarray | None:
+        dq = self.step_direction()
+        norm = float(np.linalg.norm(dq))
+        if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
+            return None
+        bound = self.settings.max_step * self._scale
+        if self.settings.target == "reward":
+            # R_max = ones asks for more change than any move gives, and a learned (saturating) R's
+            # J holds direction, not size: every step is the trust region long; bad steps shrink it.
+            return dq * (bound / norm)
+        return dq * (bound / norm) if norm > bound else dq
+
+    def _next_servo_move(self) -> Move | None:
+        s = self.settings
+        if self._stopping is not None:
+            self._finish(self._stopping)
+            return None
+        if s.target == "error":
+            if self._desired is None:
+                raise ProtocolError("target='error' needs set_desired(e) before the first servo step")
+            if self._best_score == -math.inf:
+                self._best_score = self._score()  # the start is the first pose seen
+            if self._desired_valid and float(self._view_errors().max()) <= s.tolerance:
+                self._finish("converged")
+                return None
+        if self.step >= s.max_steps:
+            return self._stop_now("max_steps")
+        if self._since_best >= s.patience:
+            return self._stop_now("no_progress")
+        dq = self._bounded_step()
+        if dq is None:
+            # J is (nearly) zero or blind to the desired change: fresh probes, or give up.
+            if self.reestimates < s.max_reestimates:
+                self.reestimates += 1
+                self._start_j0(s.j0_scheme)
+                return self.next_move()
+            self._finish("singular_jacobian")
+            return None
+        if s.target == "error" and self._reachable_share() < _MIN_PREDICTED:
+            if self.reestimates >= s.max_reestimates:
+                return self._stop_now("no_progress")
+            self.reestimates += 1
+            self._return_to_best_then(lambda: self._start_j0(s.j0_scheme))
+            return self.next_move()
+        return self._emit(dq, "step")
+
+    def _reachable_share(self) -> float:
+        """Error target: the share of ||e|| that the best move of the linear model (the least-squares
+        step J^+ e, whatever the step rule) removes; near 0 when e lies outside what J can change."""
+        assert self._desired is not None
+        e = self._desired
+        n0 = float(np.linalg.norm(e))
+        if n0 <= 0:
+            return 1.0
+        return 1.0 - float(np.linalg.norm(e - self.J @ (damped_pinv(self.J, self.settings.damping) @ e))) / n0
+
+    def _observe_step(self, dq: np.ndarray, r: np.ndarray, e_before: np.ndarray | None) -> None:
+        s = self.settings
+        self.step += 1
+        progress = self._progress(r, e_before)
+        self.last_progress = progress
+        self._broyden(dq, r)  # a bad step tells where J is wrong too
+        self._update_best()
+        if progress > s.r_thres:
             self._scale = min(1.0, s.grow * self._scale)
             return
-        self._bad_run += 1
-        if blind:
-            # Never go on without a signal: step back to where the task function saw the object,
-            # and only then probe (refine) or stop.
-            self._undo = -dq
-        if self._refining():
-            if self._scale / 2 < s.min_scale:
-                if blind:
-                    self._after_undo = "converged"
-                else:
-                    self._stopping_now("converged")
-                return
-            self._scale /= 2
-            if blind:
-                self._after_undo = "estimate"
-            else:
-                self._start_estimate()
-            return
-        if blind:
-            return
-        if s.line_search and self._scale / 2 >= s.min_scale:
-            self._scale /= 2
-            self._undo = -dq
-            self._bad_run = 0
-            return
-        if self._bad_run >= s.bad_steps and self.reestimates < s.max_reestimates:
-            self.reestimates += 1
-            self._start_estimate()
+        # A bad step: undo it, then go on with half the trust region, or check once it is too small.
+        self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(),
+                       anchor_score=self.accumulated_reward - float(r.mean()))
 
-    def _refining(self) -> bool:
-        return self.settings.refine and self.settings.target == "reward"
+    def _after_bad(self) -> None:
+        s = self.settings
+        if self._scale / 2 >= s.min_scale - 1e-12:
+            self._scale /= 2
+            return
+        if self.reestimates >= s.max_reestimates:
+            self._stop_after_return("no_progress")
+            return
+        self.reestimates += 1
+        if s.target == "reward":
+            self._return_to_best_then(self._start_check)
+        else:
+            self._return_to_best_then(lambda: self._start_j0(s.j0_scheme))
 
-    def _stopping_now(self, reason: StopReason) -> None:
-        """Stop at the next move: back to the best offset first (with return_to_best)."""
-        self._stopping = reason
-        if self.settings.return_to_best:
-            self._plan_return()
+    def _start_check(self) -> None:
+        s = self.settings
+        p = s.probe * (self._scale if s.refine else 1.0)
+        self._set_plan([(m, "probe") for m in central_probes(self._basis(s.j0_scheme), p)], "check", self._check_done,
+                       anchor_score=self.accumulated_reward)
+
+    def _check_done(self, applied: list[np.ndarray], obs: list[np.ndarray]) -> None:
+        self.phase = "servoing"
+        if not self._any_improves(obs):
+            self._finish("converged")
+            return
+        # The check shows J was wrong at this scale: take the J it measured and go on from here.
+        self.J = fit_jacobian(np.array(applied), np.array(obs))
 
     def _broyden(self, dq: np.ndarray, r: np.ndarray) -> None:
         self.J = broyden_update(self.J, dq, r, self.settings.broyden_alpha)
 
-    def _begin_stop(self, reason: StopReason) -> Move | None:
-        self._stopping_now(reason)
-        return self._next_servo_move()
-
-    def _plan_return(self) -> None:
+    def _return_moves(self) -> list[tuple[np.ndarray, MoveKind]]:
         back = self._best_offset - self.offset
         dist = float(np.linalg.norm(back))
-        if dist > _MIN_MOVE:
-            n = math.ceil(dist / self.settings.max_step - 1e-9)
-            self._returns.extend(back / n for _ in range(n))
+        if dist <= _MIN_MOVE:
+            return []
+        n = math.ceil(dist / self.settings.max_step - 1e-9)
+        return [(back / n, "return")] * n
+
+    def _return_to_best_then(self, then: Callable[[], None]) -> None:
+        moves = self._return_moves()
+        if not moves:
+            then()
+            return
+        self._set_plan(moves, "return", lambda a, o: then(), anchor_score=self._best_score)
+
+    def _stop_after_return(self, reason: StopReason, force_return: bool = False) -> None:
+        """Stop at the next move: back to the best pose first (with return_to_best)."""
+        self._stopping = reason
+        if self.settings.return_to_best or force_return:
+            moves = self._return_moves()
+            if moves:
+                self._set_plan(moves, "return", lambda a, o: None, anchor_score=self._best_score)
+
+    def _stop_now(self, reason: StopReason) -> Move | None:
+        self._stop_after_return(reason)
+        return self.next_move()
 
     def _finish(self, reason: StopReason) -> None:
         self.phase = "done"
         self.stop_reason = reason
-        self._returns.clear()
-        self._probe = None
+        self._plan = None
 
 
 @dataclass

@@ -62,6 +62,8 @@ def failure_kinds(trials: list[dict]) -> dict[str, int]:
             continue
         elif t["stop_reason"] == "features_lost":
             add("blobs lost (occlusion or out of view)")
+        elif t["stop_reason"] == "lost_view":
+            add("object left a view (back at the best pose)")
         elif t["stop_reason"] == "max_steps":
             add("out of steps")
         else:

@@ -46,8 +46,11 @@ def test_engineered_loop_shrinks_the_error(procs):
         assert wait_for(lambda: "done" in log.phases(), 5), procs.log("controller")
     done = next(s for s in log.items if s.phase == "done")
     summary = json.loads(done.message)
-    assert summary["j0_moves"] == 9  # 3 joints x (-p, +2p, -p)
+    assert summary["j0_moves"] == 4  # one-sided J0: 3 joints + 1 move back
+    assert summary["move_kinds"]["probe"] == 4 and summary["moves"] == sum(summary["move_kinds"].values())
     assert summary["pixel_error"] < 0.5 * summary["start_pixel_error"], summary
+    if summary["stop_reason"] == "converged":  # a convergence claim is checked against the ground truth
+        assert summary["pixel_error"] < 20, summary
     assert "estimating" in log.phases() and "servoing" in log.phases()
 
 
@@ -77,5 +80,88 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs):
     assert any(s.phase == "estimating" and s.robot == "gantry3" for s in after)  # J0 re-estimated for the new robot
     done = next(s for s in after if s.phase == "done")
     summary = json.loads(done.message)
-    assert summary["j0_moves"] == 9 and summary["pixel_error"] < summary["start_pixel_error"]
+    assert summary["j0_moves"] == 4 and summary["j0_source"] == "probes"  # no warm start from another robot
+    # The final ground truth after the swap: the new robot ends at the goal (a `converged` 45 px off
+    # was seen when the goal features were measured with the gantry's object in front of the target).
+    assert summary["pixel_error"] < 20, summary
+    assert summary["pixel_error"] < 0.5 * summary["start_pixel_error"], summary
     assert any("/gantry3/" in k for _, _, k in log.commands)
+
+
+def test_a_hostile_huge_seq_does_not_stop_the_servo(procs):
+    """One command with seq 2**63-1 used to make the robot refuse the controller for good (issue: seq lockout)."""
+    from schemas import JointState, encode
+
+    procs.start("robot", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "2", "--clock", "lockstep")
+    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus, \
+            Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as hostile:
+        log = StatusLog(bus)
+        states: list[JointState] = []
+        bus.subscribe(K.robot_state(bus.rig, "arm6"), JointState, lambda m, k: states.append(m))
+        time.sleep(2.0)
+        ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "20")
+        assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
+        pub = hostile.publisher(K.robot_command(bus.rig, "arm6"))
+        st = states[-1]
+        for session in ("evil", st.session):  # a session of its own, then the controller's own (it is on the bus)
+            cmd = JointCommand(session=session, robot="arm6", q=st.q)
+            cmd.seq, cmd.stamp_ns = 2**63 - 1, time.time_ns()
+            pub.put_bytes(encode(cmd))
+        assert ctl.wait(240) == 0, procs.log("controller")
+    assert "done" in log.phases() and "error" not in log.phases(), procs.log("controller")
+    assert "obeys session" in procs.log("robot")  # the foreign session was refused while the controller drove
+
+
+def test_realtime_moves_complete_without_a_hold_and_a_killed_controller_is_held_within_1s(procs):
+    """The controller repeats its command while the robot moves (issue: the 0.5 s watchdog fired on about
+    half of all moves); the robot still holds within its watchdog once the controller is gone."""
+    from schemas import JointState
+
+    procs.start("robot", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "2", "--clock", "realtime")
+    procs.start("camera", "run", "camera", "--source", "sim")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        log = StatusLog(bus)
+        states: list[tuple[float, JointState]] = []
+        bus.subscribe(K.robot_state(bus.rig, "arm6"), JointState, lambda m, k: states.append((time.monotonic(), m)))
+        time.sleep(2.0)
+        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40")
+        assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 2 for s in log.items), 180), procs.log("controller")
+        moves = len({c.seq for _, c, _ in log.commands})
+        assert moves >= 5 and "holding position" not in procs.log("robot"), procs.log("robot")
+        assert wait_for(lambda: not states[-1][1].settled, 10)  # mid-move
+        procs.kill("controller")
+        t_kill = time.monotonic()
+        assert wait_for(lambda: states[-1][1].holding or states[-1][1].settled, 3), states[-1]
+        stopped_s = time.monotonic() - t_kill
+        print(f"{moves} realtime moves without a hold; after kill -9 mid-move the robot "
+              f"{'held' if states[-1][1].holding else 'settled'} in {stopped_s:.2f} s")
+        assert stopped_s < 1.0
+        q = states[-1][1].q
+        time.sleep(1.0)
+        assert max(abs(a - b) for a, b in zip(states[-1][1].q, q, strict=True)) < 0.01  # and stays
+
+
+def test_the_controller_waits_for_a_late_reward_service_and_starts_over_after_its_restart(procs, model_file):
+    """Issue: a controller that found the robot before the reward service failed its first pair query and
+    stayed failed. Now it waits for the peers it needs, says so, and recovers when one restarts."""
+    procs.start("robot", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "2", "--clock", "lockstep")
+    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        log = StatusLog(bus)
+        procs.start("controller", "run", "controller", "--max-steps", "200")
+        waiting = lambda: [s for s in log.items if s.phase == "waiting_peers"]  # noqa: E731
+        assert wait_for(lambda: any("reward service" in s.message for s in waiting()), 60), procs.log("controller")
+        time.sleep(1.0)
+        assert "estimating" not in log.phases()  # nothing moves without the reward service
+        reward = ["run", "reward", "--model", str(model_file), "--device", "cpu"]
+        procs.start("reward", *reward)
+        assert wait_for(lambda: any(s.phase in ("estimating", "servoing") and s.step >= 0 for s in log.items), 60), \
+            procs.log("controller")
+        n = len(log.items)
+        procs.kill("reward")
+        assert wait_for(lambda: any(s.phase == "waiting_peers" for s in log.items[n:]), 20), procs.log("controller")
+        n = len(log.items)
+        procs.start("reward", *reward)
+        assert wait_for(lambda: any(s.phase == "estimating" for s in log.items[n:]), 60), procs.log("controller")
+    assert "error" not in log.phases(), procs.log("controller")
