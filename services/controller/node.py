@@ -39,6 +39,7 @@ from services.controller.servo import (
     ServoResult,
     Settled,
     Truth,
+    WarmStart,
     point_to_point_for,
     run_servo,
 )
@@ -182,6 +183,9 @@ class ControllerNode:
         self.alive = {}  # robot id -> Event
         self.goal = "start" if settings.autostart else "hold"
         self.results: list[ServoResult] = []
+        # The paper's J0 is per task, not per run: the next run on the same robot starts from the
+        # last one's (run_servo checks it by one move and uses it only for the same joints and views).
+        self.warm_starts: dict[str, WarmStart] = {}
         self.cmd_pubs: dict[str, Publisher] = {}
         bus.watch_alive(K.alive_of(rig, "robot"), self._on_robot)
         bus.subscribe(K.controller_goal(rig), ServoGoal, self._on_goal)
@@ -284,10 +288,12 @@ class ControllerNode:
 
             result = run_servo(rig, task_function, self.s.uvs,
                                should_stop=lambda: stop.is_set() or self.goal != "start" or not alive.is_set(),
-                               on_move=on_move)
+                               on_move=on_move, warm_start=self.warm_starts.get(rid))
             if not alive.is_set():
                 raise RobotLost(f"robot {rid} went away mid-servo")
             self.results.append(result)
+            if result.warm_start is not None:
+                self.warm_starts[rid] = result.warm_start
             summary = result.summary()
             log.info("servo done: %s", summary)
             self.publish("done", robot=rid, stop_reason=result.stop_reason, message=json.dumps(summary), truth=result.end)
