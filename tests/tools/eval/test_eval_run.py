@@ -7,14 +7,18 @@ import subprocess
 
 import pytest
 
+from schemas.tasks import SUCCESS_3D_M, SUCCESS_PX
+
 TINY = ["--tables", "I", "--tasks", "stack_blocks", "--methods", "tool,engineered", "--trials", "2", "--demos", "2",
         "--extra-demos", "0", "--epochs", "1", "--max-frames", "20", "--max-steps", "3", "--jobs", "2", "--no-progress"]
 
 
-def table_rows(md: str, title: str) -> dict[str, list[str]]:
+def table_rows(md: str, title: str) -> dict[str, dict[str, str]]:
+    """The rows of a report table by their first cell, each as {column header: cell}."""
     part = md.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in part.splitlines() if line.startswith("| ")]
-    return {r[0]: r for r in rows[1:]}
+    header = rows[0]
+    return {r[0]: dict(zip(header, r, strict=True)) for r in rows[1:]}
 
 
 @pytest.mark.slow
@@ -30,7 +34,7 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
         assert t["ok"], t  # both servos ran to a normal end through the services
         assert t["moves"] > 0 and t["pixel_error"] is not None and t["error_3d_m"] is not None
         assert t["start_pixel_error"] > 20  # seeded starts are away from the goal
-        assert t["success_px"] == (t["pixel_error"] < 20) and t["success_3d"] == (t["error_3d_m"] < 0.01)
+        assert t["success_px"] == (t["pixel_error"] < SUCCESS_PX) and t["success_3d"] == (t["error_3d_m"] < SUCCESS_3D_M)
         assert len(t["curve"]) == t["moves"] and all(p["pixel_error"] is not None for p in t["curve"])
     rows = res["plan"]["rows"]
     learned = [k for k, r in rows.items() if r["controller"] == "learned"]
@@ -44,8 +48,9 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     for e in res["plan"]["tables"]["I"]:
         mine = [t for t in trials if t["row"] == e["row"]]
         cells = table[e["label"]]
-        assert cells[1] == f"{sum(t['success_px'] for t in mine)}/2" and cells[2] == f"{sum(t['success_3d'] for t in mine)}/2"
-        assert cells[-2] == "7/10"  # the paper's stack_blocks successes beside ours
+        assert cells["success px<20"] == f"{sum(t['success_px'] for t in mine)}/2"
+        assert cells["3D<1cm"] == f"{sum(t['success_3d'] for t in mine)}/2"
+        assert cells["paper: successes"] == "7/10"  # the paper's stack_blocks successes beside ours
     details = table_rows(md, "Details per row")
     assert sorted(details) == sorted(r["label"] for r in rows.values())  # every row once, with how its trials ended
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
