@@ -95,6 +95,21 @@ def row_stats(trials: list[dict]) -> RowStats:
                     stop_reasons=reasons)
 
 
+def servo_cost(trials: list[dict]) -> list[str]:
+    """What a row's servo cost and claimed: median robot moves of the successes, median probes and J0
+    robot time, and the `converged` stops (how many of them ended 20 px or more from the goal)."""
+    def med(xs: list[float]) -> float | None:
+        xs = sorted(xs)
+        return None if not xs else (xs[len(xs) // 2] + xs[(len(xs) - 1) // 2]) / 2
+
+    ok_moves = med([t["moves"] for t in trials if t["success_px"]])
+    probes, j0 = med([t["j0_moves"] for t in trials]), med([t["j0_time_s"] for t in trials])
+    conv = [t for t in trials if t["stop_reason"] == "converged"]
+    false = sum(not t["success_px"] for t in conv)
+    return ["-" if ok_moves is None else f"{ok_moves:.0f}", "-" if probes is None else f"{probes:.0f}",
+            "-" if j0 is None else f"{j0:.1f}", f"{len(conv)}/{len(trials)} ({false} false)"]
+
+
 def _pm(m: float | None, s: float | None, digits: int = 1) -> str:
     return "-" if m is None else f"{m:.{digits}f}±{s:.{digits}f}"
 
@@ -170,10 +185,12 @@ def build_tables(results: dict) -> list[Table]:
                          for i in info if i.get("rank_share") is not None) or "-"
         rows.append([label, ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
                      ", ".join(f"{k}: {v}" for k, v in failure_kinds(mine).items()) or "-",
-                     f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", f"{st.wall_s:.1f}", rank, row["step"]])
+                     f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", *servo_cost(mine), f"{st.wall_s:.1f}", rank,
+                     row["step"]])
         keys.append(rk)
     out.append(Table("details", "Details per row: how trials ended and what limited them", [
-        "row", "stop reasons", "short of success (px and 1 cm)", "avg moves", "wall s/trial", "training rank share (epochs)",
+        "row", "stop reasons", "short of success (px and 1 cm)", "avg moves", "median moves (successes)",
+        "median probes", "median J0 s", "converged (false: >= 20 px)", "wall s/trial", "training rank share (epochs)",
         "step"], rows, keys))
     return out
 

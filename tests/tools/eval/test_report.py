@@ -1,13 +1,13 @@
 """Report arithmetic on hand-made trial records: success counts, the paper's 'mean error' over
 successes, and the failure kinds the report names."""
 
-from tools.eval.report import failure_kinds, row_stats
+from tools.eval.report import failure_kinds, row_stats, servo_cost
 
 
 def trial(px, cm, reason="converged", ok=True, steps=10):
     return {"pixel_error": px, "error_3d_m": None if cm is None else cm / 100, "success_px": px is not None and px < 20,
             "success_3d": cm is not None and cm < 1, "success_3d_2cm": cm is not None and cm < 2, "stop_reason": reason,
-            "ok": ok, "steps": steps, "j0_time_s": 6.0, "wall_s": 3.0, "moves": steps + 6}
+            "ok": ok, "steps": steps, "j0_time_s": 6.0, "wall_s": 3.0, "moves": steps + 6, "j0_moves": 4}
 
 
 def test_row_stats_counts_and_means():
@@ -22,3 +22,12 @@ def test_failure_kinds_say_what_limited_the_row():
                            trial(60.0, 9.0, "max_steps"), trial(None, None, "service_error", False)])
     assert kinds == {"depth: within 20 px but not within 1 cm": 1, "blobs lost (occlusion or out of view)": 1,
                      "out of steps": 1, "error (service_error)": 1}
+
+
+def test_servo_cost_counts_moves_of_successes_and_false_convergence():
+    trials = [trial(4.0, 0.5, steps=10), trial(8.0, 1.5, steps=30), trial(45.0, 5.0, "converged", steps=2),
+              trial(60.0, 9.0, "max_steps", steps=60)]
+    trials[1]["j0_time_s"] = 2.0
+    moves, probes, j0, conv = servo_cost(trials)
+    assert moves == "26"  # median of the successes' 16 and 36 moves, failures left out
+    assert (probes, j0) == ("4", "6.0") and conv == "3/4 (1 false)"  # the 45 px `converged` is a false claim
