@@ -1,4 +1,4 @@
-"""One servo run: the exact step protocol of DESIGN.md, over any rig (bus, or in-process).
+"""One servo run: the exact step protocol (docs/architecture.md), over any rig (bus, or in-process).
 
 The step: note frames a (shown after the last settle), command, wait until the robot reports
 the command settled, take the first frames showing that settled state (b), observe r(a -> b),

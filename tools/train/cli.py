@@ -9,7 +9,7 @@ from pathlib import Path
 DESCRIPTION = """\
 Learn a task function T(ds) -> R in [-1,1]^d from demonstration videos (mp4/avi or folders of
 frames) by InMaxEnt IRL. Samples are state changes ds+ = (s[t+k] - s[t]) mod 256 and their
-reverse ds-. Defaults are the variant that worked in our trials (DESIGN.md, "Known pitfalls"):
+reverse ds-. Defaults are the variant that worked in our trials (docs/architecture.md, "Known pitfalls"):
 logistic ranking with an antisymmetric network (T(0) = 0), temporal-progress ranking, colour
 input, the workspace crop from the demo sidecars and, where the sidecars name the object's and
 target's colours, object-centred input (the carrier, hand or robot, hidden), with occluders for

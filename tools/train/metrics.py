@@ -1,7 +1,7 @@
 """Offline diagnostics of a task function on (held-out) demonstrations.
 
-These are diagnostics, not a quality measure: the trials in DESIGN.md found that offline
-figures do not predict closed-loop success. Reported per set of demos:
+These are diagnostics, not a quality measure: offline figures were found not to predict
+closed-loop success (docs/architecture.md, "Known pitfalls"). Reported per set of demos:
 
 rank_share          share of gap-k transitions with R+ > R- (R = mean of the reward vector)
 rank_share_moving   the same on transitions whose true progress grows (sidecar only): leaves

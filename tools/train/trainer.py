@@ -46,7 +46,7 @@ class TrainError(ValueError):
 
 
 class TrainSettings(BaseModel):
-    """Everything that decides a training run. Defaults are the variant that works (DESIGN.md)."""
+    """Everything that decides a training run. Defaults are the variant that works (docs/architecture.md, "Known pitfalls")."""
 
     model_config = ConfigDict(extra="forbid")
 
