@@ -180,36 +180,15 @@ class PlanSettings(BaseModel):
     methods: tuple[str, ...] = METHODS
     codec: Literal["mp4", "lossless"] = Field("mp4", description="demo videos (lossless: no codec noise)")
 
-    @field_validator("tables")
+    @field_validator("tables", "tasks", "variations", "methods")
     @classmethod
-    def _tables(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [t for t in v if t not in TABLES]
-        if bad or not v:
-            raise ValueError(f"tables {list(v)} invalid: choose from {', '.join(TABLES)}")
-        return v
-
-    @field_validator("tasks")
-    @classmethod
-    def _tasks(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [t for t in v if t not in TASKS]
-        if bad or not v:
-            raise ValueError(f"tasks {list(v)} invalid: choose from {', '.join(TASKS)}")
-        return v
-
-    @field_validator("variations")
-    @classmethod
-    def _variations(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [t for t in v if t not in VARIATIONS]
+    def _known(cls, v: tuple[str, ...], info) -> tuple[str, ...]:
+        allowed = {"tables": TABLES, "tasks": TASKS, "variations": VARIATIONS, "methods": METHODS}[info.field_name]
+        bad = [t for t in v if t not in allowed]
         if bad:
-            raise ValueError(f"variations {bad} invalid: choose from {', '.join(VARIATIONS)}")
-        return v
-
-    @field_validator("methods")
-    @classmethod
-    def _methods(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [t for t in v if t not in METHODS]
-        if bad or not v:
-            raise ValueError(f"methods {list(v)} invalid: choose from {', '.join(METHODS)}")
+            raise ValueError(f"{info.field_name} {bad} invalid: choose from {', '.join(allowed)}")
+        if not v and info.field_name != "variations":  # no variations is a plan without Table II rows
+            raise ValueError(f"{info.field_name}: give at least one, from {', '.join(allowed)}")
         return v
 
     @field_validator("demo_counts")
