@@ -10,12 +10,12 @@ from __future__ import annotations
 import json
 import math
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from schemas.tasks import ERROR_IMAGE_SIZE, SUCCESS_3D_LOOSE_M, SUCCESS_3D_M, SUCCESS_PX
 from tools.eval import paper
 from tools.eval.document import Block, Figure, Image, Table, render_html, render_markdown
+from tools.eval.stats import RowStats, failure_kinds, row_stats, servo_cost
 
 TABLE_TITLES = {
     "I": "Table I: tasks (paper: 11 demos each)",
@@ -25,89 +25,6 @@ TABLE_TITLES = {
     "cameras": "One versus two cameras (stack_blocks)",
     "carriers": "Bare hand versus a hand-held gripper copy, whole frames versus object-centred input (stack_blocks)",
 }
-
-
-@dataclass
-class RowStats:
-    n: int
-    px: int
-    cm1: int
-    cm2: int
-    px_ok_mean: float | None  # pixel error over pixel successes (the paper's "mean error")
-    px_ok_std: float | None
-    px_mean: float | None  # over all measured trials
-    px_std: float | None
-    cm_mean: float | None
-    cm_std: float | None
-    steps: float
-    j0_time_s: float
-    wall_s: float
-    errors: int  # trials that ended in an error or timeout
-    stop_reasons: dict[str, int] = field(default_factory=dict)
-
-
-def failure_kinds(trials: list[dict]) -> dict[str, int]:
-    """Why trials fell short, from what the simulator measured (the report's 'what limits it')."""
-    kinds: dict[str, int] = {}
-
-    def add(k: str) -> None:
-        kinds[k] = kinds.get(k, 0) + 1
-
-    for t in trials:
-        if not t["ok"]:
-            add(f"error ({t['stop_reason']})")
-        elif t["success_px"] and not t["success_3d"]:
-            add("depth: within 20 px but not within 1 cm")
-        elif t["success_px"]:
-            continue
-        elif t["stop_reason"] == "features_lost":
-            add("blobs lost (occlusion or out of view)")
-        elif t["stop_reason"] == "lost_view":
-            add("object left a view (back at the best pose)")
-        elif t["stop_reason"] == "max_steps":
-            add("out of steps")
-        else:
-            add(f"stopped short ({t['stop_reason']})")
-    return kinds
-
-
-def _mean_std(xs: list[float]) -> tuple[float | None, float | None]:
-    if not xs:
-        return None, None
-    m = sum(xs) / len(xs)
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
-
-
-def row_stats(trials: list[dict]) -> RowStats:
-    px_all = [t["pixel_error"] for t in trials if t["pixel_error"] is not None]
-    px_ok = [t["pixel_error"] for t in trials if t["success_px"]]
-    cm_all = [100 * t["error_3d_m"] for t in trials if t["error_3d_m"] is not None]
-    reasons: dict[str, int] = {}
-    for t in trials:
-        reasons[t["stop_reason"]] = reasons.get(t["stop_reason"], 0) + 1
-    n = len(trials)
-    return RowStats(n=n, px=sum(t["success_px"] for t in trials), cm1=sum(t["success_3d"] for t in trials),
-                    cm2=sum(t["success_3d_2cm"] for t in trials), px_ok_mean=_mean_std(px_ok)[0],
-                    px_ok_std=_mean_std(px_ok)[1], px_mean=_mean_std(px_all)[0], px_std=_mean_std(px_all)[1],
-                    cm_mean=_mean_std(cm_all)[0], cm_std=_mean_std(cm_all)[1],
-                    steps=sum(t["steps"] for t in trials) / max(n, 1), j0_time_s=sum(t["j0_time_s"] for t in trials) / max(n, 1),
-                    wall_s=sum(t["wall_s"] for t in trials) / max(n, 1), errors=sum(not t["ok"] for t in trials),
-                    stop_reasons=reasons)
-
-
-def servo_cost(trials: list[dict]) -> list[str]:
-    """What a row's servo cost and claimed: median robot moves of the successes, median probes and J0
-    robot time, and the `converged` stops (how many of them ended 20 px or more from the goal)."""
-    def med(xs: list[float]) -> float | None:
-        xs = sorted(xs)
-        return None if not xs else (xs[len(xs) // 2] + xs[(len(xs) - 1) // 2]) / 2
-
-    ok_moves = med([t["moves"] for t in trials if t["success_px"]])
-    probes, j0 = med([t["j0_moves"] for t in trials]), med([t["j0_time_s"] for t in trials])
-    conv = [t for t in trials if t["stop_reason"] == "converged"]
-    false = sum(not t["success_px"] for t in conv)
-    return ["-" if ok_moves is None else f"{ok_moves:.0f}", "-" if probes is None else f"{probes:.0f}",
-            "-" if j0 is None else f"{j0:.1f}", f"{len(conv)}/{len(trials)} ({false} false)"]
 
 
 def _pm(m: float | None, s: float | None, digits: int = 1) -> str:

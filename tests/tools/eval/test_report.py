@@ -1,7 +1,7 @@
 """Report arithmetic on hand-made trial records: success counts, the paper's 'mean error' over
 successes, and the failure kinds the report names."""
 
-from tools.eval.report import failure_kinds, row_stats, servo_cost
+from tools.eval.stats import failure_kinds, row_stats, servo_cost
 
 
 def trial(px, cm, reason="converged", ok=True, steps=10):
