@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-SUCCESS_PX = 20.0  # the paper's criterion (Fig. 4), in the 580x580 main image
+from schemas.tasks import SUCCESS_PX  # the paper's criterion (Fig. 4), in the 580x580 main image
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.tasks import judge
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -109,8 +111,9 @@ def run(args: argparse.Namespace) -> int:
         if args.trials:
             trials = _trials(models, args.robot, args.starts, args.max_steps)
             row["trials"] = trials
-            row["counts"] = {"px20": sum(t["px"] < 20 for t in trials), "cm1": sum(t["cm"] < 1 for t in trials),
-                             "cm2": sum(t["cm"] < 2 for t in trials), "n": len(trials)}
+            ok = [judge(t["px"], t["cm"] / 100) for t in trials]
+            row["counts"] = {"px20": sum(o["success_px"] for o in ok), "cm1": sum(o["success_3d"] for o in ok),
+                             "cm2": sum(o["success_3d_2cm"] for o in ok), "n": len(trials)}
             c = row["counts"]
             print(f"[{args.tag}] {draw.name}: {c['px20']}/{c['n']} < 20 px, {c['cm1']}/{c['n']} < 1 cm, "
                   f"{c['cm2']}/{c['n']} < 2 cm; median end {np.median([t['cm'] for t in trials]):.1f} cm, "

@@ -16,14 +16,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from schemas.tasks import SUCCESS_PX
 from services.controller.features import FeatureError, PointToPoint
 from services.controller.uvs import UVS, UVSSettings
 
 log = logging.getLogger("eyehand.controller")
 
-# The paper's success criterion (Fig. 4, pixels in the 580x580 main image); used only to report the
-# robot time to success from the ground truth a simulated rig provides, never for control.
-REPORT_SUCCESS_PX = 20.0
+# The success rule (schemas.tasks) is used only to report the robot time to success from the
+# ground truth a simulated rig provides, never for control.
+REPORT_SUCCESS_PX = SUCCESS_PX
 
 
 class ServoError(RuntimeError):
