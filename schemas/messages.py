@@ -19,6 +19,7 @@ MAX_SIDE_PX = 4096
 MAX_NAME = 64
 
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[A-Za-z0-9_\-.]+$")]
+NameOrEmpty = Annotated[str, Field(max_length=MAX_NAME, pattern=r"^[A-Za-z0-9_\-.]*$")]
 Text = Annotated[str, Field(max_length=2000)]
 Joints = Annotated[list[float], Field(max_length=MAX_JOINTS)]
 Vector = Annotated[list[float], Field(max_length=MAX_REWARD_DIM)]
@@ -74,9 +75,16 @@ class Frame(FrameHeader):
 
 
 class JointCommand(Message):
-    """Absolute joint targets for one robot; the robot clamps and reports what it applied."""
+    """Absolute joint targets for one robot; the robot clamps and reports what it applied.
+
+    `session` names the sending controller's run of the process (a random id): the robot orders
+    seqs per session and obeys one session at a time (docs/safety.md). Sending the same command
+    again (same session, seq and q, a fresh stamp) renews the target's validity for the realtime
+    watchdog without moving anything.
+    """
 
     robot: Name
+    session: Name
     q: Joints = Field(min_length=1)
 
 
@@ -87,8 +95,10 @@ class JointState(Message):
     names: list[Name] = Field(max_length=MAX_JOINTS)
     q: Joints
     target: Joints
-    # seq of the last command applied (-1: none yet), and whether its motion has settled.
+    # seq of the last command applied (-1: none yet), the session it came from (the one the robot
+    # obeys now; "" before the first command), and whether its motion has settled.
     applied_seq: int = Field(-1, ge=-1)
+    session: NameOrEmpty = ""
     settled: bool = True
     settled_ns: int = Field(0, ge=0)
     clamped: bool = False
@@ -118,6 +128,9 @@ class RobotInfo(Message):
     task_joints: list[Name] = Field(default_factory=list, max_length=MAX_JOINTS)
     task: Text = ""
     task_dof: int = Field(0, ge=0, le=MAX_REWARD_DIM)
+    # Realtime watchdog: a moving robot holds when no command or repeat came for this long (0: none,
+    # lockstep). A controller repeats its command well within it while a move is under way.
+    watchdog_s: float = Field(0.0, ge=0, le=60)
 
     @model_validator(mode="after")
     def _lengths(self) -> RobotInfo:
@@ -193,7 +206,8 @@ class RewardPairReply(Message):
     infer_ms: float = Field(0.0, ge=0)
 
 
-Phase = Literal["idle", "waiting_robot", "estimating", "servoing", "holding", "done", "error"]
+# waiting_peers: a robot is there, but not yet (or no longer) the cameras or reward service the servo needs.
+Phase = Literal["idle", "waiting_robot", "waiting_peers", "estimating", "servoing", "holding", "done", "error"]
 
 
 class ControllerStatus(Message):

@@ -8,6 +8,7 @@ demo run the real services. The robot applies commands through the same CommandG
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 
@@ -28,8 +29,8 @@ class SimRig:
         self.cameras = cameras
         self.renderers = {c: Renderer(self.spec, width=size, height=size) for c in cameras}
         self.runners = runners or {}
-        self.gate = CommandGate(self.world.lower, self.world.upper, max_step, max_age_s=1e9, watchdog_s=1e9,
-                                clock_ns=lambda: 0)
+        self.gate = CommandGate(self.world.robot.name, self.world.lower, self.world.upper, max_step, max_age_s=1e9,
+                                watchdog_s=1e9, clock_ns=time.time_ns)
         self._seq = 0
         self._frames: dict[int, list[np.ndarray]] = {}
         self.renders = 0
@@ -48,7 +49,7 @@ class SimRig:
 
     def move(self, q_target: np.ndarray) -> Settled:
         self._seq += 1
-        gated = self.gate.admit(q_target, self._seq, 0, self.world.target)
+        gated = self.gate.admit(self.world.robot.name, "simrig", q_target, self._seq, time.time_ns(), self.world.target)
         self.world.set_target(gated.target)
         t = self.world.settle()
         return Settled(q=self.world.q, settle_s=t)

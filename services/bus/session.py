@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import threading
 import time
 from collections import defaultdict
@@ -20,7 +21,7 @@ import zenoh
 from schemas import Message, SchemaError, decode, encode, encode_frame
 from schemas.codec import now_ns
 from services.bus.config import BusSettings
-from services.bus.errors import QueryTimeout, RemoteError
+from services.bus.errors import QueryRefused, QueryTimeout, RemoteError
 
 log = logging.getLogger("eyehand.bus")
 M = TypeVar("M", bound=Message)
@@ -38,26 +39,35 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
 
 
 class RejectLog:
-    """Counts rejected messages per key and logs them without flooding."""
+    """Counts rejected messages per key and per reason, and logs them without flooding."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic):
         self.counts: dict[str, int] = defaultdict(int)
+        self.by_reason: dict[tuple[str, str], int] = defaultdict(int)
+        self.last_error = ""
         self._last_log: dict[str, float] = {}
         self._clock = clock
         self._lock = threading.Lock()
 
-    def reject(self, key: str, reason: str) -> None:
+    def reject(self, key: str, message: str, reason: str = "schema") -> None:
+        """`message` says what was wrong; `reason` is its short name, counted (schema, stale, busy, ...)."""
         with self._lock:
             self.counts[key] += 1
+            self.by_reason[key, reason] += 1
+            self.last_error = f"{key}: {message}"
             n = self.counts[key]
             now = self._clock()
             if now - self._last_log.get(key, -1e9) < 1.0:
                 return
             self._last_log[key] = now
-        log.warning("rejected message on %s (%d so far): %s", key, n, reason)
+        log.warning("rejected message on %s (%d so far): %s", key, n, message)
 
     def total(self) -> int:
         return sum(self.counts.values())
+
+
+def _raise(exc: Exception):
+    raise exc
 
 
 class Publisher:
@@ -85,6 +95,12 @@ class Publisher:
         self._pub.put(encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns))
         return seq
 
+    def repeat(self, msg: Message) -> Message:
+        """Send `msg` again under its seq with a fresh stamp (a command's repeat: see JointCommand)."""
+        msg.stamp_ns = now_ns()
+        self._pub.put(encode(msg))
+        return msg
+
     def put_bytes(self, payload: bytes) -> None:
         self._pub.put(payload)
 
@@ -99,6 +115,7 @@ class Bus:
         self.rejects = RejectLog()
         self._decls: list[Any] = []
         self._tokens: list[Any] = []
+        self._pools: list[tuple[queue.Queue, int]] = []
         self._closed = False
         self.session = zenoh.open(zenoh_config(self.settings))
 
@@ -118,6 +135,12 @@ class Bus:
                 decl.undeclare()
             except Exception as exc:  # already gone with a dying session: nothing left to undo
                 log.debug("undeclare failed: %s", exc)
+        for pending, workers in self._pools:
+            for _ in range(workers):
+                try:
+                    pending.put_nowait(None)  # each worker stops after the queries before it
+                except queue.Full:
+                    break  # a full backlog of a dying process: the daemon threads end with it
         self.session.close()
 
     # -- publish / subscribe -------------------------------------------------------------
@@ -163,20 +186,25 @@ class Bus:
         return sub
 
     # -- query / queryable ---------------------------------------------------------------
-    def queryable(self, key: str, request_cls: type[Message] | None, handler: Callable[[Any], Message]) -> Any:
-        """Answer queries on `key` with `handler(request) -> Message`; errors become error replies."""
+    def queryable(self, key: str, request_cls: type[Message] | None, handler: Callable[[Any], Message], *,
+                  workers: int = 0, backlog: int = 64, triage: Callable[[Any], Message | None] | None = None) -> Any:
+        """Answer queries on `key` with `handler(request) -> Message`; errors become error replies.
 
-        def on_query(query: zenoh.Query) -> None:
+        `workers=0` answers on Zenoh's thread: only for handlers that return at once. A handler that
+        may wait or compute gets `workers` threads of its own and a queue of `backlog` queries; a
+        query beyond that is refused at once (busy), so slow or hostile clients never stall Zenoh's
+        threads (the other subscriptions of this process) nor wait in an unbounded line. `triage`
+        (on Zenoh's thread, quick) may answer a request at once, e.g. one that asks for nothing
+        there is: such queries never take a place in the queue."""
+
+        def respond(query: zenoh.Query, produce: Callable[[], Message | None]) -> None:
             try:
-                request = None
-                if request_cls is not None:
-                    if query.payload is None:
-                        raise SchemaError(f"query carries no {request_cls.__name__} payload", key=key)
-                    request = decode(query.payload.to_bytes(), request_cls, key=key)
-                reply = handler(request)
-                query.reply(key, encode(reply))
+                query.reply(key, encode(produce()))
             except SchemaError as exc:
                 self.rejects.reject(key, str(exc))
+                query.reply_err(str(exc).encode())
+            except QueryRefused as exc:
+                self.rejects.reject(key, str(exc), exc.reason)
                 query.reply_err(str(exc).encode())
             except Exception as exc:
                 log.exception("queryable %s failed", key)
@@ -184,6 +212,41 @@ class Bus:
             finally:
                 query.drop()
 
+        def request_of(query: zenoh.Query) -> Any:
+            if request_cls is None:
+                return None
+            if query.payload is None:
+                raise SchemaError(f"query carries no {request_cls.__name__} payload", key=key)
+            return decode(query.payload.to_bytes(), request_cls, key=key)
+
+        if workers == 0:
+            def on_query(query: zenoh.Query) -> None:
+                respond(query, lambda: handler(request_of(query)))
+        else:
+            pending: queue.Queue[tuple[zenoh.Query, Any] | None] = queue.Queue(maxsize=backlog)
+
+            def work() -> None:
+                while (item := pending.get()) is not None:
+                    respond(item[0], lambda item=item: handler(item[1]))
+
+            def on_query(query: zenoh.Query) -> None:
+                try:
+                    request = request_of(query)
+                    quick = triage(request) if triage is not None else None
+                except Exception as exc:  # bad request: respond() names it
+                    respond(query, lambda exc=exc: _raise(exc))
+                    return
+                if quick is not None:
+                    respond(query, lambda: quick)
+                    return
+                try:
+                    pending.put_nowait((query, request))
+                except queue.Full:
+                    respond(query, lambda: _raise(QueryRefused(f"busy: {backlog} queries already waiting on {key}", "busy")))
+
+            for i in range(workers):
+                threading.Thread(target=work, name=f"query-{key.rsplit('/', 1)[-1]}-{i}", daemon=True).start()
+            self._pools.append((pending, workers))
         q = self.session.declare_queryable(key, on_query)
         self._decls.append(q)
         return q

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +47,7 @@ from services.controller.servo import (
 )
 
 log = logging.getLogger("eyehand.controller")
+REPEAT_S = 0.25
 
 
 def load_goal_image(path) -> np.ndarray:
@@ -72,8 +75,9 @@ def rgb255(rgb) -> tuple[int, int, int]:
 class BusRig:
     """The Rig protocol over Zenoh for one robot id."""
 
-    def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event, cmd: Publisher):
-        self.bus, self.s, self.id, self.alive = bus, settings, robot_id, alive
+    def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event, cmd: Publisher,
+                 session: str):
+        self.bus, self.s, self.id, self.alive, self.session = bus, settings, robot_id, alive, session
         rig = bus.rig
         self.cond = threading.Condition()
         self.state: JointState | None = None
@@ -94,6 +98,10 @@ class BusRig:
 
     def _query_info(self) -> RobotDesc:
         info = self.bus.query(K.robot_info(self.bus.rig, self.id), None, RobotInfo, timeout=3.0)
+        # While a move is under way its command is repeated well within the robot's watchdog (so the
+        # robot keeps moving while we live), and at least every REPEAT_S: a command the robot refused
+        # because another session still held it is taken up once that session has gone quiet.
+        self.repeat_s = min(info.watchdog_s / 3, REPEAT_S) if info.watchdog_s > 0 else REPEAT_S
         return RobotDesc(robot=info.robot, joint_names=tuple(info.joint_names), lower=np.array(info.lower),
                          upper=np.array(info.upper), max_step=np.array(info.max_step), task_joints=tuple(info.task_joints))
 
@@ -110,16 +118,21 @@ class BusRig:
     def _on_world(self, msg: WorldState, _k: str) -> None:
         self.world = msg
 
-    def _wait(self, pred, timeout: float, what: str) -> None:
+    def _wait(self, pred, timeout: float, what: str, every: tuple[float, Callable[[], None]] | None = None) -> None:
+        """Wait for `pred()`; `every=(period, fn)` calls fn each period meanwhile."""
         end = time.monotonic() + timeout
+        next_call = time.monotonic() + every[0] if every else float("inf")
         with self.cond:
             while not pred():
                 if not self.alive.is_set():
                     raise RobotLost(f"robot {self.id} went away while waiting for {what}")
-                left = end - time.monotonic()
-                if left <= 0:
+                now = time.monotonic()
+                if now >= end:
                     raise ServoError(f"timed out after {timeout:.1f} s waiting for {what}")
-                self.cond.wait(min(left, 0.05))
+                if now >= next_call:
+                    every[1]()
+                    next_call = now + every[0]
+                self.cond.wait(min(end - now, next_call - now, 0.05))
 
     # -- Rig protocol ----------------------------------------------------------------------
     def robot(self) -> RobotDesc:
@@ -132,11 +145,15 @@ class BusRig:
         if not self.alive.is_set():
             raise RobotLost(f"robot {self.id} is gone")
         t0 = self.state.sim_time
-        sent = self.cmd.put(JointCommand(robot=self.id, q=[float(x) for x in q_target]))
-        self._wait(lambda: self.state.applied_seq >= sent.seq and self.state.settled, self.s.move_timeout_s,
-                   f"command {sent.seq} to settle")
-        if self.state.applied_seq != sent.seq:
-            raise ServoError(f"robot applied command {self.state.applied_seq}, expected {sent.seq}")
+        sent = self.cmd.put(JointCommand(robot=self.id, session=self.session, q=[float(x) for x in q_target]))
+        try:
+            # A command someone else slipped in after ours shows as another applied seq: our next
+            # repeat is newer and puts our target back.
+            self._wait(lambda: self.state.session == self.session and self.state.applied_seq == sent.seq and self.state.settled,
+                       self.s.move_timeout_s, f"command {sent.seq} to settle", every=(self.repeat_s, lambda: self.cmd.repeat(sent)))
+        except ServoError as exc:
+            raise ServoError(f"{exc}: the robot obeys session {self.state.session or '(none)'}, this controller is "
+                             f"{self.session}") from None
         return Settled(q=np.array(self.state.q), settle_s=max(self.state.sim_time - t0, 0.0))
 
     def capture(self, with_images: bool) -> Capture:
@@ -187,7 +204,14 @@ class ControllerNode:
         # last one's (run_servo checks it by one move and uses it only for the same joints and views).
         self.warm_starts: dict[str, WarmStart] = {}
         self.cmd_pubs: dict[str, Publisher] = {}
+        self.session = secrets.token_hex(8)  # names this run of the controller in its commands
         bus.watch_alive(K.alive_of(rig, "robot"), self._on_robot)
+        # What a servo needs besides the robot: its cameras and, for the learned task function, a
+        # reward service. It starts only once their liveliness tokens are there, and stops when one goes.
+        self.peers: dict[str, bool] = {}
+        bus.watch_alive(K.alive_of(rig, "camera"), self._on_peer)
+        if settings.task_function == "learned":
+            bus.watch_alive(K.alive_of(rig, "reward"), self._on_peer)
         bus.subscribe(K.controller_goal(rig), ServoGoal, self._on_goal)
         bus.queryable(K.controller_goal(rig), ServoGoal, self._on_goal_query)
 
@@ -199,6 +223,22 @@ class ControllerNode:
             (self.alive[rid].set if alive else self.alive[rid].clear)()
             self.robots_changed.notify_all()
         log.info("robot %s %s", rid, "appeared" if alive else "went away")
+
+    def _on_peer(self, key: str, alive: bool) -> None:
+        with self.robots_changed:
+            self.peers[key] = alive
+            self.robots_changed.notify_all()
+
+    def missing_peers(self) -> list[str]:
+        """The cameras and reward service the servo needs whose liveliness is not there."""
+        rig = self.bus.rig
+        with self.robots_changed:
+            up = {k for k, a in self.peers.items() if a}
+        missing = [f"camera {c}" for c in self.s.cameras if K.alive(rig, "camera", c) not in up]
+        reward = K.alive_of(rig, "reward").removesuffix("*")
+        if self.s.task_function == "learned" and not any(k.startswith(reward) for k in up):
+            missing.append("the reward service")
+        return missing
 
     def _on_goal(self, goal: ServoGoal, _k: str) -> None:
         self.goal = goal.action
@@ -246,10 +286,17 @@ class ControllerNode:
     def run(self, stop: threading.Event) -> int:
         """Servo until stopped; with `once`, the exit code says how the one run ended (1: error)."""
         self.bus.declare_alive("controller")
+        log.info("controller session %s", self.session)
         self.publish("waiting_robot", message="waiting for a robot")
+        said = None
         while not stop.is_set():
             rid = self._pick_robot()
-            if rid is None or self.goal != "start":
+            missing = self.missing_peers() if rid is not None and self.goal == "start" else []
+            if missing and missing != said:
+                log.info("waiting for %s", ", ".join(missing))
+                self.publish("waiting_peers", robot=rid, message=f"waiting for {', '.join(missing)}")
+            said = missing or None
+            if rid is None or self.goal != "start" or missing:
                 with self.robots_changed:
                     self.robots_changed.wait(0.2)
                 continue
@@ -260,6 +307,9 @@ class ControllerNode:
                 self.publish("holding", robot=rid, message=str(exc), stop_reason="robot_lost")
                 continue
             except ServoError as exc:
+                if self.missing_peers():  # it failed because a peer went: start over once it is back
+                    log.warning("%s: %s went away; servo starts over when it is back", exc, ", ".join(self.missing_peers()))
+                    continue
                 log.error("servo failed: %s", exc)
                 self.publish("error", robot=rid, message=str(exc))
                 if self.s.once:
@@ -276,7 +326,7 @@ class ControllerNode:
         task_function = self.task_function()
         if rid not in self.cmd_pubs:
             self.cmd_pubs[rid] = self.bus.publisher(K.robot_command(self.bus.rig, rid))
-        rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid])
+        rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid], self.session)
         try:
             log.info("servoing robot %s (%d task joints) with the %s task function", rid, len(rig.desc.task_index), self.s.task_function)
             self.publish("estimating", robot=rid)
@@ -287,10 +337,13 @@ class ControllerNode:
                 self.publish(phase, robot=rid, status=uvs.status(), truth=rig.truth())
 
             result = run_servo(rig, task_function, self.s.uvs,
-                               should_stop=lambda: stop.is_set() or self.goal != "start" or not alive.is_set(),
+                               should_stop=lambda: (stop.is_set() or self.goal != "start" or not alive.is_set()
+                                                    or bool(self.missing_peers())),
                                on_move=on_move, warm_start=self.warm_starts.get(rid))
             if not alive.is_set():
                 raise RobotLost(f"robot {rid} went away mid-servo")
+            if self.missing_peers():
+                raise ServoError(f"{', '.join(self.missing_peers())} went away mid-servo")
             self.results.append(result)
             if result.warm_start is not None:
                 self.warm_starts[rid] = result.warm_start

@@ -28,13 +28,15 @@ def load_runners(settings: RewardSettings) -> dict[str, TaskFunctionRunner]:
 
 def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None) -> RewardEngine:
     """One rig's engine; pass `runners` to share models already loaded (a fleet)."""
-    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s)
+    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s,
+                        max_waiting=settings.query_workers - 1)
 
 
-def wire_rig(bus: Bus, rig: str, engine: RewardEngine, stream_gap: int) -> None:
+def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings) -> None:
     """Subscribe `rig`'s frames into `engine`, answer its pair queries, stream its vectors."""
     stream = bus.publisher(K.reward_vector(rig))
     first = engine.cameras[0]
+    stream_gap = settings.stream_gap
 
     def on_frame(frame: Frame, key: str) -> None:
         engine.add_frame(frame.camera, frame.seq, frame.image())
@@ -48,7 +50,9 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, stream_gap: int) -> None:
 
     for cam in engine.cameras:
         bus.subscribe(K.camera_frame(rig, cam), Frame, on_frame)
-    bus.queryable(K.reward_pair(rig), RewardPairQuery, engine.answer)
+    # Queries are answered by threads of their own, never on the Zenoh threads that deliver frames.
+    bus.queryable(K.reward_pair(rig), RewardPairQuery, engine.answer, workers=settings.query_workers,
+                  backlog=settings.query_backlog, triage=engine.triage)
 
 
 def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.Event, ident: str = "reward") -> None:
@@ -63,7 +67,7 @@ def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.E
         tokens = []
         try:
             for rig, engine in engines.items():
-                wire_rig(bus, rig, engine, settings.stream_gap)
+                wire_rig(bus, rig, engine, settings)
                 if rig == bus.rig:
                     bus.declare_alive(ident)
                 else:  # Bus.declare_alive announces only under the bus's own rig

@@ -12,6 +12,11 @@ class FrameLookupError(LookupError):
     """A frame seq asked for is not (or no longer) in the buffer."""
 
 
+# A query may name a frame this far ahead of the newest one held: it may still be in flight (the
+# controller saw it first) and is worth a short wait. Anything further ahead is answered at once.
+IN_FLIGHT = 32
+
+
 class FrameRing:
     """Thread-safe: frames arrive on Zenoh threads, queries on others."""
 
@@ -37,11 +42,19 @@ class FrameRing:
         with self._cond:
             return next(reversed(self._frames)) if self._frames else None
 
-    def get(self, seq: int, wait_s: float = 0.0) -> np.ndarray:
-        """The frame `seq`; waits up to `wait_s` for a frame not yet arrived (it may be in flight)."""
+    def in_flight(self, seq: int) -> bool:
+        """Not held yet, but close enough ahead of the newest frame to be on its way."""
         with self._cond:
-            if seq not in self._frames and wait_s > 0 and (not self._frames or seq > next(reversed(self._frames))):
-                self._cond.wait_for(lambda: seq in self._frames or (self._frames and next(reversed(self._frames)) > seq), wait_s)
+            if not self._frames:
+                return False
+            newest = next(reversed(self._frames))
+            return newest < seq <= newest + IN_FLIGHT
+
+    def get(self, seq: int, wait_s: float = 0.0) -> np.ndarray:
+        """The frame `seq`; waits up to `wait_s` for one still in flight (see IN_FLIGHT), never for others."""
+        with self._cond:
+            if wait_s > 0 and self.in_flight(seq):
+                self._cond.wait_for(lambda: seq in self._frames or next(reversed(self._frames)) > seq, wait_s)
             if seq in self._frames:
                 return self._frames[seq]
             if not self._frames:

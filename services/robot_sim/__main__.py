@@ -20,11 +20,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="realtime: physics at wall speed; lockstep: each command settles at once (evaluation)")
     p.add_argument("--id", default=None, help="robot id in keys (default: model name)")
     p.add_argument("--max-step", type=float, default=0.1, help="max joint target change per command (default: %(default)s)")
-    p.add_argument("--watchdog", type=float, default=0.5, help="seconds without commands before holding (realtime)")
+    p.add_argument("--watchdog", type=float, default=0.5,
+                   help="realtime: hold position after this many seconds without a command or a repeat while moving")
+    p.add_argument("--handover", type=float, default=1.0,
+                   help="another controller session may take over after the current one is silent this long (s)")
+    p.add_argument("--clock-skew", type=float, default=0.5, help="refuse commands stamped further in the future (s)")
+    p.add_argument("--allow-reset", action="store_true",
+                   help="answer reset queries (evaluation, trials); off by default: any peer could reset the robot")
     add_bus_arguments(p)
     args = p.parse_args(argv)
     settings = RobotSimSettings(robot=args.robot, task=args.task, variation=args.variation, seed=args.seed, clock=args.clock,
-                                id=args.id, max_step=args.max_step, watchdog_s=args.watchdog)
+                                id=args.id, max_step=args.max_step, watchdog_s=args.watchdog, handover_s=args.handover,
+                                max_clock_skew_s=args.clock_skew, allow_reset=args.allow_reset)
     from services.robot_sim.node import serve
 
     return run_until_signal(lambda stop: serve(settings, bus_settings_from_args(args), stop))

@@ -17,7 +17,7 @@ import numpy as np
 from schemas import JointCommand, JointState, RobotInfo, SceneRef, SimReset, WorldState
 from schemas import keys as K
 from schemas.codec import now_ns
-from services.bus import Bus, BusSettings
+from services.bus import Bus, BusSettings, QueryRefused
 from services.robot_sim.config import RobotSimSettings
 from services.robot_sim.safety import CommandGate, CommandRejected
 
@@ -35,8 +35,9 @@ class RobotSimNode:
         self.world = World(SceneSpec(robot=settings.robot, task=settings.task, variation=settings.variation,
                                      seed=settings.seed))
         self.id = settings.robot_id()
-        self.gate = CommandGate(self.world.lower, self.world.upper, settings.max_step, settings.max_command_age_s,
-                                settings.watchdog_s, clock_ns=now_ns)
+        self.gate = CommandGate(self.id, self.world.lower, self.world.upper, settings.max_step, settings.max_command_age_s,
+                                settings.watchdog_s, clock_ns=now_ns, handover_s=settings.handover_s,
+                                max_skew_s=settings.max_clock_skew_s)
         self.commands: queue.Queue[JointCommand | SimReset] = queue.Queue(maxsize=1000)
         self.reset_done = threading.Condition()
         self.resets = 0
@@ -50,9 +51,11 @@ class RobotSimNode:
         self.settled_ns = now_ns()
         self.world_seq = -1
         self.max_step = [settings.max_step] * self.world.dof
-        bus.subscribe(K.robot_command(rig, self.id), JointCommand, self._on_command)
+        self.command_key = K.robot_command(rig, self.id)
+        bus.subscribe(self.command_key, JointCommand, self._on_command)
         bus.queryable(K.robot_info(rig, self.id), None, lambda _req: self.info())
-        bus.queryable(K.robot_reset(rig, self.id), SimReset, self._on_reset)
+        # A reset waits for the main loop: a worker answers it, never a Zenoh thread.
+        bus.queryable(K.robot_reset(rig, self.id), SimReset, self._on_reset, workers=1, backlog=4)
 
     # -- callbacks (Zenoh threads) ---------------------------------------------------------
     def _on_command(self, cmd: JointCommand, key: str) -> None:
@@ -63,6 +66,8 @@ class RobotSimNode:
 
     def _on_reset(self, req: SimReset) -> JointState:
         """Queued like a command (the main loop owns the world); answered once it is done."""
+        if not self.s.allow_reset:
+            raise QueryRefused("reset is disabled on this robot (start robot-sim with --allow-reset to allow it)")
         with self.reset_done:
             target = self.resets + 1
             self.commands.put(req)
@@ -73,8 +78,7 @@ class RobotSimNode:
     def _reset(self, req: SimReset) -> None:
         self.world.reset(req.seed)
         self.applied_seq = -1
-        self.gate.last_seq = -1
-        self.gate.last_accept_ns = None  # no motion before the next valid command
+        self.gate.release()  # no owner, no motion before the next valid command
         self.clamped = self.holding = False
         self.settled, self.settled_ns = True, now_ns()
         self.publish_world()
@@ -87,7 +91,8 @@ class RobotSimNode:
         w = self.world
         return RobotInfo(robot=self.id, model=w.robot.name, dof=w.dof, joint_names=list(w.joint_names),
                          lower=w.lower.tolist(), upper=w.upper.tolist(), max_step=self.max_step,
-                         task_joints=list(w.task.controlled_joints), task=self.s.task, task_dof=w.task.dof)
+                         task_joints=list(w.task.controlled_joints), task=self.s.task, task_dof=w.task.dof,
+                         watchdog_s=self.s.watchdog_s if self.s.clock == "realtime" else 0.0)
 
     # -- publishing ------------------------------------------------------------------------
     def publish_world(self) -> None:
@@ -102,7 +107,7 @@ class RobotSimNode:
     def _state_msg(self) -> JointState:
         w = self.world
         return JointState(robot=self.id, names=list(w.joint_names), q=w.q.tolist(), target=w.target.tolist(),
-                          applied_seq=self.applied_seq, settled=self.settled, settled_ns=self.settled_ns,
+                          applied_seq=self.applied_seq, session=self.gate.session, settled=self.settled, settled_ns=self.settled_ns,
                           clamped=self.clamped, holding=self.holding, world_seq=self.world_seq,
                           rejected=self.gate.rejected, sim_time=w.time)
 
@@ -114,9 +119,11 @@ class RobotSimNode:
             self._reset(cmd)
             return False
         try:
-            gated = self.gate.admit(cmd.q, cmd.seq, cmd.stamp_ns, self.world.target)
+            gated = self.gate.admit(cmd.robot, cmd.session, cmd.q, cmd.seq, cmd.stamp_ns, self.world.target)
         except CommandRejected as exc:
-            log.warning("%s", exc)
+            self.bus.rejects.reject(self.command_key, str(exc), exc.reason)
+            return False
+        if gated.repeat:
             return False
         self.world.set_target(gated.target)
         self.applied_seq = cmd.seq

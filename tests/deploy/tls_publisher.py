@@ -17,7 +17,7 @@ def main() -> None:
         while not status._pub.matching_status.matching and time.monotonic() < end:
             time.sleep(0.01)  # wait until the test's subscription has reached us through the router
         for i in range(n):
-            cmd.put(JointCommand(robot=name, q=[0.1 * i]))
+            cmd.put(JointCommand(session="test", robot=name, q=[0.1 * i]))
             status.put(ControllerStatus(phase="idle", message=name))
             time.sleep(0.005)
         time.sleep(0.2)  # let the last samples leave before the session closes

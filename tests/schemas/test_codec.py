@@ -48,7 +48,7 @@ def messages(draw):
         return Frame(seq=seq, stamp_ns=stamp, camera=draw(names), width=w, height=h, channels=c,
                      encoding="rgb8" if c == 3 else "mono8", data=draw(st.binary(min_size=h * w * c, max_size=h * w * c)))
     if kind == "JointCommand":
-        return JointCommand(seq=seq, stamp_ns=stamp, robot=draw(names), q=draw(joint_lists()))
+        return JointCommand(seq=seq, stamp_ns=stamp, robot=draw(names), session=draw(names), q=draw(joint_lists()))
     if kind == "JointState":
         n = draw(st.integers(1, 6))
         return JointState(seq=seq, stamp_ns=stamp, robot=draw(names), names=[f"j{i}" for i in range(n)],
@@ -136,10 +136,18 @@ def test_bad_frames_name_field_and_reason(payload, field, reason):
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_floats_rejected(bad):
-    body = {"_v": 1, "_t": "JointCommand", "seq": 1, "stamp_ns": 1, "robot": "arm", "q": [0.0, bad]}
+    body = {"_v": 1, "_t": "JointCommand", "seq": 1, "stamp_ns": 1, "robot": "arm", "session": "s", "q": [0.0, bad]}
     with pytest.raises(SchemaError) as err:
         decode(msgpack.packb(body), JointCommand)
     assert err.value.field == "q.1" and "finite" in err.value.reason
+
+
+def test_bool_schema_version_rejected_on_the_zero_copy_frame_path_too():
+    payload = bytearray(encode_frame("main", np.zeros((2, 2, 3), np.uint8), seq=1))
+    at = payload.index(b"\xa2_v\x01")
+    payload[at + 3] = 0xC3  # msgpack true
+    with pytest.raises(SchemaError, match="unknown schema version True"):
+        decode(bytes(payload), Frame)
 
 
 def test_oversized_payload_rejected_before_parsing():

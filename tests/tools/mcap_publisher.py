@@ -21,7 +21,7 @@ def main() -> None:
         time.sleep(0.2)
         rng = np.random.default_rng(0)
         for i in range(n):
-            cmd.put(JointCommand(robot="arm", q=[0.01 * i, -0.5]))
+            cmd.put(JointCommand(session="test", robot="arm", q=[0.01 * i, -0.5]))
             if i % 3 == 0:
                 cam.put_frame("main", rng.integers(0, 256, (24, 32, 3), dtype=np.uint8), world_seq=i)
             if i % 10 == 0:

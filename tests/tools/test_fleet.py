@@ -73,7 +73,7 @@ def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model
                     mark = watch[rig].newest()
                     q = np.array(watch[rig].state.q)
                     q[0] += 0.03 if i % 2 == 0 else -0.02
-                    pubs[rig].put(JointCommand(robot="arm6", q=q.tolist()))
+                    pubs[rig].put(JointCommand(session="test", robot="arm6", q=q.tolist()))
                     assert wait_for(lambda r=rig, m=mark: watch[r].newest() > m, 30), rigs[rig].log(f"{rig}-robot")
                 if i >= 2 and min(w.newest() for w in watch.values()) - 2 >= since:
                     break

@@ -36,7 +36,7 @@ class FakeClock:
 
 
 def test_peek_stamp_reads_messages_and_frames_without_unpacking_pixels():
-    msg = JointCommand(robot="a", q=[1.0], stamp_ns=123456789, seq=4)
+    msg = JointCommand(session="test", robot="a", q=[1.0], stamp_ns=123456789, seq=4)
     assert peek_stamp(encode(msg)) == 123456789
     frame = encode_frame("main", np.zeros((400, 400, 3), np.uint8), seq=1, stamp_ns=987)
     assert peek_stamp(frame) == 987

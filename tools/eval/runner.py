@@ -80,7 +80,8 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
     """The `eyehand run` argument lists of a row's services (camera name -> model path in `models`;
     engineered: one goal image or video per camera). Lockstep renders every world state; the
     realtime clock (latency benchmarks) runs physics at wall speed and the cameras at 30 fps."""
-    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", clock]
+    # the harness resets the robot to each trial's seeded start: robot-sim refuses resets unless told
+    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", clock, "--allow-reset"]
     if row.variation:
         robot += ["--variation", row.variation]
     cmds = {"robot-sim": robot}

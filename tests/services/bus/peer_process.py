@@ -16,7 +16,7 @@ def main() -> None:
         print("ready", flush=True)
         sys.stdin.readline()  # the test says go
         for i in range(20):
-            pub.put(JointCommand(robot="arm", q=[0.1 * i, 0.0]))
+            pub.put(JointCommand(session="test", robot="arm", q=[0.1 * i, 0.0]))
             pub.put_bytes(b"\xc1 not msgpack")
             time.sleep(0.005)
         print("sent", flush=True)

@@ -55,7 +55,7 @@ def test_query_reply_and_remote_errors(peer, free_port):
         assert status.message == "hold"
         # the wrong request type is refused by the far side with a reason
         with pytest.raises(RemoteError, match="where ServoGoal was expected"):
-            bus.query("eyehand/t/controller/goal", JointCommand(robot="a", q=[1.0]), ControllerStatus)
+            bus.query("eyehand/t/controller/goal", JointCommand(session="test", robot="a", q=[1.0]), ControllerStatus)
         with pytest.raises(QueryTimeout, match="no reply"):
             bus.query("eyehand/t/nobody/home", None, ControllerStatus, timeout=0.3)
 

@@ -56,7 +56,7 @@ def test_pair_queries_match_the_model_and_errors_say_why(procs, model_file):
         nocam = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]), RewardPairReply)
         assert not nocam.ok and "not served" in nocam.error
         with pytest.raises(RemoteError, match="where RewardPairQuery was expected"):
-            bus.query(K.reward_pair(bus.rig), JointCommand(robot="x", q=[1.0]), RewardPairReply)
+            bus.query(K.reward_pair(bus.rig), JointCommand(session="test", robot="x", q=[1.0]), RewardPairReply)
         # still serving after all that
         newest = RewardPairQuery(cameras=["main"], seq_a=[sent[-3]], seq_b=[sent[-1]])
         ok = bus.query(K.reward_pair(bus.rig), newest, RewardPairReply)
@@ -68,3 +68,38 @@ def test_missing_model_is_a_clear_error(procs, tmp_path):
     proc = procs.start("reward", "run", "reward", "--model", str(tmp_path / "nope.safetensors"))
     assert proc.wait(60) == 2
     assert "does not exist" in procs.log("reward")
+
+
+def test_a_flood_of_queries_for_frames_that_never_come_does_not_delay_real_ones(procs, model_file):
+    import time
+
+    from schemas import encode
+
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus, \
+            Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as hostile:
+        assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "reward")), 30), procs.log("reward")
+        pub = bus.publisher(K.camera_frame(bus.rig, "main"))
+        for img in frames(3):
+            seq = pub.put_frame("main", img)
+        real = RewardPairQuery(cameras=["main"], seq_a=[seq - 1], seq_b=[seq])
+        assert wait_for(lambda: bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok, 10)
+        # 200 queries for frames never sent: half just ahead of the newest (they might be in flight), half far
+        flood = [RewardPairQuery(cameras=["main"], seq_a=[seq], seq_b=[seq + 1 + i % 2 * 10**6]) for i in range(200)]
+        t0 = time.perf_counter()
+        pending = [hostile.session.get(K.reward_pair(bus.rig), payload=encode(q), timeout=20) for q in flood]
+        took = []
+        for _ in range(20):  # a real servo's queries meanwhile
+            t = time.perf_counter()
+            reply = bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5)
+            took.append(time.perf_counter() - t)
+            assert reply.ok, reply.error
+        answered = sum(1 for replies in pending for _ in replies)
+        flood_s = time.perf_counter() - t0
+        assert answered == 200  # every hostile query got its answer (unknown, or busy), none hung
+        took.sort()
+        print(f"real query during a flood of 200: median {took[10] * 1e3:.1f} ms, max {took[-1] * 1e3:.1f} ms; "
+              f"flood answered in {flood_s:.2f} s")
+        assert took[-1] < 1.0 and took[10] < 0.2, took  # was ~0.5 s per hostile query ahead, one at a time
+        assert flood_s < 10
+        assert bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok  # still serving
