@@ -110,6 +110,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="augmentation: N boxes per sample, the same in both frames; under focus gray occluders on "
                         "the object, else random single-colour boxes (default: 2 for object-centred bare-hand "
                         "demos, else 0)")
+    t.add_argument("--erase-independent", action="store_true",
+                   help="draw the --erase boxes for each frame of a pair on its own (default: alike in both frames)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
     t.add_argument("--time-budget", type=float, default=150.0, metavar="SECONDS",
                    help="stop optimising after this many seconds (default 150; 0: no limit)")
@@ -140,7 +142,7 @@ def settings_from_args(args: argparse.Namespace):
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
-        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase,
+        lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe, field=args.field,

@@ -96,6 +96,8 @@ class TrainSettings(BaseModel):
     """Augmentation: this many boxes per sample, the same in both frames (0: off); under focus, gray
     occluders on the object or target, else random single-colour boxes. None: 2 for object-centred
     bare-hand demos, else 0 (dataset.resolve_erase)."""
+    erase_independent: bool = False
+    """Occluders drawn for each frame of a pair on its own (see _with_erasing), else alike in both."""
     goal_peak: float = Field(1.0, ge=0)
     """Weight of the goal-peak negatives (tools.train.goal_peak; object-centred RGB input only; 0: off):
     the last frames of each demo with the object moved out of its goal score lower."""
@@ -312,23 +314,28 @@ def _shifter(n: int, max_shift: int, rng: np.random.Generator):
     return shift
 
 
-def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: bool = False):
+def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: bool = False,
+                  independent: bool = False):
     """Augmentation after `shift`: `boxes` rectangles per sample (sides up to a quarter of the image)
     painted one random colour, the same in both frames of a pair, so the change they score is kept
     while whatever the boxes cover (a hand, a forearm, an arm link) cannot be relied on.
 
     occlude (object-centred input): smaller boxes (sides up to a tenth) in the focus fill gray,
     each centred on a kept pixel, i.e. on the object or the target: under focus a carrier is such
-    a gray patch, and the robot's fingers cover other parts of the object than a hand does."""
-    plan = rng.random((n, boxes, 7))
+    a gray patch, and the robot's fingers cover other parts of the object than a hand does.
 
-    def erase(pair, sel=None):
-        a, b = (t.clone() for t in shift(pair, sel))
-        p = plan if sel is None else plan[sel]
-        size = a.shape[-1]
-        fill = torch.full((a.shape[1], 1, 1), FOCUS_FILL, dtype=torch.uint8)
-        for i in range(a.shape[0]):
-            kept = torch.nonzero((b[i] != FOCUS_FILL).any(0)) if occlude else None
+    independent: each frame of a pair gets boxes of its own. With the state input a frame is
+    scored on its own (g(b) - g(a)), and the servo compares frames whose carrier covers different
+    parts of the object and target (the robot's fingers straddle the block at the goal, not before
+    it): boxes alike in both frames never teach that g ignores what covers them."""
+    plan = rng.random((n, boxes, 7))
+    plan_b = rng.random((n, boxes, 7)) if independent else plan
+
+    def paint(x: torch.Tensor, p: np.ndarray, kept_of: torch.Tensor) -> None:
+        size = x.shape[-1]
+        fill = torch.full((x.shape[1], 1, 1), FOCUS_FILL, dtype=torch.uint8)
+        for i in range(x.shape[0]):
+            kept = torch.nonzero((kept_of[i] != FOCUS_FILL).any(0)) if occlude else None
             for x0, y0, w, h, r, g, bl in p[i]:
                 if occlude:
                     if not len(kept):
@@ -340,10 +347,17 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
                 else:
                     w, h = 1 + int(w * size / 4), 1 + int(h * size / 4)
                     x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
-                    colour = torch.tensor([r, g, bl][: a.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
+                    colour = torch.tensor([r, g, bl][: x.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
                     colour = colour[:, None, None]
-                a[i, :, y0:y0 + h, x0:x0 + w] = colour
-                b[i, :, y0:y0 + h, x0:x0 + w] = colour
+                x[i, :, y0:y0 + h, x0:x0 + w] = colour
+
+    def erase(pair, sel=None):
+        a, b = (t.clone() for t in shift(pair, sel))
+        pa = plan if sel is None else plan[sel]
+        pb = plan_b if sel is None else plan_b[sel]
+        ref_b = b.clone()  # alike boxes are centred on b's kept pixels in both frames
+        paint(a, pa, a.clone() if independent else ref_b)
+        paint(b, pb, ref_b)
         return a, b
 
     return erase
@@ -360,7 +374,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     rng = rng or np.random.default_rng()
     shift = _shifter(len(idx), s.shift, rng)
     if s.erase:
-        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus)
+        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus, independent=s.erase_independent)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
     r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
@@ -407,7 +421,7 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     near, far = goal_peak.displace(goal, masks, near_off), goal_peak.displace(goal, masks, far_off)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
-        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus)
+        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent)
     to_goal = _score(model, shift((near, goal)), device)
     inward = _score(model, shift((far, near)), device)
     return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
@@ -675,6 +689,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "dropout": model.dropout,
             "shift": s.shift,
             "erase": s.erase,
+            "erase_independent": s.erase_independent,
             "seed": s.seed,
             "samples": len(pool),
             "samples_per_s": sps,

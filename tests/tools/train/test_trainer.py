@@ -156,3 +156,20 @@ def test_occluding_erase_covers_only_the_object_with_the_focus_gray():
     ys, xs = torch.nonzero(covered.any(0), as_tuple=True)
     assert ys.min() >= 20 - 4 and ys.max() < 30 + 4 and xs.min() >= 40 - 4 and xs.max() < 50 + 4
     assert (oa[:, 0][covered] == FOCUS_FILL).all()
+
+
+def test_independent_occluders_differ_between_the_frames_of_a_pair():
+    import numpy as np
+    import torch
+
+    from services.reward.preprocess import FOCUS_FILL
+    from tools.train.trainer import _with_erasing
+
+    a = torch.full((4, 3, 64, 64), FOCUS_FILL, dtype=torch.uint8)
+    a[:, 0, 20:30, 40:50] = 200
+    b = a.clone()
+    oa, ob = _with_erasing(lambda pair, sel=None: pair, 4, 3, np.random.default_rng(0), occlude=True,
+                           independent=True)((a, b))
+    ca, cb = (oa != a).any(1), (ob != b).any(1)
+    assert ca.any() and cb.any() and not torch.equal(ca, cb)  # each frame has boxes of its own
+    assert (oa[:, 0][ca] == FOCUS_FILL).all() and (ob[:, 0][cb] == FOCUS_FILL).all()
