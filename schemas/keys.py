@@ -34,6 +34,7 @@ KEYS: dict[str, tuple[str, str]] = {
     "reward_pair": ("reward/pair", "RewardPairQuery"),  # queryable
     "controller_status": ("controller/status", "ControllerStatus"),
     "controller_goal": ("controller/goal", "ServoGoal"),  # queryable and subscribed
+    "service_health": ("health/{service}", "Health"),  # {service}: <service>.<id>, e.g. robot.arm6
 }
 _PLACEHOLDER = re.compile(r"\{(\w+)\}")
 
@@ -96,6 +97,10 @@ def controller_status(rig: str) -> str:
 
 def controller_goal(rig: str) -> str:
     return _key("controller_goal", rig)
+
+
+def service_health(rig: str, service: str) -> str:
+    return _key("service_health", rig, service=service)
 
 
 def alive(rig: str, service: str, ident: str) -> str:

@@ -104,7 +104,7 @@ class JointState(Message):
     clamped: bool = False
     holding: bool = False  # watchdog: commands went stale, position is held
     world_seq: int = Field(-1, ge=-1)
-    rejected: int = Field(0, ge=0)
+    rejected: int = Field(0, ge=0)  # messages refused on the command key (schema and gate; Health has the reasons)
     sim_time: float = 0.0
 
     @model_validator(mode="after")
@@ -238,6 +238,27 @@ class ServoGoal(Message):
     max_steps: int | None = Field(None, gt=0, le=100_000)
 
 
+class KeyCount(BaseModel):
+    """How many messages or queries on one key ended one way (a reason name, e.g. `schema`, `stale`)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    key: Text
+    reason: Name
+    count: int = Field(ge=0)
+
+
+class Health(Message):
+    """A service's health, published every second: what came in per key, what was refused per key
+    and reason (the schema, the command gate, a busy query queue), its queue depths, the last error."""
+
+    service: Name
+    ident: Name
+    received: dict[Text, int] = Field(default_factory=dict, max_length=256)  # key -> messages and queries
+    rejected: list[KeyCount] = Field(default_factory=list, max_length=256)
+    queues: dict[Name, int] = Field(default_factory=dict, max_length=32)
+    last_error: Text = ""
+
+
 class SimReset(Message):
     """Ask a simulated robot to start over from the seeded start pose (evaluation; sim only)."""
 
@@ -258,5 +279,6 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ControllerStatus,
         ServoGoal,
         SimReset,
+        Health,
     )
 }

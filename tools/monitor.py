@@ -9,7 +9,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from schemas import SchemaError, decode_any
+from schemas import MESSAGE_TYPES, Health, SchemaError, decode, decode_any
 from schemas import keys as K
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
 
@@ -33,6 +33,7 @@ class MonitorTable:
 
     def __init__(self) -> None:
         self.stats: dict[str, KeyStats] = {}
+        self.health: dict[str, Health] = {}  # key -> the last health message of that service
         self.alive: dict[str, bool] = {}
         self._lock = threading.Lock()
 
@@ -43,14 +44,17 @@ class MonitorTable:
             st.size = len(payload)
             st.last_t = t
             st.arrivals.append(t)
+            known = K.message_type_for(key)  # a key's type comes from the key table, not from the payload's _t
             try:
-                msg = decode_any(payload, key=key)
+                msg = decode(payload, MESSAGE_TYPES[known], key=key) if known else decode_any(payload, key=key)
             except SchemaError as exc:
                 st.rejected += 1
                 st.last_reason = exc.reason
                 return
             st.type_name = type(msg).__name__
             st.last_seq = msg.seq
+            if isinstance(msg, Health):
+                self.health[key] = msg
 
     def set_alive(self, key: str, alive: bool) -> None:
         with self._lock:
@@ -74,9 +78,30 @@ class MonitorTable:
             lines.append(f"{key:<48} {type_name:<16} {rate:>8.1f} {seq_s:>8} {age:>7.1f} {_size(size):>9} {rej:>8}")
         with self._lock:
             alive = sorted(k for k, v in self.alive.items() if v)
+        lines += self._health_lines()
         lines.append("")
         lines.append("alive: " + (", ".join(k.split("/alive/", 1)[-1] + f" [{K.split_rig(k)}]" for k in alive) or "(none)"))
         return "\n".join(lines)
+
+
+    def _health_lines(self) -> list[str]:
+        """Each service's own counts: what reached it per key, and what it refused, per reason."""
+        with self._lock:
+            health = sorted(self.health.items())
+        if not health:
+            return []
+        lines = ["", "health: received / rejected by reason, per key the service reads"]
+        for key, h in health:
+            queues = " ".join(f"{n}={d}" for n, d in sorted(h.queues.items()))
+            lines.append(f"{h.service}.{h.ident} [{K.split_rig(key)}]" + (f"  queues {queues}" if queues else ""))
+            reasons: dict[str, list[str]] = collections.defaultdict(list)
+            for c in h.rejected:
+                reasons[c.key].append(f"{c.reason}={c.count}")
+            for k in sorted(set(h.received) | set(reasons)):
+                lines.append(f"  {k:<46} received {h.received.get(k, 0):>7}  rejected {' '.join(reasons[k]) or '0'}")
+            if h.last_error:
+                lines.append(f"  last error: {h.last_error[:200]}")
+        return lines
 
 
 def _size(n: int) -> str:

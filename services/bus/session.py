@@ -18,12 +18,14 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from schemas import Message, SchemaError, decode, encode, encode_frame
+from schemas import Health, Message, SchemaError, decode, encode, encode_frame
 from schemas.codec import now_ns
+from schemas.messages import KeyCount
 from services.bus.config import BusSettings
 from services.bus.errors import QueryRefused, QueryTimeout, RemoteError
 
 log = logging.getLogger("eyehand.bus")
+HEALTH_PERIOD_S = 1.0
 M = TypeVar("M", bound=Message)
 
 
@@ -39,9 +41,11 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
 
 
 class RejectLog:
-    """Counts rejected messages per key and per reason, and logs them without flooding."""
+    """Counts received and rejected messages per key (rejected also per reason), and logs the
+    rejections without flooding."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic):
+        self.received: dict[str, int] = defaultdict(int)
         self.counts: dict[str, int] = defaultdict(int)
         self.by_reason: dict[tuple[str, str], int] = defaultdict(int)
         self.last_error = ""
@@ -62,8 +66,18 @@ class RejectLog:
             self._last_log[key] = now
         log.warning("rejected message on %s (%d so far): %s", key, n, message)
 
+    def receive(self, key: str) -> None:
+        with self._lock:
+            self.received[key] += 1
+
     def total(self) -> int:
         return sum(self.counts.values())
+
+    def health(self, service: str, ident: str, queues: dict[str, int]) -> Health:
+        with self._lock:
+            return Health(service=service, ident=ident, received=dict(list(self.received.items())[:256]),
+                          rejected=[KeyCount(key=k, reason=r, count=n) for (k, r), n in list(self.by_reason.items())[:256]],
+                          queues=queues, last_error=self.last_error[:2000])
 
 
 def _raise(exc: Exception):
@@ -116,6 +130,8 @@ class Bus:
         self._decls: list[Any] = []
         self._tokens: list[Any] = []
         self._pools: list[tuple[queue.Queue, int]] = []
+        self._queues: dict[str, Callable[[], int]] = {}  # name -> its depth now (health)
+        self._closing = threading.Event()
         self._closed = False
         self.session = zenoh.open(zenoh_config(self.settings))
 
@@ -130,6 +146,7 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        self._closing.set()
         for decl in reversed(self._tokens + self._decls):
             try:
                 decl.undeclare()
@@ -156,6 +173,7 @@ class Bus:
             key = str(sample.key_expr)
             if sample.kind != zenoh.SampleKind.PUT:
                 return
+            self.rejects.receive(key)
             try:
                 msg = decode(sample.payload.to_bytes(), cls, key=key)
             except SchemaError as exc:
@@ -213,6 +231,7 @@ class Bus:
                 query.drop()
 
         def request_of(query: zenoh.Query) -> Any:
+            self.rejects.receive(key)
             if request_cls is None:
                 return None
             if query.payload is None:
@@ -247,6 +266,7 @@ class Bus:
             for i in range(workers):
                 threading.Thread(target=work, name=f"query-{key.rsplit('/', 1)[-1]}-{i}", daemon=True).start()
             self._pools.append((pending, workers))
+            self._queues[f"queries.{key.rsplit('/', 1)[-1]}"] = pending.qsize
         q = self.session.declare_queryable(key, on_query)
         self._decls.append(q)
         return q
@@ -260,6 +280,26 @@ class Bus:
                 return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
             raise RemoteError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
         raise QueryTimeout(f"no reply on {key} within {timeout:.1f} s (is the service running?)")
+
+    # -- health --------------------------------------------------------------------------
+    def add_queue(self, name: str, depth: Callable[[], int]) -> None:
+        """Report this queue's depth in the health message."""
+        self._queues[name] = depth
+
+    def publish_health(self, ident: str, period_s: float = HEALTH_PERIOD_S) -> None:
+        """Publish this process's Health on health/<service>.<ident> every `period_s` until close."""
+        from schemas import keys
+
+        pub = self.publisher(keys.service_health(self.rig, f"{self.service}.{ident}"))
+
+        def loop() -> None:
+            while not self._closing.wait(period_s):
+                try:
+                    pub.put(self.rejects.health(self.service, ident, {n: d() for n, d in list(self._queues.items())}))
+                except Exception as exc:  # a session closing under us: the next round (if any) tells
+                    log.warning("health not published: %s", exc)
+
+        threading.Thread(target=loop, name="health", daemon=True).start()
 
     # -- liveliness ----------------------------------------------------------------------
     def declare_alive(self, ident: str) -> Any:

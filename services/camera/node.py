@@ -32,6 +32,7 @@ def serve(source: str, camera: str, fps: float, size: tuple[int, int], noise_std
     with Bus(bus_settings, service="camera") as bus:
         pub = bus.publisher(K.camera_frame(bus.rig, camera))
         bus.declare_alive(camera)
+        bus.publish_health(camera)
         count = 0
         t_start = time.monotonic()
         if kind == "sim":

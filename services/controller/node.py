@@ -286,6 +286,7 @@ class ControllerNode:
     def run(self, stop: threading.Event) -> int:
         """Servo until stopped; with `once`, the exit code says how the one run ended (1: error)."""
         self.bus.declare_alive("controller")
+        self.bus.publish_health("controller")
         log.info("controller session %s", self.session)
         self.publish("waiting_robot", message="waiting for a robot")
         said = None

@@ -72,6 +72,7 @@ def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.E
                     bus.declare_alive(ident)
                 else:  # Bus.declare_alive announces only under the bus's own rig
                     tokens.append(bus.session.liveliness().declare_token(K.alive(rig, "reward", ident)))
+            bus.publish_health(ident)
             log.info("reward service up on %s %s, cameras %s", "rig" if len(rigs) == 1 else "rigs", ", ".join(rigs),
                      ", ".join(runners))
             stop.wait()

@@ -109,7 +109,7 @@ class RobotSimNode:
         return JointState(robot=self.id, names=list(w.joint_names), q=w.q.tolist(), target=w.target.tolist(),
                           applied_seq=self.applied_seq, session=self.gate.session, settled=self.settled, settled_ns=self.settled_ns,
                           clamped=self.clamped, holding=self.holding, world_seq=self.world_seq,
-                          rejected=self.gate.rejected, sim_time=w.time)
+                          rejected=self.bus.rejects.counts[self.command_key], sim_time=w.time)
 
     def publish_state(self) -> None:
         self.pub_state.put(self._state_msg())
@@ -139,6 +139,8 @@ class RobotSimNode:
     # -- loops -----------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
         self.bus.declare_alive(self.id)
+        self.bus.add_queue("commands", self.commands.qsize)
+        self.bus.publish_health(self.id)
         self.publish_world()
         self.publish_state()
         log.info("robot %s (%s, %d joints) in %s%s, %s clock", self.id, self.world.robot.name, self.world.dof,

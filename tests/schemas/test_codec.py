@@ -10,6 +10,7 @@ from schemas import (
     MESSAGE_TYPES,
     ControllerStatus,
     Frame,
+    Health,
     JointCommand,
     JointState,
     RewardPairQuery,
@@ -27,6 +28,7 @@ from schemas import (
     encode_frame,
 )
 from schemas.codec import MAX_PAYLOAD
+from schemas.messages import KeyCount
 
 names = st.from_regex(r"^[A-Za-z0-9_\-.]{1,12}$", fullmatch=True)
 floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -73,6 +75,11 @@ def messages(draw):
                                 step=draw(st.integers(0, 1000)), J=[draw(joint_lists(3))], dq=draw(joint_lists(3)))
     if kind == "SimReset":
         return SimReset(seq=seq, stamp_ns=stamp, seed=draw(st.integers(0, 2**31 - 1)))
+    if kind == "Health":
+        key, n = draw(st.text(max_size=30)), draw(st.integers(0, 2**40))
+        return Health(seq=seq, stamp_ns=stamp, service=draw(names), ident=draw(names), received={key: n},
+                      rejected=[KeyCount(key=key, reason=draw(names), count=n)], queues={draw(names): 3},
+                      last_error=draw(st.text(max_size=20)))
     return ServoGoal(seq=seq, stamp_ns=stamp, action=draw(st.sampled_from(["start", "stop", "hold"])))
 
 
@@ -87,7 +94,7 @@ def test_every_model_round_trips(msg):
 def test_all_message_types_are_covered():
     assert set(MESSAGE_TYPES) == {
         "Frame", "JointCommand", "JointState", "RobotInfo", "WorldState", "RewardVector",
-        "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal", "SimReset",
+        "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal", "SimReset", "Health",
     }
 
 

@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 
@@ -21,7 +22,7 @@ def test_every_key_of_the_table_is_built_and_typed_alike(name):
     builder = getattr(keys, name)  # one builder per entry, named as the entry
     args = ["rig1", *(["x-1"] if "{" in path else [])]
     key = builder(*args)
-    assert key == "eyehand/rig1/" + path.replace("{camera}", "x-1").replace("{robot}", "x-1")
+    assert key == "eyehand/rig1/" + re.sub(r"\{\w+\}", "x-1", path)
     assert keys.message_type_for(key) == type_name
     assert keys.message_type_for(key + "/more") is None and keys.message_type_for("x" + key) is None
 
