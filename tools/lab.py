@@ -37,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=60, help="servo steps per trial (default 60, as eval)")
     p.add_argument("--out", type=Path, default=Path("runs/lab"), help="models and results go here")
     p.add_argument("--no-trials", dest="trials", action="store_false", help="train and field check only")
+    p.add_argument("--table", action="store_true",
+                   help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
 
 
 def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str]) -> dict[str, Path]:
@@ -91,7 +93,32 @@ def summarise(per_draw: list[dict]) -> dict:
     return out
 
 
+def table(results: list[dict]) -> str:
+    """Markdown: a row per recipe and draw (success counts, median end, field figures), then each recipe's
+    mean and worst draw."""
+    lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | field max | above goal | toward |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for res in results:
+        for d in res["draws"]:
+            f, c, t = d["field"], d.get("counts"), d.get("trials", [])
+            n = c["n"] if c else 0
+            cnt = [f"{c[k]}/{n}" for k in ("px20", "cm1", "cm2")] if c else ["-"] * 3
+            med = (f"{np.median([x['cm'] for x in t]):.1f} cm", f"{np.median([x['moves'] for x in t]):.0f}") if t else ("-", "-")
+            toward = "-" if f["toward_share"] is None else f"{f['toward_share']:.2f}"
+            lines.append(f"| {res['tag']} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | "
+                         f"{f['max_offset_cm']:.1f} cm | {f['above_goal_share'] * 100:.1f}% | {toward} |")
+        s = res["summary"]
+        if len(res["draws"]) > 1 and "cm2" in s:
+            lines.append(f"| {res['tag']} | mean (worst) | {s['px20']['mean']:.1f} ({s['px20']['worst']}) | "
+                         f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | "
+                         f"{s['field_max_cm']['mean']:.1f} ({s['field_max_cm']['worst']:.1f}) cm | | |")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.table:
+        print(table([json.loads(Path(p).read_text()) for p in args.draws]))
+        return 0
     from services.reward.model import TaskFunctionRunner
     from tools.train.field import field_check, format_field
 
