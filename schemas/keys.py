@@ -103,6 +103,10 @@ def service_health(rig: str, service: str) -> str:
     return _key("service_health", rig, service=service)
 
 
+def service_healths(rig: str) -> str:
+    return _any("service_health", rig)
+
+
 def alive(rig: str, service: str, ident: str) -> str:
     return f"{rig_root(rig)}/alive/{check_name('service', service)}/{check_name('id', ident)}"
 
