@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.up import STACK_DIR, StackError, display, load_stack, parse_sets, plan, stack_path
+from tools.stack import STACK_DIR, StackError, display, load_stack, parse_sets, plan, stack_path
 
 ROOT = Path(__file__).resolve().parents[2]
 
