@@ -2,9 +2,10 @@
 
 from services.bus.config import BusSettings, add_bus_arguments, bus_settings_from_args, free_loopback_port
 from services.bus.errors import BusError, QueryRefused, QueryTimeout, RemoteError
-from services.bus.session import Bus, Publisher, RejectLog
+from services.bus.session import SLOW, Bus, Publisher, RejectLog
 
 __all__ = [
+    "SLOW",
     "Bus",
     "BusError",
     "BusSettings",

@@ -26,6 +26,7 @@ from services.bus.errors import QueryRefused, QueryTimeout, RemoteError
 
 log = logging.getLogger("eyehand.bus")
 HEALTH_PERIOD_S = 1.0
+SLOW = "slow"  # a queryable's triage sends a request that will wait to its slow lane
 M = TypeVar("M", bound=Message)
 
 
@@ -205,16 +206,18 @@ class Bus:
 
     # -- query / queryable ---------------------------------------------------------------
     def queryable(self, key: str, request_cls: type[Message] | None, handler: Callable[[Any], Message], *,
-                  workers: int = 0, backlog: int = 64, triage: Callable[[Any], Message | None] | None = None) -> Any:
+                  workers: int = 0, backlog: int = 64, triage: Callable[[Any], Message | str | None] | None = None,
+                  slow_workers: int = 1, slow_backlog: int = 16) -> Any:
         """Answer queries on `key` with `handler(request) -> Message`; errors become error replies.
 
         `workers=0` answers on Zenoh's thread: only for handlers that return at once. A handler that
         may wait or compute gets `workers` threads of its own and a queue of `backlog` queries; a
         query beyond that is refused at once (busy), so slow or hostile clients never stall Zenoh's
-        threads (the other subscriptions of this process) nor wait in an unbounded line. `triage`
-        (on Zenoh's thread, quick) may answer a request at once, e.g. one that asks for nothing
-        there is: such queries never take a place in the queue."""
-
+        threads (the other subscriptions of this process) nor wait in an unbounded line.
+        `triage(request)` (on Zenoh's thread, quick) may answer a request at once (a Message: e.g.
+        one that asks for nothing there is), or send it to the slow lane (SLOW: one that will wait),
+        which has `slow_workers` threads and `slow_backlog` places of its own: requests that wait
+        never take the place of the others."""
         def respond(query: zenoh.Query, produce: Callable[[], Message | None]) -> None:
             try:
                 query.reply(key, encode(produce()))
@@ -242,11 +245,10 @@ class Bus:
             def on_query(query: zenoh.Query) -> None:
                 respond(query, lambda: handler(request_of(query)))
         else:
-            pending: queue.Queue[tuple[zenoh.Query, Any] | None] = queue.Queue(maxsize=backlog)
-
-            def work() -> None:
-                while (item := pending.get()) is not None:
-                    respond(item[0], lambda item=item: handler(item[1]))
+            name = key.rsplit("/", 1)[-1]
+            lanes = {None: self._query_lane(f"queries.{name}", workers, backlog, handler, respond)}
+            if triage is not None:
+                lanes[SLOW] = self._query_lane(f"queries.{name}.slow", slow_workers, slow_backlog, handler, respond)
 
             def on_query(query: zenoh.Query) -> None:
                 try:
@@ -255,21 +257,32 @@ class Bus:
                 except Exception as exc:  # bad request: respond() names it
                     respond(query, lambda exc=exc: _raise(exc))
                     return
-                if quick is not None:
+                if isinstance(quick, Message):
                     respond(query, lambda: quick)
                     return
+                pending = lanes[quick]
                 try:
                     pending.put_nowait((query, request))
                 except queue.Full:
-                    respond(query, lambda: _raise(QueryRefused(f"busy: {backlog} queries already waiting on {key}", "busy")))
-
-            for i in range(workers):
-                threading.Thread(target=work, name=f"query-{key.rsplit('/', 1)[-1]}-{i}", daemon=True).start()
-            self._pools.append((pending, workers))
-            self._queues[f"queries.{key.rsplit('/', 1)[-1]}"] = pending.qsize
+                    message = f"busy: {pending.maxsize} queries already waiting on {key}"
+                    respond(query, lambda: _raise(QueryRefused(message, "busy")))
         q = self.session.declare_queryable(key, on_query)
         self._decls.append(q)
         return q
+
+    def _query_lane(self, name: str, workers: int, backlog: int, handler: Callable[[Any], Message],
+                    respond: Callable[[zenoh.Query, Callable[[], Message]], None]) -> queue.Queue:
+        pending: queue.Queue[tuple[zenoh.Query, Any] | None] = queue.Queue(maxsize=backlog)
+
+        def work() -> None:
+            while (item := pending.get()) is not None:
+                respond(item[0], lambda item=item: handler(item[1]))
+
+        for i in range(workers):
+            threading.Thread(target=work, name=f"{name}-{i}", daemon=True).start()
+        self._pools.append((pending, workers))
+        self._queues[name] = pending.qsize
+        return pending
 
     def query(self, key: str, request: Message | None, reply_cls: type[M], *, timeout: float = 2.0) -> M:
         """Send one query and return the first reply, decoded; raise QueryTimeout or RemoteError."""

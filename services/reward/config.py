@@ -19,8 +19,12 @@ class RewardSettings(BaseModel):
     buffer: int = Field(64, ge=2, le=10_000, description="frames kept per camera")
     stream_gap: int = Field(2, ge=1, le=64, description="monitoring vector: R(frame seq-k -> seq)")
     wait_s: float = Field(0.5, ge=0, le=10, description="how long a query waits for a frame still in flight")
-    query_workers: int = Field(4, ge=2, le=64, description="threads answering pair queries (one never waits for a frame)")
+    query_workers: int = Field(2, ge=1, le=64, description="threads answering pair queries for frames held")
     query_backlog: int = Field(256, ge=1, le=10_000, description="pair queries queued beyond that; more are refused as busy")
+    # Queries for frames on their way wait apart (services/bus Bus.queryable's slow lane): this many
+    # threads wait at a time, and this many queries queue for them; more are refused as busy.
+    wait_workers: int = Field(2, ge=1, le=64)
+    wait_backlog: int = Field(16, ge=1, le=10_000)
     # A fleet: serve these rigs' namespaces at once, one frame ring per rig and camera, the
     # models loaded once. Empty: the bus's own rig (--rig).
     rigs: list[str] = Field(default_factory=list, max_length=64)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
 
 from schemas import RewardPairQuery, RewardPairReply
+from services.bus import SLOW
 from services.reward.model import TaskFunctionRunner
 from services.reward.ring import FrameLookupError, FrameRing
 
@@ -15,16 +15,12 @@ from services.reward.ring import FrameLookupError, FrameRing
 class RewardEngine:
     """One task-function runner and one frame ring per camera; vectors of cameras are stacked."""
 
-    def __init__(self, runners: dict[str, TaskFunctionRunner], capacity: int = 64, wait_s: float = 0.5,
-                 max_waiting: int = 1):
-        """`max_waiting`: queries that may wait for an in-flight frame at once; give it fewer than the
-        threads answering queries, so queries for frames held are always served without waiting."""
+    def __init__(self, runners: dict[str, TaskFunctionRunner], capacity: int = 64, wait_s: float = 0.5):
         if not runners:
             raise ValueError("the reward engine needs at least one camera with a model")
         self.runners = runners
         self.rings = {cam: FrameRing(cam, capacity) for cam in runners}
         self.wait_s = wait_s
-        self._waiting = threading.BoundedSemaphore(max(max_waiting, 1))
         self.model_name = ",".join(f"{cam}:{r.metadata.get('task', '?')}" for cam, r in runners.items())
 
     @property
@@ -51,31 +47,25 @@ class RewardEngine:
             raise FrameLookupError(f"camera {cam!r} is not served here (serving: {', '.join(self.runners)})")
         return self.rings[cam]
 
-    def triage(self, query: RewardPairQuery) -> RewardPairReply | None:
-        """The answer at once (no inference, no wait) to a query for a camera not served or a frame
-        neither held nor on its way; None for one worth computing."""
+    def triage(self, query: RewardPairQuery) -> RewardPairReply | str | None:
+        """Before a query is queued: the answer at once (no inference, no wait) for a camera not served
+        or a frame neither held nor on its way; "slow" for one that waits for a frame on its way (it
+        queues apart, so a flood of those never delays queries for frames held); None for the rest."""
+        waits = False
         try:
             for cam, a, b in zip(query.cameras, query.seq_a, query.seq_b, strict=True):
                 ring = self._ring(cam)
                 for seq in (a, b):
-                    if not ring.in_flight(seq):
+                    if ring.in_flight(seq):
+                        waits = True
+                    else:
                         ring.get(seq)  # raises if unknown or expired
         except FrameLookupError as exc:
             return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
-        return None
+        return SLOW if waits else None
 
     def _frame(self, ring: FrameRing, seq: int) -> np.ndarray:
-        try:
-            return ring.get(seq)
-        except FrameLookupError:
-            # Waiting is for frames on their way, and only a few queries at a time wait: a flood
-            # of queries for frames that never come is answered at once.
-            if not ring.in_flight(seq) or not self._waiting.acquire(blocking=False):
-                raise
-        try:
-            return ring.get(seq, self.wait_s)
-        finally:
-            self._waiting.release()
+        return ring.get(seq, self.wait_s)  # waits only for a frame on its way (see FrameRing.in_flight)
 
     def answer(self, query: RewardPairQuery) -> RewardPairReply:
         """Never raises for a bad request: the reply says what was wrong."""

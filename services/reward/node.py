@@ -28,8 +28,7 @@ def load_runners(settings: RewardSettings) -> dict[str, TaskFunctionRunner]:
 
 def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None) -> RewardEngine:
     """One rig's engine; pass `runners` to share models already loaded (a fleet)."""
-    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s,
-                        max_waiting=settings.query_workers - 1)
+    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s)
 
 
 def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings) -> None:
@@ -52,7 +51,8 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings)
         bus.subscribe(K.camera_frame(rig, cam), Frame, on_frame)
     # Queries are answered by threads of their own, never on the Zenoh threads that deliver frames.
     bus.queryable(K.reward_pair(rig), RewardPairQuery, engine.answer, workers=settings.query_workers,
-                  backlog=settings.query_backlog, triage=engine.triage)
+                  backlog=settings.query_backlog, triage=engine.triage, slow_workers=settings.wait_workers,
+                  slow_backlog=settings.wait_backlog)
 
 
 def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.Event, ident: str = "reward") -> None:

@@ -71,6 +71,7 @@ def test_missing_model_is_a_clear_error(procs, tmp_path):
 
 
 def test_a_flood_of_queries_for_frames_that_never_come_does_not_delay_real_ones(procs, model_file):
+    import threading
     import time
 
     from schemas import encode
@@ -84,22 +85,38 @@ def test_a_flood_of_queries_for_frames_that_never_come_does_not_delay_real_ones(
             seq = pub.put_frame("main", img)
         real = RewardPairQuery(cameras=["main"], seq_a=[seq - 1], seq_b=[seq])
         assert wait_for(lambda: bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok, 10)
-        # 200 queries for frames never sent: half just ahead of the newest (they might be in flight), half far
-        flood = [RewardPairQuery(cameras=["main"], seq_a=[seq], seq_b=[seq + 1 + i % 2 * 10**6]) for i in range(200)]
-        t0 = time.perf_counter()
-        pending = [hostile.session.get(K.reward_pair(bus.rig), payload=encode(q), timeout=20) for q in flood]
+        # Queries for frames never sent, 200 at a time for as long as the real queries go on: half just
+        # ahead of the newest frame (they might be in flight, so worth a wait), half far ahead.
+        flood = [encode(RewardPairQuery(cameras=["main"], seq_a=[seq], seq_b=[seq + 1 + i % 2 * 10**6])) for i in range(200)]
+        done = threading.Event()
+
+        pending = []
+
+        def flooding():  # each flooder sends 200 at once, collects the answers, and again
+            while not done.is_set():
+                batch = [hostile.session.get(K.reward_pair(bus.rig), payload=p, timeout=20) for p in flood]
+                pending.extend([r for replies in batch for r in replies] or [None])
+
+        flooders = [threading.Thread(target=flooding) for _ in range(4)]
+        for f in flooders:
+            f.start()
         took = []
-        for _ in range(20):  # a real servo's queries meanwhile
-            t = time.perf_counter()
-            reply = bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5)
-            took.append(time.perf_counter() - t)
-            assert reply.ok, reply.error
-        answered = sum(1 for replies in pending for _ in replies)
-        flood_s = time.perf_counter() - t0
-        assert answered == 200  # every hostile query got its answer (unknown, or busy), none hung
-        took.sort()
-        print(f"real query during a flood of 200: median {took[10] * 1e3:.1f} ms, max {took[-1] * 1e3:.1f} ms; "
-              f"flood answered in {flood_s:.2f} s")
-        assert took[-1] < 1.0 and took[10] < 0.2, took  # was ~0.5 s per hostile query ahead, one at a time
-        assert flood_s < 10
+        try:
+            time.sleep(0.2)
+            for _ in range(100):  # a real servo's queries meanwhile
+                t = time.perf_counter()
+                reply = bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5)
+                took.append(time.perf_counter() - t)
+                assert reply.ok, reply.error
+                time.sleep(0.02)
+        finally:
+            done.set()
+            for f in flooders:
+                f.join(60)
+        assert None not in pending and len(pending) % 200 == 0  # every hostile query got its answer, none hung
+        busy = sum(1 for r in pending if r.err is not None and b"busy" in r.err.payload.to_bytes())
+        p50, p99 = np.percentile(took, [50, 99])
+        print(f"real queries during a flood of {len(pending)} queries for missing frames ({busy} answered busy): "
+              f"p50 {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms, max {max(took) * 1e3:.1f} ms")
+        assert p99 < 0.5 and p50 < 0.05, took  # was ~0.5 s per hostile query just ahead, one at a time: real ones timed out
         assert bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok  # still serving
