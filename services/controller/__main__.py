@@ -24,8 +24,12 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--tolerance", type=float, default=2.0,
                    help="engineered: converged when every camera's point error is at most this (px)")
     g.add_argument("--refine", choices=["auto", "on", "off"], default="auto",
-                   help="learned: the convergence check probes at the trust-region scale that failed, not at --probe "
-                        "(auto: on for the learned task function, whose rewards saturate)")
+                   help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
+                        "(auto: on for the learned task function, whose rewards saturate; measured 9/10 vs 2/10 "
+                        "within 20 px)")
+    g.add_argument("--converge-progress", type=float, default=0.05,
+                   help="learned: converged when no check probe away from the best pose scores a mean reward above "
+                        "this in any camera (above the task function's noise, measured 0.02-0.03)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -34,7 +38,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     refine = args.refine == "on" or (args.refine == "auto" and getattr(args, "task_function", "learned") == "learned")
     return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
-                       refine=refine, min_scale=args.min_scale)
+                       refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress)
 
 
 def main(argv: list[str] | None = None) -> int:

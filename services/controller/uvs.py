@@ -16,8 +16,9 @@ Two ways of targeting, one class (``UVSSettings.target``):
   desired change is the current error e = f* - f, given by ``set_desired(e)`` before ``next_move()``
   (between calls the error is predicted exactly as e - r, which holds while f* stands still).
 
-r stacks ``views`` equal blocks (one per camera): a view whose block is all (near) zero after a
-servo step of probe size saw no change, i.e. the object left that view.
+r stacks ``views`` equal blocks (one per camera). A servo step of probe size after which no view saw
+any change (every component (near) zero: an object-centred task function without the object)
+means the object left the views.
 
 Phases: ``estimating`` (probe moves: J0, a warm-start check or a convergence check), ``servoing``
 (steps, Broyden updates, undos), ``done`` (``stop_reason`` says why; ``next_move()`` returns None).
@@ -39,13 +40,15 @@ the evidence allows:
   a good step grows it back (times ``grow``, at most 1). For the error target, when even J's
   least-squares step would remove less than 10% of the error, J cannot reach the goal from here
   (it is wrong, or this is a local minimum): J0 is re-probed at the best pose instead of creeping.
-- **Re-probe only when a check fails, at the scale that failed**: once the trust region would fall
-  under ``min_scale`` the servo first returns to the best pose, then (reward target) checks it
-  with central probes of amplitude ``probe * scale`` (``refine``; else ``probe``): if no probe
-  move away from it scores a mean reward above ``converge_progress`` the pose is an optimum of the
-  task function at that scale: ``converged``. Otherwise J is taken from those probes and the servo
-  goes on at that scale. For the error target J0 is re-probed at the best pose. Checks and
-  re-probes together are capped by ``max_reestimates``; after that ``no_progress``.
+- **Re-probe only when a check fails, at the scale that failed**: with ``refine`` (reward target) a
+  bad step is that check: J is re-probed one-sided at the halved scale (n + 1 moves). Once the
+  trust region would fall under ``min_scale`` the servo returns to the best pose and (reward
+  target) checks it with central probes of the full amplitude ``probe`` (smaller ones fall under a
+  learned task function's resolution, where a region it does not know looks flat): if no probe
+  move away from it scores a mean reward above ``converge_progress`` in any view, the pose is an
+  optimum of the task function at the probe scale: ``converged``. Otherwise J is taken from those
+  probes and the servo goes on. For the error target J0 is re-probed at the best pose. Checks and
+  error-target re-probes are capped by ``max_reestimates``; after that ``no_progress``.
 
 Servo step (bounded by the trust region ``max_step`` on ||dq||, times the scale; for the reward
 target the step is always that long, as R_max = ones asks for more change than any move gives and
@@ -73,7 +76,7 @@ Stopping rules:
   view's point error ||e_view|| <= ``tolerance`` (pixels) while the desired features are valid
   (``set_desired(e, valid=False)`` says they are not yet, e.g. the target is occluded). A local
   minimum of ||e|| is no success: it ends by ``no_progress``.
-- ``lost_view``: the object left a view (a blind view after a probe-size step, or the caller's
+- ``lost_view``: the object left the views (all blind after a probe-size step), or a view (the caller's
   ``lost_view()`` when its features vanished): back to the best pose, then stop.
 - ``singular_jacobian``: J (nearly) zero, or it maps the desired change to no motion, and no
   re-estimate is left.
@@ -108,6 +111,8 @@ _MIN_MOVE = 1e-9
 # (an unchanged input gives exactly T(0) = 0; a real change, however small, gives more):
 # the object left it (or an object-centred input hides it).
 _BLIND_R = 1e-6
+# Within this share of the trust region of a pose the robot is at it (no return move for less).
+_AT_POSE = 0.01
 # A Jacobian whose largest singular value is under this is treated as zero.
 _ZERO_J = 1e-12
 # Error target: when even the least-squares step of J would cut the error by less than this share,
@@ -171,9 +176,9 @@ class UVSSettings(BaseModel):
     grow: float = Field(2.0, ge=1.0, le=4.0)
     """The trust-region scale is multiplied by this after a good step (at most 1)."""
     refine: bool = False
-    """Reward target: checks probe at the amplitude probe * scale (the scale that failed), not at probe:
-    meant for a task function that saturates (+-1 for moves of the probe size), whose J from
-    full-size probes only holds signs."""
+    """Reward target: after a bad step J is re-probed (one-sided) at the halved scale, so it is measured
+    at the scale of the next step: meant for a task function that saturates (+-1 for moves of the
+    probe size), whose J from full-size probes only holds signs (measured: 9/10 vs 2/10 within 20 px)."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
     """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
@@ -476,15 +481,15 @@ class UVS:
         q, rr = np.linalg.qr(self._rng.standard_normal((self.n_joints, self.n_joints)))
         return q * np.sign(np.diag(rr))
 
-    def _start_j0(self, scheme: str) -> None:
-        """Probe J0 where the robot stands, at the full probe amplitude."""
-        p = self.settings.probe
+    def _start_j0(self, scheme: str, scale: float = 1.0) -> None:
+        """Probe J0 where the robot stands, at the probe amplitude times ``scale`` (and step at it)."""
+        p = self.settings.probe * scale
         basis = self._basis(scheme)
         if scheme == "one_sided":
             moves = one_sided_probes(basis, p, self.settings.max_step)
         else:
             moves = central_probes(basis, p)
-        self._scale = 1.0
+        self._scale = scale
         self.j0_source = "probes"
         central = scheme != "one_sided"
         self._set_plan([(m, "probe") for m in moves], "j0",
@@ -498,11 +503,14 @@ class UVS:
 
     def _any_improves(self, obs: list[np.ndarray]) -> bool:
         """Central probes (-p, +2p, -p per direction): did any move away from the start score above
-        converge_progress? Away: each direction's first move and its reversed last move."""
+        converge_progress in any view? Away: each direction's first move and its reversed last move.
+        Per view, because an optimum of the views' sum where one camera still sees a better place is
+        the views disagreeing (one model's false optimum), not the goal."""
         away = []
         for i in range(0, len(obs) - 2, 3):
             away.extend([obs[i], -obs[i + 2]])
-        return max(float(o.mean()) for o in away) > self.settings.converge_progress
+        best = max(float(o.reshape(self.views, -1).mean(axis=1).max()) for o in away)
+        return best > self.settings.converge_progress
 
     def _start_warm_check(self) -> None:
         dq = self._bounded_step()
@@ -530,13 +538,13 @@ class UVS:
                        anchor_score=self.accumulated_reward - float(r.mean()))
 
     def _blind(self, move: Move, dq: np.ndarray, r: np.ndarray) -> bool:
-        """Reward target: a view saw no change after a servo step of probe size."""
+        """Reward target: no view saw any change after a servo step of probe size. One blind view
+        alone is no proof (a move along that camera's ray may change none of its pixels)."""
         if self.settings.target != "reward" or move.kind != "step":
-            return False  # a probe along a joint that moves nothing in one view is no sign of it
+            return False
         if float(np.linalg.norm(dq)) < 0.5 * self.settings.probe:
             return False  # small moves may be under the task function's resolution
-        blocks = np.abs(r).reshape(self.views, -1).max(axis=1)
-        return bool(np.any(blocks < _BLIND_R))
+        return float(np.abs(r).max()) < _BLIND_R
 
     def _lose_view(self) -> None:
         if self._plan is not None:
@@ -647,6 +655,10 @@ class UVS:
         s = self.settings
         if self._scale / 2 >= s.min_scale - 1e-12:
             self._scale /= 2
+            if self._refining():
+                # A saturating reward's J holds signs at the scale it was probed: re-measure it at
+                # the scale of the next step (one-sided, n + 1 moves).
+                self._start_j0("one_sided" if s.j0_scheme == "one_sided" else s.j0_scheme, self._scale)
             return
         if self.reestimates >= s.max_reestimates:
             self._stop_after_return("no_progress")
@@ -657,9 +669,12 @@ class UVS:
         else:
             self._return_to_best_then(lambda: self._start_j0(s.j0_scheme))
 
+    def _refining(self) -> bool:
+        return self.settings.refine and self.settings.target == "reward"
+
     def _start_check(self) -> None:
         s = self.settings
-        p = s.probe * (self._scale if s.refine else 1.0)
+        p = s.probe
         self._set_plan([(m, "probe") for m in central_probes(self._basis(s.j0_scheme), p)], "check", self._check_done,
                        anchor_score=self.accumulated_reward)
 
@@ -677,8 +692,8 @@ class UVS:
     def _return_moves(self) -> list[tuple[np.ndarray, MoveKind]]:
         back = self._best_offset - self.offset
         dist = float(np.linalg.norm(back))
-        if dist <= _MIN_MOVE:
-            return []
+        if dist <= _AT_POSE * self.settings.max_step:
+            return []  # there already, up to what the robot applies (it settles within a tolerance)
         n = math.ceil(dist / self.settings.max_step - 1e-9)
         return [(back / n, "return")] * n
 

@@ -260,23 +260,29 @@ def test_a_saturating_reward_ends_near_its_optimum(refine):
 
 
 def _step_until_bad_at_min_scale(uvs, A, good_steps=2):
-    """Probes see A; `good_steps` steps see A, every later step goes wrong."""
-    steps = 0
-    while uvs.phase != "estimating" or steps == 0:
+    """Probes see A; `good_steps` steps see A, every later step goes wrong. Until the check starts."""
+    steps, probes = 0, []
+    while uvs.reestimates == 0:
         m = uvs.next_move()
         if m.kind == "step":
             steps += 1
+        elif m.kind == "probe":
+            probes.append(float(np.linalg.norm(m.dq)))
         sign = -1.0 if m.kind == "step" and steps > good_steps else 1.0
         uvs.observe(m.dq, sign * (A @ m.dq))
-    return steps
+    return steps, probes
 
 
 @pytest.mark.parametrize("refine", [False, True])
-def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it_at_that_scale(refine):
+def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it(refine):
     A = np.eye(3)
     uvs = UVS(UVSSettings(refine=refine, min_scale=0.25), n_joints=3, d=3)
-    steps = _step_until_bad_at_min_scale(uvs, A)
+    steps, probes = _step_until_bad_at_min_scale(uvs, A)
     assert steps == 2 + 3  # bad at scales 1, 0.5, 0.25; the scale would fall under min_scale
+    p = uvs.settings.probe
+    # refine re-probes J one-sided at each halved scale (n + 1 moves); else Broyden alone
+    expected = [p] * 3 + [p * 3**0.5] if not refine else [s * x for s in (1, 0.5, 0.25) for x in [p] * 3 + [p * 3**0.5]]
+    np.testing.assert_allclose(probes, expected)
     np.testing.assert_allclose(uvs.offset, uvs.best_offset, atol=1e-12)  # back at the best pose
     check, x = [], np.zeros(3)
     while uvs.phase == "estimating":  # every probe away from here scores lower: an optimum
@@ -284,8 +290,7 @@ def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it_at_tha
         check.append(m)
         uvs.observe(m.dq, np.full(3, np.abs(x).sum() - np.abs(x + m.dq).sum()))
         x = x + m.dq
-    p = uvs.settings.probe * (0.25 if refine else 1.0)
-    assert [m.kind for m in check] == ["probe"] * 9
+    assert [m.kind for m in check] == ["probe"] * 9  # central, full amplitude: resolvable
     assert np.linalg.norm(check[0].dq) == pytest.approx(p)
     assert uvs.stop_reason == "converged" and uvs.next_move() is None
     np.testing.assert_allclose(uvs.offset, uvs.best_offset, atol=1e-12)
@@ -494,13 +499,12 @@ def test_stop_and_status():
 
 @pytest.mark.parametrize("views", [1, 2])
 def test_when_the_object_leaves_a_view_the_servo_returns_to_the_best_pose_and_stops(views):
-    """Past a radius one camera sees nothing (the object left its view): its rewards are exactly 0."""
+    """Past a radius the cameras see nothing (the object left their views): the rewards are exactly 0."""
     A = np.eye(3)
 
     def plant(q_a, q_b):
-        r = A @ (q_b - q_a)
-        seen = r if np.linalg.norm(q_b) <= 0.12 else np.zeros(3)
-        return seen if views == 1 else np.concatenate([A @ (q_b - q_a), seen])
+        r = A @ (q_b - q_a) if np.linalg.norm(q_b) <= 0.12 else np.zeros(3)
+        return np.tile(r, views)
 
     uvs = UVS(UVSSettings(max_steps=30, patience=30), n_joints=3, d=3 * views, views=views)
     trace = closed_loop(uvs, np.zeros(3), plant)  # rewards keep saying "more of the same": out it goes
@@ -589,3 +593,10 @@ def test_a_wrong_warm_start_is_undone_and_j0_probed_afresh():
     np.testing.assert_allclose(uvs.J, A, atol=1e-12)
     with pytest.raises(InvalidObservation, match="warm-start J"):
         UVS(UVSSettings(), 3, 3, warm_J=np.ones((2, 3)))
+
+
+def test_one_blind_view_alone_is_no_lost_view():
+    """A move along one camera's ray may change none of its pixels: the other view still decides."""
+    uvs = UVS(UVSSettings(max_steps=5, patience=5), n_joints=3, d=6, views=2)
+    trace = closed_loop(uvs, np.zeros(3), lambda a, b: np.concatenate([np.eye(3) @ (b - a), np.zeros(3)]))
+    assert uvs.stop_reason == "max_steps" and [m.kind for m in trace.moves[4:]] == ["step"] * 5

@@ -1,0 +1,195 @@
+"""run_servo over rigs: every `converged` checked against the simulator's ground truth, the goal
+features' validity, the return to the best pose when the object leaves the view, warm starts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.controller.features import BlobNotFound, PointToPoint, PointToPointSettings
+from services.controller.servo import (
+    Capture,
+    EngineeredTaskFunction,
+    RobotDesc,
+    Settled,
+    Truth,
+    point_to_point_for,
+    run_servo,
+)
+from services.controller.uvs import UVSSettings
+
+RED, BLUE = (220, 30, 30), (30, 60, 220)
+SUCCESS_PX = 20.0
+
+
+# ---------------------------------------------------------------------- a fake rig, no rendering
+
+
+class LineRig:
+    """Three joints move a point in the plane: f = F0 + A q (pixels); the truth is |f - goal|."""
+
+    A = np.array([[300.0, -60.0, 40.0], [50.0, 250.0, -90.0]])
+    F0 = np.array([100.0, 80.0])
+    GOAL = np.array([130.0, 60.0])
+
+    def __init__(self, view_radius_px: float = 1e9):
+        self.qv = np.zeros(3)
+        self.view_radius_px = view_radius_px
+        self.seq = 0
+        self.states: dict[int, np.ndarray] = {}
+
+    def f(self, q: np.ndarray) -> np.ndarray:
+        return self.F0 + self.A @ q
+
+    def robot(self) -> RobotDesc:
+        names = ("a", "b", "c")
+        return RobotDesc("line", names, np.full(3, -3.0), np.full(3, 3.0), np.full(3, 0.1), names)
+
+    def q(self) -> np.ndarray:
+        return self.qv.copy()
+
+    def move(self, q_target: np.ndarray) -> Settled:
+        self.qv = np.asarray(q_target, float).copy()
+        return Settled(q=self.qv.copy(), settle_s=0.5)
+
+    def capture(self, with_images: bool) -> Capture:
+        self.seq += 1
+        self.states[self.seq] = self.qv.copy()
+        return Capture(seqs=[self.seq])
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        raise AssertionError("the error target asks no reward")
+
+    def truth(self) -> Truth:
+        return Truth(pixel_error=float(np.linalg.norm(self.f(self.qv) - self.GOAL)), error_3d_m=0.0)
+
+
+class PointFeatures:
+    """Error-target task function on LineRig: the point is lost past view_radius_px from F0."""
+
+    target = "error"
+    needs_images = False
+    goal_valid = True
+
+    def _f(self, rig: LineRig, c: Capture) -> np.ndarray:
+        f = rig.f(rig.states[c.seqs[0]])
+        if np.linalg.norm(f - rig.F0) > rig.view_radius_px:
+            raise BlobNotFound("object blob not found in camera 0")
+        return f
+
+    def start(self, rig, first):
+        self.rig = rig
+        return 2
+
+    def observe(self, rig, a, b):
+        return self._f(rig, b) - self._f(rig, a)
+
+    def desired(self, b):
+        return self.rig.GOAL - self._f(self.rig, b)
+
+
+def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
+    rig = LineRig()
+    res = run_servo(rig, PointFeatures(), UVSSettings(tolerance=1.0))
+    assert res.stop_reason == "converged" and res.end.pixel_error <= 1.0
+    assert res.move_kinds() == {"probe": 4, "step": res.steps, "return": 0}
+    assert res.time_to_success_s(20.0) is not None and res.time_to_success_s(20.0) <= 0.5 * res.moves
+
+
+def test_when_the_object_leaves_the_view_the_servo_returns_to_the_best_pose_and_says_so():
+    rig = LineRig(view_radius_px=20.0)  # the goal is 36 px away: out of view
+    res = run_servo(rig, PointFeatures(), UVSSettings(tolerance=1.0))
+    assert res.stop_reason == "lost_view"
+    assert np.linalg.norm(rig.f(rig.qv) - rig.F0) <= 20.0  # back where the object is seen
+    assert res.records[-1].kind == "return"
+    # ... at the best pose the servo saw: the least error among the poses where it saw the object
+    seen = [r.pixel_error for r in res.records if r.kind == "step" and r.pixel_error is not None
+            and np.linalg.norm(rig.GOAL - rig.F0) - r.pixel_error <= 20.0 + 1e-9]
+    assert res.end.pixel_error <= min(seen) + 1e-6
+
+
+def test_a_warm_start_from_the_last_run_is_checked_by_one_move_and_saves_the_probes():
+    first = run_servo(LineRig(), PointFeatures(), UVSSettings(tolerance=1.0))
+    assert first.warm_start is not None and first.j0_moves == 4
+    second = run_servo(LineRig(), PointFeatures(), UVSSettings(tolerance=1.0), warm_start=first.warm_start)
+    assert second.j0_source == "warm" and second.j0_moves == 1 and second.stop_reason == "converged"
+    assert second.j0_time_s < first.j0_time_s
+
+
+# -------------------------------------------------------------------- goal features' validity
+
+
+def canvas(size: int = 160) -> np.ndarray:
+    return np.full((size, size, 3), 128, np.uint8)
+
+
+def scene(obj: tuple[int, int], target=(80, 120, 40, 20)) -> np.ndarray:
+    img = canvas()
+    cx, cy, w, h = target
+    img[cy - h // 2: cy + h // 2, cx - w // 2: cx + w // 2] = BLUE
+    img[obj[1] - 8: obj[1] + 8, obj[0] - 8: obj[0] + 8] = RED
+    return img
+
+
+@pytest.mark.parametrize(("obj", "guess_valid", "goal_image_valid"), [
+    ((40, 40), True, True),  # clear of the target
+    ((80, 104), False, True),  # resting on top: hides the target's top, not its bottom edge
+    ((80, 122), False, False),  # in front of the target, down to its bottom edge
+])
+def test_goal_features_are_valid_only_with_what_they_are_pinned_to_in_view(obj, guess_valid, goal_image_valid):
+    p2p = PointToPoint(PointToPointSettings(object_rgb=RED, target_rgb=BLUE))
+    offsets = EngineeredTaskFunction.offsets_from_goal_images(p2p, [scene((80, 104))])
+    for tf, valid in ((EngineeredTaskFunction(p2p), guess_valid),
+                      (EngineeredTaskFunction(p2p, offsets), goal_image_valid)):
+        tf.start(None, Capture(seqs=[1], images=[scene(obj)]))
+        assert tf.goal_valid == valid
+    # The goal is pinned to the target's bottom edge, so the occluded goal image gives the true goal.
+    tf = EngineeredTaskFunction(p2p, offsets)
+    tf.start(None, Capture(seqs=[1], images=[scene((40, 40))]))
+    np.testing.assert_allclose(tf.desired(Capture(seqs=[2], images=[scene((80, 104))])), 0.0, atol=1e-9)
+
+
+def test_invalid_goal_features_are_remeasured_until_the_target_is_in_full_view():
+    p2p = PointToPoint(PointToPointSettings(object_rgb=RED, target_rgb=BLUE))
+    tf = EngineeredTaskFunction(p2p)
+    tf.start(None, Capture(seqs=[1], images=[scene((80, 122))]))
+    assert not tf.goal_valid
+    e = tf.desired(Capture(seqs=[2], images=[scene((40, 40))]))
+    assert tf.goal_valid
+    guess = p2p.measure([scene((40, 40))])
+    np.testing.assert_allclose(e, guess.e)
+
+
+# --------------------------------------------------- the simulator: converged vs ground truth
+
+
+def _engineered(rig, goal_from_render: bool) -> EngineeredTaskFunction:
+    from services.controller.node import rgb255
+    from services.scene import TASKS
+    from tools.bench_servo import goal_offsets
+
+    t = TASKS[rig.spec.task]
+    p2p = point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb))
+    return EngineeredTaskFunction(p2p, goal_offsets(rig, p2p) if goal_from_render else None)
+
+
+@pytest.mark.slow
+def test_every_engineered_converged_in_the_simulator_is_at_the_goal():
+    from tools.simrig import SimRig
+
+    rig = SimRig(cameras=("main", "left"), seed=300)
+    ends, warm = [], None
+    try:
+        for seed in range(300, 305):
+            rig.world.reset(seed)
+            res = run_servo(rig, _engineered(rig, goal_from_render=True), UVSSettings(max_steps=60), warm_start=warm)
+            warm = res.warm_start or warm
+            truth = rig.truth()
+            ends.append((res.stop_reason, truth.pixel_error, res.start.pixel_error, res.moves))
+            if res.stop_reason == "converged":  # a claim the ground truth must back
+                assert truth.pixel_error < SUCCESS_PX, ends
+    finally:
+        rig.close()
+    assert all(end < start for _, end, start, _ in ends), ends
+    assert sum(reason == "converged" for reason, *_ in ends) >= 4, ends  # measured: 5/5
+    assert np.median([m for *_, m in ends]) <= 30, ends  # measured: 10
