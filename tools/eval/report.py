@@ -24,6 +24,7 @@ TABLE_TITLES = {
     "ablation": "Ablation: one improvement switched off at a time (stack_blocks, gripper-tool demos)",
     "cameras": "One versus two cameras (stack_blocks)",
     "carriers": "Bare hand versus a hand-held gripper copy, whole frames versus object-centred input (stack_blocks)",
+    "demo": "eyehand demo: the learned task function and the engineered baseline from the same seeded starts",
 }
 
 
