@@ -76,8 +76,9 @@ class BusRig:
     """The Rig protocol over Zenoh for one robot id."""
 
     def __init__(self, bus: Bus, settings: ControllerSettings, robot_id: str, alive: threading.Event, cmd: Publisher,
-                 session: str):
+                 session: str, missing_peers: Callable[[], list[str]] = list):
         self.bus, self.s, self.id, self.alive, self.session = bus, settings, robot_id, alive, session
+        self.missing_peers = missing_peers  # the cameras and reward service gone: a wait for them ends at once
         rig = bus.rig
         self.cond = threading.Condition()
         self.state: JointState | None = None
@@ -126,6 +127,8 @@ class BusRig:
             while not pred():
                 if not self.alive.is_set():
                     raise RobotLost(f"robot {self.id} went away while waiting for {what}")
+                if gone := self.missing_peers():
+                    raise ServoError(f"{', '.join(gone)} went away while waiting for {what}")
                 now = time.monotonic()
                 if now >= end:
                     raise ServoError(f"timed out after {timeout:.1f} s waiting for {what}")
@@ -171,6 +174,23 @@ class BusRig:
         frames = [self.frames[c] for c in self.s.cameras]
         images = [np.array(f.image()) for f in frames] if with_images else None
         return Capture(seqs=[f.seq for f in frames], images=images)
+
+    def wait_for_reward_frames(self) -> None:
+        """A reward service that has just appeared may not be reachable yet, or may have missed the
+        newest frames (its declarations were still on their way): ask for the newest frame until the
+        service answers for it."""
+        end = time.monotonic() + self.s.frame_timeout_s
+        while True:
+            c = self.capture(False)
+            try:
+                self.reward(c, c)
+                return
+            except ServoError as exc:
+                not_yet = isinstance(exc.__cause__, QueryTimeout) or "unknown" in str(exc)
+                if not not_yet or time.monotonic() > end:
+                    raise
+            self._wait(lambda c=c: all(self.frames[cam].seq > seq for cam, seq in zip(self.s.cameras, c.seqs, strict=True)),
+                       max(end - time.monotonic(), 0.1), "a frame the reward service holds")
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
@@ -327,9 +347,11 @@ class ControllerNode:
         task_function = self.task_function()
         if rid not in self.cmd_pubs:
             self.cmd_pubs[rid] = self.bus.publisher(K.robot_command(self.bus.rig, rid))
-        rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid], self.session)
+        rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid], self.session, self.missing_peers)
         try:
             log.info("servoing robot %s (%d task joints) with the %s task function", rid, len(rig.desc.task_index), self.s.task_function)
+            if self.s.task_function == "learned":
+                rig.wait_for_reward_frames()
             self.publish("estimating", robot=rid)
 
             def on_move(uvs, rec) -> None:

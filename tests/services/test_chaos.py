@@ -180,3 +180,34 @@ def test_a_frozen_then_resumed_and_a_restarted_controller(procs):
         assert wait_for(lambda: status[-1].phase == "done" and status[-1].step >= 0, 120), procs.log("controller")
         print(f"chaos kill -9 controller and start another: the new session drove the robot "
               f"{takeover_s:.1f} s after the kill (process start included)")
+
+
+def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs):
+    """Each peer the controller needs, killed mid-servo and started again: the controller stops commanding,
+    says what it waits for, and servos again once the peer is back (no hand-sent goal)."""
+    robot = ["run", "robot-sim", "--seed", "2", "--clock", "lockstep"]
+    camera = ["run", "camera", "--source", "sim", "--fps", "0"]
+    procs.start("robot", *robot)
+    procs.start("camera", *camera)
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        status: list[tuple[float, ControllerStatus]] = []
+        bus.subscribe(K.controller_status(bus.rig), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
+        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "500")
+
+        def servoing_after(t: float) -> bool:
+            return any(s.phase in ("estimating", "servoing") for ts, s in status if ts > t)
+        assert wait_for(lambda: servoing_after(0), 120), procs.log("controller")
+        figures = []
+        for name, args, lost in (("camera", camera, "waiting_peers"), ("robot", robot, "holding")):
+            procs.kill(name)
+            t_kill = time.monotonic()
+            assert wait_for(lambda lost=lost, t=t_kill: any(s.phase == lost for ts, s in status if ts > t), 20), \
+                procs.log("controller")
+            detect_s = next(ts for ts, s in status if ts > t_kill and s.phase == lost) - t_kill
+            procs.start(name, *args)
+            t_start = time.monotonic()
+            assert wait_for(lambda t=t_start: servoing_after(t), 120), procs.log("controller")
+            recover_s = next(ts for ts, s in status if ts > t_start and s.phase in ("estimating", "servoing")) - t_start
+            figures.append(f"{name}: {lost} {detect_s:.2f} s after kill -9, servoing {recover_s:.1f} s after its restart")
+        assert "error" not in [s.phase for _, s in status], procs.log("controller")
+        print("\nchaos restarts mid-servo: " + "; ".join(figures) + " (process start included)")
