@@ -154,6 +154,8 @@ class BusRig:
             # repeat is newer and puts our target back.
             self._wait(lambda: self.state.session == self.session and self.state.applied_seq == sent.seq and self.state.settled,
                        self.s.move_timeout_s, f"command {sent.seq} to settle", every=(self.repeat_s, lambda: self.cmd.repeat(sent)))
+        except RobotLost:
+            raise  # a lost robot is held for, not an error (hot swap)
         except ServoError as exc:
             raise ServoError(f"{exc}: the robot obeys session {self.state.session or '(none)'}, this controller is "
                              f"{self.session}") from None

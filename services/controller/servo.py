@@ -117,11 +117,11 @@ class EngineeredTaskFunction:
     last frame of a demonstration: "teaching by showing" the desired feature configuration), one
     offset per camera; without goal images, the feature module's geometric guess is used.
 
-    f* is only *valid* when measured with what it is pinned to in view: the target's bottom edge
-    (goal images), or the whole target (the geometric guess, which uses its height). A held object
-    in front of the target hides part of it and moves those (after a hot swap the new robot may
-    well start there; measured: f* 45 px off, a false `converged`). Until f* is valid it is
-    re-measured in every new view and the servo may not claim convergence.
+    f* is only *valid* when taught and measured with what it is pinned to in view: the target's
+    bottom edge. A held object in front of the target hides part of it and moves that; until f* is
+    valid it is re-measured in every new view and the servo may not claim convergence. The
+    geometric guess is never valid: it is a 2D guess of a 3D goal (measured 46-49 px off in `main`,
+    for either robot: the `converged` 45 px from the goal seen after a hot swap).
     """
 
     target = "error"
@@ -153,24 +153,27 @@ class EngineeredTaskFunction:
         return list((p2p.features(images) - cls.target_anchor(p2p, images)).reshape(-1, 2))
 
     def _clear(self, images: Sequence[np.ndarray]) -> bool:
-        """In every camera the object's blob keeps clear of the target's (geometric guess), or of
-        its bottom edge (goal images: an object resting on top hides only the top)."""
+        """In every camera the object's blob keeps clear of the target's bottom edge (an object
+        resting on top hides only the top)."""
         m = self.CLEAR_PX
         for i, img in enumerate(images):
             o, t = self.p2p._blob(img, "object", i), self.p2p._blob(img, "target", i)
             overlap = o.x - m < t.x + t.w and t.x - m < o.x + o.w and o.y - m < t.y + t.h and t.y - m < o.y + o.h
-            if overlap and (self.goal_offsets is None or o.y + o.h > t.y + t.h - m):
+            if overlap and o.y + o.h > t.y + t.h - m:
                 return False
         return True
 
     def _measure_goal(self, images: Sequence[np.ndarray]) -> None:
         if self.goal_offsets is None:
             self.f_star = self.p2p.measure(images).f_star
-        else:
-            self.f_star = self.target_anchor(self.p2p, images) + np.concatenate(self.goal_offsets)
+            return
+        self.f_star = self.target_anchor(self.p2p, images) + np.concatenate(self.goal_offsets)
         self.goal_valid = self._clear(images)
 
     def start(self, rig: Rig, first: Capture) -> int:
+        if self.goal_offsets is None:
+            log.warning("no goal image: the goal is a geometric guess; the servo steps toward it but will not "
+                        "claim convergence (show it the goal: --goal-image, e.g. a demonstration video)")
         self._measure_goal(first.images)
         return len(self.f_star)
 
@@ -178,7 +181,7 @@ class EngineeredTaskFunction:
         return self.p2p.features(b.images) - self.p2p.features(a.images)
 
     def desired(self, b: Capture) -> np.ndarray | None:
-        if not self.goal_valid:
+        if not self.goal_valid and self.goal_offsets is not None:
             self._measure_goal(b.images)
             if self.goal_valid:
                 log.info("desired features valid now (target in full view): f* = %s", np.round(self.f_star, 1))

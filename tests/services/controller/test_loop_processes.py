@@ -1,6 +1,8 @@
 """The closed loop through real processes: robot-sim, camera and controller on a private bus."""
 
 import json
+import subprocess
+import sys
 import threading
 import time
 
@@ -12,6 +14,17 @@ from schemas import keys as K
 from services.bus import Bus, BusSettings
 
 pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def goal_video(tmp_path_factory):
+    """Teaching by showing, as a user would: one demonstration; its last frame shows the goal."""
+    out = tmp_path_factory.mktemp("goal")
+    done = subprocess.run([sys.executable, "-m", "tools.demos", "generate", "--task", "stack_blocks", "--count", "1",
+                           "--out", str(out), "--carrier", "gripper-tool", "--cameras", "main", "--codec", "lossless"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return str(out / "demo_000.avi")
 
 
 class StatusLog:
@@ -35,13 +48,14 @@ class StatusLog:
             return self.items[-1] if self.items else None
 
 
-def test_engineered_loop_shrinks_the_error(procs):
+def test_engineered_loop_shrinks_the_error(procs, goal_video):
     procs.start("robot", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "2", "--clock", "lockstep")
     procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         log = StatusLog(bus)
         time.sleep(2.0)
-        ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "40")
+        ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "40",
+                          "--goal-image", goal_video)
         assert ctl.wait(240) == 0, procs.log("controller")
         assert wait_for(lambda: "done" in log.phases(), 5), procs.log("controller")
     done = next(s for s in log.items if s.phase == "done")
@@ -54,13 +68,14 @@ def test_engineered_loop_shrinks_the_error(procs):
     assert "estimating" in log.phases() and "servoing" in log.phases()
 
 
-def test_hot_swap_holds_then_adopts_the_other_robot(procs):
+def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
     procs.start("arm6", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "4", "--clock", "lockstep")
     procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         log = StatusLog(bus)
         time.sleep(2.0)
-        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40")
+        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40",
+                    "--goal-image", goal_video)
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
         procs.kill("arm6")
         t_kill = time.monotonic()
@@ -82,8 +97,8 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs):
     summary = json.loads(done.message)
     assert summary["j0_moves"] == 4 and summary["j0_source"] == "probes"  # no warm start from another robot
     # The final ground truth after the swap: the new robot ends at the goal (a `converged` 45 px off
-    # was seen when the goal features were measured with the gantry's object in front of the target).
-    assert summary["pixel_error"] < 20, summary
+    # was seen with the geometric guess of the goal; measured now: converged 2.3 px from the goal).
+    assert summary["stop_reason"] == "converged" and summary["pixel_error"] < 20, summary
     assert summary["pixel_error"] < 0.5 * summary["start_pixel_error"], summary
     assert any("/gantry3/" in k for _, _, k in log.commands)
 

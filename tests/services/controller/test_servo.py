@@ -131,33 +131,34 @@ def scene(obj: tuple[int, int], target=(80, 120, 40, 20)) -> np.ndarray:
     return img
 
 
-@pytest.mark.parametrize(("obj", "guess_valid", "goal_image_valid"), [
-    ((40, 40), True, True),  # clear of the target
-    ((80, 104), False, True),  # resting on top: hides the target's top, not its bottom edge
-    ((80, 122), False, False),  # in front of the target, down to its bottom edge
+@pytest.mark.parametrize(("obj", "valid"), [
+    ((40, 40), True),  # clear of the target
+    ((80, 104), True),  # resting on top: hides the target's top, not its bottom edge
+    ((80, 122), False),  # in front of the target, down to its bottom edge
 ])
-def test_goal_features_are_valid_only_with_what_they_are_pinned_to_in_view(obj, guess_valid, goal_image_valid):
+def test_goal_features_are_valid_only_when_taught_with_the_target_bottom_in_view(obj, valid):
     p2p = PointToPoint(PointToPointSettings(object_rgb=RED, target_rgb=BLUE))
     offsets = EngineeredTaskFunction.offsets_from_goal_images(p2p, [scene((80, 104))])
-    for tf, valid in ((EngineeredTaskFunction(p2p), guess_valid),
-                      (EngineeredTaskFunction(p2p, offsets), goal_image_valid)):
+    taught, guess = EngineeredTaskFunction(p2p, offsets), EngineeredTaskFunction(p2p)
+    for tf in (taught, guess):
         tf.start(None, Capture(seqs=[1], images=[scene(obj)]))
-        assert tf.goal_valid == valid
+    assert taught.goal_valid == valid
+    assert not guess.goal_valid  # a geometric guess of the goal never backs a convergence claim
     # The goal is pinned to the target's bottom edge, so the occluded goal image gives the true goal.
     tf = EngineeredTaskFunction(p2p, offsets)
     tf.start(None, Capture(seqs=[1], images=[scene((40, 40))]))
     np.testing.assert_allclose(tf.desired(Capture(seqs=[2], images=[scene((80, 104))])), 0.0, atol=1e-9)
 
 
-def test_invalid_goal_features_are_remeasured_until_the_target_is_in_full_view():
+def test_invalid_goal_features_are_remeasured_until_the_target_bottom_is_in_view():
     p2p = PointToPoint(PointToPointSettings(object_rgb=RED, target_rgb=BLUE))
-    tf = EngineeredTaskFunction(p2p)
+    offsets = EngineeredTaskFunction.offsets_from_goal_images(p2p, [scene((80, 104))])
+    tf = EngineeredTaskFunction(p2p, offsets)
     tf.start(None, Capture(seqs=[1], images=[scene((80, 122))]))
     assert not tf.goal_valid
     e = tf.desired(Capture(seqs=[2], images=[scene((40, 40))]))
     assert tf.goal_valid
-    guess = p2p.measure([scene((40, 40))])
-    np.testing.assert_allclose(e, guess.e)
+    np.testing.assert_allclose(e, p2p.features([scene((80, 104))]) - p2p.features([scene((40, 40))]))
 
 
 # --------------------------------------------------- the simulator: converged vs ground truth
