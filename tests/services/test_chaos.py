@@ -211,3 +211,39 @@ def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs):
             figures.append(f"{name}: {lost} {detect_s:.2f} s after kill -9, servoing {recover_s:.1f} s after its restart")
         assert "error" not in [s.phase for _, s in status], procs.log("controller")
         print("\nchaos restarts mid-servo: " + "; ".join(figures) + " (process start included)")
+
+
+def test_router_restart_mid_servo(tmp_path, free_port):
+    """The split stack's router killed mid-servo and started again: the clients reconnect, and the controller
+    servos again once it sees the robot (the supervisor would restart a crashed router the same way)."""
+    from tools.processes import Processes
+
+    ep = f"tcp/127.0.0.1:{free_port}"
+    client = ["--zenoh-profile", "client", "--connect", ep, "--rig", "chaos"]
+    procs = Processes(tmp_path)
+    try:
+        procs.start("router", "run", "router", "--listen", ep)
+        procs.start("robot", "run", "robot-sim", "--seed", "2", "--clock", "lockstep", *client)
+        procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0", *client)
+        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "500", *client)
+        with Bus(BusSettings(profile="client", connect=[ep], rig="chaos")) as bus:
+            status: list[tuple[float, ControllerStatus]] = []
+            bus.subscribe(K.controller_status("chaos"), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
+
+            def servoing_after(t: float) -> bool:
+                return any(s.phase in ("estimating", "servoing") for ts, s in status if ts > t)
+            assert wait_for(lambda: servoing_after(0), 120), procs.log("controller")
+            procs.procs.pop("router").kill()
+            t_kill = time.monotonic()
+            time.sleep(1.0)
+            procs.start("router", "run", "router", "--listen", ep)
+            t_start = time.monotonic()
+            assert wait_for(lambda: servoing_after(t_start), 120), procs.log("controller")
+            recover_s = next(ts for ts, s in status if ts > t_start and s.phase in ("estimating", "servoing")) - t_start
+            phases = [s.phase for ts, s in status if ts > t_kill]
+            assert "error" not in phases, procs.log("controller")
+            print(f"\nchaos router kill -9 mid-servo, restarted 1 s later: servoing again {recover_s:.1f} s after "
+                  f"the restart (router start included); controller phases meanwhile: {sorted(set(phases))}")
+            assert not procs.dead(), procs.dead()
+    finally:
+        procs.stop()
