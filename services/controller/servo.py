@@ -172,8 +172,8 @@ class EngineeredTaskFunction:
 
     def start(self, rig: Rig, first: Capture) -> int:
         if self.goal_offsets is None:
-            log.warning("no goal image: the goal is a geometric guess; the servo steps toward it but will not "
-                        "claim convergence (show it the goal: --goal-image, e.g. a demonstration video)")
+            log.warning("no goal image: the goal is a geometric guess; the servo steps toward it and stops goal_unverified, not "
+                        "converged (show it the goal: --goal-image, e.g. a demonstration video)")
         self._measure_goal(first.images)
         return len(self.f_star)
 

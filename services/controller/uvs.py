@@ -76,6 +76,8 @@ Stopping rules:
   view's point error ||e_view|| <= ``tolerance`` (pixels) while the desired features are valid
   (``set_desired(e, valid=False)`` says they are not yet, e.g. the target is occluded). A local
   minimum of ||e|| is no success: it ends by ``no_progress``.
+- ``goal_unverified``: error target: within tolerance of desired features that are not valid (a
+  guess): where the servo was asked to go, but nothing says it is the goal.
 - ``lost_view``: the object left the views (all blind after a probe-size step), or a view (the caller's
   ``lost_view()`` when its features vanished): back to the best pose, then stop.
 - ``singular_jacobian``: J (nearly) zero, or it maps the desired change to no motion, and no
@@ -103,7 +105,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Phase = Literal["estimating", "servoing", "done"]
 MoveKind = Literal["probe", "step", "return"]
-StopReason = Literal["converged", "lost_view", "singular_jacobian", "max_steps", "no_progress", "stopped"]
+StopReason = Literal["converged", "goal_unverified", "lost_view", "singular_jacobian", "max_steps", "no_progress",
+                     "stopped"]
 
 # Applied moves shorter than this carry no direction information (e.g. a joint at its limit).
 _MIN_MOVE = 1e-9
@@ -603,8 +606,8 @@ class UVS:
                 raise ProtocolError("target='error' needs set_desired(e) before the first servo step")
             if self._best_score == -math.inf:
                 self._best_score = self._score()  # the start is the first pose seen
-            if self._desired_valid and float(self._view_errors().max()) <= s.tolerance:
-                self._finish("converged")
+            if float(self._view_errors().max()) <= s.tolerance:
+                self._finish("converged" if self._desired_valid else "goal_unverified")
                 return None
         if self.step >= s.max_steps:
             return self._stop_now("max_steps")

@@ -551,7 +551,7 @@ def test_no_convergence_claim_while_the_desired_features_are_invalid():
             q, moves = q + m.dq, moves + 1
             uvs.observe(m.dq, A @ m.dq)
         assert np.linalg.norm(f_goal - A @ q) < 0.5  # it servos toward the provisional goal either way
-        assert (uvs.stop_reason == "converged") == (valid_from == 0), uvs.stop_reason
+        assert uvs.stop_reason == ("converged" if valid_from == 0 else "goal_unverified")
 
 
 def test_an_unreachable_error_is_no_convergence_and_ends_at_the_best_pose():
