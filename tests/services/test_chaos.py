@@ -172,8 +172,8 @@ def test_a_frozen_then_resumed_and_a_restarted_controller(procs):
         assert detect_s < 1.0
 
         old = states[-1][1].session
-        procs.kill("controller")
         t_kill = time.monotonic()
+        procs.kill("controller")
         procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "3")
         assert wait_for(lambda: states[-1][1].session not in ("", old), 120), procs.log("controller")
         takeover_s = time.monotonic() - t_kill
@@ -199,8 +199,8 @@ def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs):
         assert wait_for(lambda: servoing_after(0), 120), procs.log("controller")
         figures = []
         for name, args, lost in (("camera", camera, "waiting_peers"), ("robot", robot, "holding")):
+            t_kill = time.monotonic()  # before: its status may arrive before kill() has reaped the process
             procs.kill(name)
-            t_kill = time.monotonic()
             assert wait_for(lambda lost=lost, t=t_kill: any(s.phase == lost for ts, s in status if ts > t), 20), \
                 procs.log("controller")
             detect_s = next(ts for ts, s in status if ts > t_kill and s.phase == lost) - t_kill
@@ -233,8 +233,8 @@ def test_router_restart_mid_servo(tmp_path, free_port):
             def servoing_after(t: float) -> bool:
                 return any(s.phase in ("estimating", "servoing") for ts, s in status if ts > t)
             assert wait_for(lambda: servoing_after(0), 120), procs.log("controller")
-            procs.procs.pop("router").kill()
             t_kill = time.monotonic()
+            procs.procs.pop("router").kill()
             time.sleep(1.0)
             procs.start("router", "run", "router", "--listen", ep)
             t_start = time.monotonic()
