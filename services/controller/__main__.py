@@ -27,6 +27,8 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
                         "(auto: on for the learned task function, whose rewards saturate; measured 9/10 vs 2/10 "
                         "within 20 px)")
+    g.add_argument("--reprobe-after", type=int, default=1,
+                   help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale")
     g.add_argument("--converge-progress", type=float, default=0.05,
                    help="learned: converged when no check probe away from the best pose scores a mean reward above "
                         "this in any camera (above the task function's noise, measured 0.02-0.03)")
@@ -38,7 +40,8 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     refine = args.refine == "on" or (args.refine == "auto" and getattr(args, "task_function", "learned") == "learned")
     return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
-                       refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress)
+                       refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
+                       reprobe_after=args.reprobe_after)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -182,6 +182,8 @@ class UVSSettings(BaseModel):
     """Reward target: after a bad step J is re-probed (one-sided) at the halved scale, so it is measured
     at the scale of the next step: meant for a task function that saturates (+-1 for moves of the
     probe size), whose J from full-size probes only holds signs (measured: 9/10 vs 2/10 within 20 px)."""
+    reprobe_after: int = Field(1, ge=1, le=100)
+    """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
     """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
@@ -323,6 +325,7 @@ class UVS:
         self._best_score = 0.0 if settings.target == "reward" else -math.inf
         self._best_offset = np.zeros(n_joints)
         self._since_best = 0
+        self._bad_run = 0
         if warm_J is not None:
             J = np.asarray(warm_J, dtype=float)
             if J.shape != (d, n_joints) or not np.all(np.isfinite(J)):
@@ -648,8 +651,10 @@ class UVS:
         self._broyden(dq, r)  # a bad step tells where J is wrong too
         self._update_best()
         if progress > s.r_thres:
+            self._bad_run = 0
             self._scale = min(1.0, s.grow * self._scale)
             return
+        self._bad_run += 1
         # A bad step: undo it, then go on with half the trust region, or check once it is too small.
         self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(),
                        anchor_score=self.accumulated_reward - float(r.mean()))
@@ -658,10 +663,10 @@ class UVS:
         s = self.settings
         if self._scale / 2 >= s.min_scale - 1e-12:
             self._scale /= 2
-            if self._refining():
+            if self._refining() and self._bad_run >= s.reprobe_after:
                 # A saturating reward's J holds signs at the scale it was probed: re-measure it at
-                # the scale of the next step (one-sided, n + 1 moves).
-                self._start_j0("one_sided" if s.j0_scheme == "one_sided" else s.j0_scheme, self._scale)
+                # the scale of the next step (one-sided: n + 1 moves).
+                self._start_j0(s.j0_scheme, self._scale)
             return
         if self.reestimates >= s.max_reestimates:
             self._stop_after_return("no_progress")

@@ -273,16 +273,18 @@ def _step_until_bad_at_min_scale(uvs, A, good_steps=2):
     return steps, probes
 
 
-@pytest.mark.parametrize("refine", [False, True])
-def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it(refine):
+@pytest.mark.parametrize(("refine", "reprobe_after", "probe_scales"), [
+    (False, 1, (1,)),  # Broyden alone after J0
+    (True, 1, (1, 0.5, 0.25)),  # refine re-probes J one-sided (n + 1 moves) at each halved scale
+    (True, 2, (1, 0.25)),  # ... only after a second bad step in a row
+])
+def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it(refine, reprobe_after, probe_scales):
     A = np.eye(3)
-    uvs = UVS(UVSSettings(refine=refine, min_scale=0.25), n_joints=3, d=3)
+    uvs = UVS(UVSSettings(refine=refine, min_scale=0.25, reprobe_after=reprobe_after), n_joints=3, d=3)
     steps, probes = _step_until_bad_at_min_scale(uvs, A)
     assert steps == 2 + 3  # bad at scales 1, 0.5, 0.25; the scale would fall under min_scale
     p = uvs.settings.probe
-    # refine re-probes J one-sided at each halved scale (n + 1 moves); else Broyden alone
-    expected = [p] * 3 + [p * 3**0.5] if not refine else [s * x for s in (1, 0.5, 0.25) for x in [p] * 3 + [p * 3**0.5]]
-    np.testing.assert_allclose(probes, expected)
+    np.testing.assert_allclose(probes, [s * x for s in probe_scales for x in [p] * 3 + [p * 3**0.5]])
     np.testing.assert_allclose(uvs.offset, uvs.best_offset, atol=1e-12)  # back at the best pose
     check, x = [], np.zeros(3)
     while uvs.phase == "estimating":  # every probe away from here scores lower: an optimum
