@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="how many of each demo's last frames show the object at its goal (default 3)")
     o.add_argument("--goal-reach", type=float, default=0.08, metavar="SHARE",
                    help="goal-peak moves reach this share of the input side (default 0.08)")
+    o.add_argument("--goal-scale", type=float, default=1.0, metavar="FACTOR",
+                   help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
+                        "looks (default 1: no scaling)")
     o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
     o.add_argument("--sigma0-sq", type=float, default=0.16,
                    help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
@@ -140,7 +143,7 @@ def settings_from_args(args: argparse.Namespace):
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box, focus=args.focus,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
-        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach,
+        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,

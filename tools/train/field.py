@@ -11,7 +11,10 @@ figures summarise it:
   the same move away from it (the direction the servo must find first).
 
 The grid covers only places at or above the goal's height: below it the object would be inside
-the target (stack_blocks' lower block, plug_in's socket), where no robot can put it.
+the target (stack_blocks' lower block, plug_in's socket), where no robot can put it. Beside the
+grid, places along each camera's ray through the goal reach further out (``ray_m``): one camera
+sees a move along its ray only as a change of size, so a false optimum of one view lies there,
+often beyond the grid (servo runs ended 11-13 cm out along `main`'s ray, under 20 px in its image).
 Closed-loop success decides; this check says *why* a loop stops where it stops, before any trial.
 """
 
@@ -32,6 +35,8 @@ class FieldGrid:
 
     half_m: float = 0.06
     points: int = 9
+    ray_m: float = 0.15
+    """Places along each camera's ray through the goal reach this far either way (0: none)."""
 
     def offsets(self) -> np.ndarray:
         xy = np.linspace(-self.half_m, self.half_m, self.points)
@@ -49,7 +54,7 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
 
     Returns a JSON-ready dict; with keep_grid also the offsets and scores of every place
     (``grid_offsets_m``, ``grid_scores``) for plotting."""
-    from services.scene import IKError, Renderer, SceneSpec, World
+    from services.scene import CAMERAS, IKError, Renderer, SceneSpec, World
 
     if not runners:
         raise ValueError("field_check needs at least one camera's task function")
@@ -85,8 +90,15 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         world.teleport(goal_q)
         goal_pos = world.object_pos.copy()
         goal_view = {c: prepped(c) for c in cams}
+        ray_offsets = []
+        if grid.ray_m > 0:
+            steps = np.arange(-grid.ray_m, grid.ray_m + 1e-9, grid.spacing_m)
+            for c in cams:
+                ray = np.asarray(CAMERAS[c].pos) - goal_pos
+                ray /= np.linalg.norm(ray)
+                ray_offsets += [t * ray for t in steps if abs(t) > 1e-9 and t * ray[2] >= -1e-9]
         offsets, views = [], {c: [] for c in cams}
-        for off in grid.offsets():
+        for off in [*grid.offsets(), *ray_offsets]:
             v = views_at(goal_pos + off, goal_q)
             if v is None:
                 continue
@@ -120,7 +132,8 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         "task": task,
         "robot": robot,
         "cameras": cams,
-        "grid": {"half_cm": grid.half_m * 100, "spacing_cm": grid.spacing_m * 100, "places": len(offsets)},
+        "grid": {"half_cm": grid.half_m * 100, "spacing_cm": grid.spacing_m * 100, "ray_cm": grid.ray_m * 100,
+                 "places": len(offsets)},
         "max_offset_cm": float(np.linalg.norm(best_off) * 100),
         "max_at_cm": [float(v * 100) for v in best_off],
         "max_score": float(max(scores[best], 0.0)),
@@ -166,7 +179,7 @@ def plot_field(f: dict, out, title: str = "") -> None:
         ax.set(xlabel="xyz"[i] + " (cm)", ylabel="xyz"[j] + " (cm)", title=f"{label}", aspect="equal")
         ax.legend(loc="lower right", fontsize=8)
         fig.colorbar(sc, ax=ax, shrink=0.8, label="R(goal -> place)")
-    fig.suptitle(title or format_field(f), fontsize=9)
+    fig.suptitle(title or format_field(f), fontsize=9)  # places off both slices (the rays) only count in the figures
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)

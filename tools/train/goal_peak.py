@@ -5,7 +5,10 @@ goal and stop there; past the goal the network extrapolates, and its field kept 
 (the optimum of the learned reward sat 2-11 cm off the goal). Here the last frames of each demo
 (the object at its goal) are copied with the object moved a few pixels in a random direction:
 ``R(displaced -> goal) > 0``, and, graded, a move twice as far scores lower again
-(``R(far -> near) > 0``), so the goal is a peak whose slopes point to it.
+(``R(far -> near) > 0``), so the goal is a peak whose slopes point to it. A move also scales the
+object about its centre: one camera sees a move along its ray only as a change of size (a block
+nearer the camera over the target looks like the goal, larger), and that false optimum of a
+single view is what the servo found when the other view's reward was weaker.
 
 Only object-centred input (PreprocessSettings.focus) tells object pixels apart: they are the
 kept pixels whose hue is nearest the first focus colour (the object's; the others are targets).
@@ -46,17 +49,39 @@ def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ..
     return out
 
 
-def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
+def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
+             scales: np.ndarray | None = None) -> torch.Tensor:
     """Frames (N, C, H, W) uint8 with their object (masks (N, H, W)) moved by offsets (N, 2) = (dy, dx)
-    whole pixels; the object's old place turns the focus fill, the moved object covers what is there."""
+    pixels and scaled by `scales` (N,) about its centre; the object's old place turns the focus fill,
+    the moved object covers what is there."""
     out = frames.clone()
-    for i, (dy, dx) in enumerate(np.asarray(offsets, int)):
+    fill = torch.tensor(FOCUS_FILL, dtype=frames.dtype)
+    for i, (dy, dx) in enumerate(np.asarray(offsets, float)):
         m = masks[i]
-        base = torch.where(m, torch.tensor(FOCUS_FILL, dtype=frames.dtype), frames[i])
-        moved_m = _shift(m, dy, dx)
-        moved = _shift(frames[i], dy, dx)
+        base = torch.where(m, fill, frames[i])
+        k = 1.0 if scales is None else float(scales[i])
+        if k == 1.0 and float(dy).is_integer() and float(dx).is_integer():
+            moved_m, moved = _shift(m, int(dy), int(dx)), _shift(frames[i], int(dy), int(dx))
+        else:
+            moved_m, moved = _warp(m, frames[i], dy, dx, k)
         out[i] = torch.where(moved_m, moved, base)
     return out
+
+
+def _warp(mask: torch.Tensor, frame: torch.Tensor, dy: float, dx: float, k: float):
+    """The object layer scaled by k about the mask's centroid, then moved by (dy, dx) (nearest pixels)."""
+    ys, xs = torch.nonzero(mask, as_tuple=True)
+    if not len(ys):
+        return mask, frame
+    cy, cx = float(ys.float().mean()), float(xs.float().mean())
+    a = np.array([[k, 0, (1 - k) * cx + dx], [0, k, (1 - k) * cy + dy]], np.float32)
+    h, w = mask.shape
+    img = np.ascontiguousarray(frame.numpy().transpose(1, 2, 0))
+    warped = cv2.warpAffine(img, a, (w, h), flags=cv2.INTER_NEAREST)
+    wm = cv2.warpAffine(mask.numpy().astype(np.uint8), a, (w, h), flags=cv2.INTER_NEAREST) > 0
+    if warped.ndim == 2:
+        warped = warped[..., None]
+    return torch.from_numpy(wm), torch.from_numpy(np.ascontiguousarray(warped.transpose(2, 0, 1)))
 
 
 def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
@@ -69,12 +94,16 @@ def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
     return out
 
 
-def sample_offsets(n: int, reach_px: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(near, far) offsets (n, 2) in whole pixels: a random direction, near at 1..reach/2 pixels, far twice as far."""
+def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Generator):
+    """(near, far) moves: offsets (n, 2) in pixels and scales (n,). A random direction and size change;
+    near moves up to half the reach and scales by up to sqrt(max_scale), far twice as far and squared,
+    so along every way out of the goal the far copy lies beyond the near one."""
     angle = rng.uniform(0, 2 * np.pi, n)
-    r = rng.uniform(1.0, max(reach_px / 2, 1.0), n)
+    r = rng.uniform(0.0, max(reach_px / 2, 1.0), n)
+    log_k = rng.uniform(-0.5, 0.5, n) * np.log(max_scale)
     unit = np.stack([np.sin(angle), np.cos(angle)], 1)
-    near = np.rint(unit * r[:, None]).astype(int)
-    far = np.rint(unit * 2 * r[:, None]).astype(int)
-    near[(near == 0).all(1)] = [0, 1]  # never a zero move: it would be scored against itself
-    return near, far
+    tiny = (r < 1.0) & (np.abs(log_k) < 0.03)  # a move of under a pixel is scored against itself: make it 1 px
+    r[tiny] = 1.0
+    near = np.rint(unit * r[:, None])
+    far = np.rint(unit * 2 * r[:, None])
+    return (near, np.exp(log_k)), (far, np.exp(2 * log_k))

@@ -105,6 +105,8 @@ class TrainSettings(BaseModel):
     """How many of each demo's last frames show the object at its goal (demos end there)."""
     goal_reach: float = Field(0.08, gt=0, le=0.5)
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
+    goal_scale: float = Field(1.0, ge=1.0, le=2.0)
+    """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
     sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
@@ -417,8 +419,8 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     pick = rng.integers(0, len(pool.goal_idx), n)
     goal = pool.frames[torch.as_tensor(pool.goal_idx[pick])]
     masks = pool.goal_masks[torch.as_tensor(pick)]
-    near_off, far_off = goal_peak.sample_offsets(n, s.goal_reach * goal.shape[-1], rng)
-    near, far = goal_peak.displace(goal, masks, near_off), goal_peak.displace(goal, masks, far_off)
+    near_m, far_m = goal_peak.sample_moves(n, s.goal_reach * goal.shape[-1], s.goal_scale, rng)
+    near, far = goal_peak.displace(goal, masks, *near_m), goal_peak.displace(goal, masks, *far_m)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
         shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent)
@@ -538,7 +540,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
                  "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
-                 "goal_reach": prev.get("goal_reach")}
+                 "goal_reach": prev.get("goal_reach"), "goal_scale": prev.get("goal_scale")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -679,6 +681,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_peak": s.goal_peak if len(pool.goal_idx) else 0.0,
             "goal_frames": s.goal_frames,
             "goal_reach": s.goal_reach,
+            "goal_scale": s.goal_scale,
         },
         "training": {
             "epochs": epochs_done,

@@ -2,7 +2,7 @@ import numpy as np
 import torch
 
 from services.reward.preprocess import FOCUS_FILL
-from tools.train.goal_peak import displace, object_masks, sample_offsets
+from tools.train.goal_peak import displace, object_masks, sample_moves
 
 RED, BLUE = (0.85, 0.12, 0.1), (0.12, 0.32, 0.85)
 
@@ -33,9 +33,19 @@ def test_displace_moves_the_object_and_fills_its_old_place():
     assert (up[:, 20:24, 14:24] == f[0][:, 12:16, 14:24]).all()  # moved down over the target
 
 
-def test_offsets_far_is_twice_near_and_never_zero():
-    near, far = sample_offsets(500, 12.0, np.random.default_rng(0))
-    assert not (near == 0).all(1).any()
+def test_displace_scales_the_object_about_its_centre():
+    f = _scene()
+    m = torch.from_numpy(object_masks(f, (RED, BLUE)))
+    big = displace(torch.from_numpy(f), m, np.zeros((1, 2)), np.array([2.0]))[0]
+    grown = torch.from_numpy(object_masks(big.numpy()[None], (RED, BLUE)))[0]
+    assert 3.0 <= grown.sum() / m.sum() <= 5.0  # twice the side: about four times the area
+    ys, xs = torch.nonzero(grown, as_tuple=True)
+    assert abs(ys.float().mean() - 15.5) < 1.0 and abs(xs.float().mean() - 18.5) < 1.0  # same centre
+
+
+def test_far_moves_are_twice_the_near_ones_and_never_nothing():
+    (near, kn), (far, kf) = sample_moves(500, 12.0, 1.3, np.random.default_rng(0))
     rn, rf = np.linalg.norm(near, axis=1), np.linalg.norm(far, axis=1)
-    assert rn.max() <= 6.6 and rf.max() <= 12.6
-    assert np.all(rf >= 2 * rn - 1.5)
+    assert not ((rn < 0.5) & (np.abs(np.log(kn)) < 0.03)).any()
+    assert rn.max() <= 6.6 and rf.max() <= 12.6 and np.all(rf >= 2 * rn - 1.5)
+    assert np.allclose(np.log(kf), 2 * np.log(kn)) and np.abs(np.log(kf)).max() <= np.log(1.3) + 1e-9
