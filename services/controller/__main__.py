@@ -27,8 +27,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
                         "(auto: on for the learned task function, whose rewards saturate; measured 9/10 vs 2/10 "
                         "within 20 px)")
-    g.add_argument("--reprobe-after", type=int, default=1,
-                   help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale")
+    g.add_argument("--reprobe-after", type=int, default=2,
+                   help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale "
+                        "(measured, 10 learned trials: 2 vs 1: 103 vs 111 moves, 50 vs 70 probes, 7/10 within 20 px both)")
     g.add_argument("--converge-progress", type=float, default=0.05,
                    help="learned: converged when no check probe away from the best pose scores a mean reward above "
                         "this in any camera (above the task function's noise, measured 0.02-0.03)")
