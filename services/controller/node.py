@@ -178,28 +178,35 @@ class BusRig:
         return Capture(seqs=[f.seq for f in frames], images=images)
 
     def wait_for_reward_frames(self) -> None:
-        """A reward service that has just appeared may not be reachable yet, or may have missed the
-        newest frames (its declarations were still on their way): ask for the newest frame until the
-        service answers for it."""
+        """A reward service (or camera) that has just appeared may have missed the newest frames (the
+        subscription was still on its way): ask for the newest frame until the service holds it."""
         end = time.monotonic() + self.s.frame_timeout_s
         while True:
             c = self.capture(False)
             try:
                 self.reward(c, c)
                 return
-            except ServoError as exc:
-                not_yet = isinstance(exc.__cause__, QueryTimeout) or "unknown" in str(exc)
-                if not not_yet or time.monotonic() > end:
+            except ServoError as exc:  # not held yet: unknown, or "expired" while it holds a restarted camera's old stream
+                if not ("unknown" in str(exc) or "expired" in str(exc)) or time.monotonic() > end:
                     raise
             self._wait(lambda c=c: all(self.frames[cam].seq > seq for cam, seq in zip(self.s.cameras, c.seqs, strict=True)),
                        max(end - time.monotonic(), 0.1), "a frame the reward service holds")
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
-        try:
-            reply = self.bus.query(K.reward_pair(self.bus.rig), q, RewardPairReply, timeout=self.s.reward_timeout_s)
-        except (QueryTimeout, RemoteError) as exc:
-            raise ServoError(f"reward service: {exc}") from exc
+        end = time.monotonic() + self.s.reward_timeout_s
+        while True:
+            try:
+                reply = self.bus.query(K.reward_pair(self.bus.rig), q, RewardPairReply, timeout=max(end - time.monotonic(), 0.1))
+                break
+            except QueryTimeout as exc:
+                # No reply at once: the routes to a service that has just (re)appeared may still be
+                # forming. Ask again while it is alive and time is left.
+                if self.missing_peers() or time.monotonic() >= end:
+                    raise ServoError(f"reward service: {exc}") from exc
+                time.sleep(0.05)
+            except RemoteError as exc:
+                raise ServoError(f"reward service: {exc}") from exc
         if not reply.ok:
             raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
         self.last_infer_ms = reply.infer_ms
@@ -250,6 +257,17 @@ class ControllerNode:
         with self.robots_changed:
             self.peers[key] = alive
             self.robots_changed.notify_all()
+
+    def _ask_peers(self) -> None:
+        """Ask for the peers' tokens rather than rely on change events alone (seen once: resumed after a
+        SIGSTOP, the controller lost a camera's token and waited on for a camera that was running)."""
+        rig = self.bus.rig
+        up = set(self.bus.alive_now(K.alive_all(rig), timeout=0.5))
+        prefixes = [K.alive_of(rig, "camera").removesuffix("*"), K.alive_of(rig, "reward").removesuffix("*")]
+        with self.robots_changed:
+            for key in up | set(self.peers):
+                if any(key.startswith(p) for p in prefixes):
+                    self.peers[key] = key in up
 
     def missing_peers(self) -> list[str]:
         """The cameras and reward service the servo needs whose liveliness is not there."""
@@ -315,6 +333,9 @@ class ControllerNode:
         while not stop.is_set():
             rid = self._pick_robot()
             missing = self.missing_peers() if rid is not None and self.goal == "start" else []
+            if missing:
+                self._ask_peers()
+                missing = self.missing_peers()
             if missing and missing != said:
                 log.info("waiting for %s", ", ".join(missing))
                 self.publish("waiting_peers", robot=rid, message=f"waiting for {', '.join(missing)}")

@@ -182,17 +182,19 @@ def test_a_frozen_then_resumed_and_a_restarted_controller(procs):
               f"{takeover_s:.1f} s after the kill (process start included)")
 
 
-def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs):
+def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs, model_file):
     """Each peer the controller needs, killed mid-servo and started again: the controller stops commanding,
-    says what it waits for, and servos again once the peer is back (no hand-sent goal)."""
+    says what it waits for, and servos again once the peer is back (no hand-sent goal). The learned task
+    function (an untrained model) keeps the run going long enough."""
     robot = ["run", "robot-sim", "--seed", "2", "--clock", "lockstep"]
     camera = ["run", "camera", "--source", "sim", "--fps", "0"]
     procs.start("robot", *robot)
     procs.start("camera", *camera)
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu")
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         status: list[tuple[float, ControllerStatus]] = []
         bus.subscribe(K.controller_status(bus.rig), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
-        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "500")
+        procs.start("controller", "run", "controller", "--max-steps", "500")
 
         def servoing_after(t: float) -> bool:
             return any(s.phase in ("estimating", "servoing") for ts, s in status if ts > t)
@@ -213,7 +215,7 @@ def test_kill_and_restart_the_camera_and_the_robot_mid_servo(procs):
         print("\nchaos restarts mid-servo: " + "; ".join(figures) + " (process start included)")
 
 
-def test_router_restart_mid_servo(tmp_path, free_port):
+def test_router_restart_mid_servo(tmp_path, free_port, model_file):
     """The split stack's router killed mid-servo and started again: the clients reconnect, and the controller
     servos again once it sees the robot (the supervisor would restart a crashed router the same way)."""
     from tools.processes import Processes
@@ -225,7 +227,8 @@ def test_router_restart_mid_servo(tmp_path, free_port):
         procs.start("router", "run", "router", "--listen", ep)
         procs.start("robot", "run", "robot-sim", "--seed", "2", "--clock", "lockstep", *client)
         procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0", *client)
-        procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "500", *client)
+        procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu", *client)
+        procs.start("controller", "run", "controller", "--max-steps", "500", *client)
         with Bus(BusSettings(profile="client", connect=[ep], rig="chaos")) as bus:
             status: list[tuple[float, ControllerStatus]] = []
             bus.subscribe(K.controller_status("chaos"), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
