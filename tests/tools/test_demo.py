@@ -39,7 +39,10 @@ def test_demo_runs_the_whole_pipeline(eyehand_cmd, tmp_path):
     assert s["max_steps"] == 5 and all(t["steps"] <= 5 for t in res["trials"] if rows[t["row"]]["controller"] == "learned")
     for ref in [line.split("](", 1)[1].split(")", 1)[0] for line in report.read_text().splitlines() if "](" in line]:
         assert (report.parent / ref).is_file(), ref  # every figure the report shows is there
-    assert (report.parent / "report.html").read_text().count("<table>") == 2  # the demo table and the details
+    # the demo table, the details and the field check of the learned row (beside its success)
+    assert (report.parent / "report.html").read_text().count("<table>") == 3
+    assert set(res["fields"]) == {k for k, r in rows.items() if r["controller"] == "learned"}
+    assert "Field check against the closed loop" in report.read_text()
     for png in (report.parent / "figures").glob("exec_*.png"):  # execution curves drawn, not a blank canvas
         assert_picture(png, 300, 100)
     assert len(list((report.parent / "figures").glob("exec_*.png"))) == 2

@@ -103,7 +103,7 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
     if missing:
         raise ArtifactError(f"model {spec.key()} needs demo videos that are not there: {missing[:3]}")
     args = ["train", *map(str, videos), "--task", spec.demos.task, "--out", str(path), "--d", str(spec.d),
-            "--holdout", "0", "--no-probe", "--no-progress-bar", *spec.train.cli_args()]
+            "--holdout", "0", "--no-probe", "--no-field", "--no-progress-bar", *spec.train.cli_args()]
     if threads:
         args += ["--threads", str(threads)]
     _cli(args, path.parent / "train.log", timeout_s)

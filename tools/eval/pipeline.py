@@ -7,6 +7,8 @@ run in the same harness.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shlex
 import subprocess
@@ -14,6 +16,8 @@ import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+
+from tqdm import tqdm
 
 from tools.eval.plan import Plan, RowSpec
 
@@ -54,6 +58,29 @@ def command_line(name: str) -> str:
     return f"eyehand {name} " + " ".join(shlex.quote(a) for a in args)
 
 
+def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: bool = True) -> dict[str, dict]:
+    """The field check (tools.train.field) of every learned row's models, together over its cameras, on its
+    scene; cached by the models and the scene, so reruns cost nothing."""
+    from services.reward.model import TaskFunctionRunner
+    from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE, code_hash
+    from tools.train.field import field_check
+
+    out = {}
+    learned = [(k, r) for k, r in plan.rows.items() if r.controller == "learned" and r.models]
+    for key, row in tqdm(learned, desc="field checks", unit="row", disable=not progress or not learned):
+        ident = json.dumps([[m.key() for m in row.models], row.task, row.variation,
+                            code_hash(SCENE_CODE + TRAIN_CODE)])
+        path = cache / "fields" / f"{hashlib.sha256(ident.encode()).hexdigest()[:16]}.json"
+        if path.exists():
+            out[key] = json.loads(path.read_text())
+            continue
+        runners = {m.camera: TaskFunctionRunner.from_file(model_paths[m.key()], device="cpu") for m in row.models}
+        out[key] = field_check(runners, row.task, variation=row.variation)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out[key]))
+    return out
+
+
 def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool = True, trial_timeout_s: float = 600.0,
             **meta) -> dict:
     """Make the plan's demos and models (cached), run its trials, write OUT/results.json; the results.
@@ -70,6 +97,8 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
     except ArtifactError as e:
         raise PipelineError(str(e)) from e
     t_prep = time.perf_counter() - t0
+
+    fields = row_fields(plan, model_paths, cache, progress=progress)
 
     def goal_images(row: RowSpec) -> list[Path]:
         if row.goal_demos is None:
@@ -95,6 +124,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         **meta, "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep,
         "machine": {"cpus": os.cpu_count(), "jobs": jobs}, "plan": plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
+        "fields": fields,
         "service_logs": str(cache / "logs" / run_id), "code": code_version(),
         "trials": [t.to_json() for t in trials],
     }

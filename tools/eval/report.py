@@ -269,6 +269,7 @@ def build_document(results: dict, out: Path, intro: list[str]) -> list[Block]:
         doc += [Block("h2", "Targets"), Block("list", items=[x.removeprefix("- ") for x in tgt])]
     for t in tables:
         doc += [Block("h2", t.title), Block("table", table=t)]
+    doc += field_blocks(results, figs, out)
     if results.get("notes"):
         doc += [Block("h2", "Notes"), Block("list", items=list(results["notes"]))]
     doc += [Block("h2", "Figures"),
@@ -292,6 +293,57 @@ def build_document(results: dict, out: Path, intro: list[str]) -> list[Block]:
             if parts:
                 doc += [Block("h3", label), Block("figures", figures=parts)]
     return doc
+
+
+def field_blocks(results: dict, figs: Path, out: Path) -> list[Block]:
+    """The field check of each learned row (its models together, on its scene) beside its closed-loop
+    success, and a plot of one against the other: does the check predict the loop?"""
+    fields = results.get("fields") or {}
+    if not fields:
+        return []
+    by_row: dict[str, list[dict]] = {}
+    for t in results["trials"]:
+        by_row.setdefault(t["row"], []).append(t)
+    rows, keys, points = [], [], []
+    for rk, f in fields.items():
+        st = row_stats(by_row.get(rk, []))
+        label = results["plan"]["rows"][rk]["label"]
+        toward = "-" if f.get("toward_share") is None else f"{f['toward_share']:.2f}"
+        rows.append([label, f"{f['max_offset_cm']:.1f}", f"{100 * f['above_goal_share']:.1f}%", toward,
+                     f"{st.px}/{st.n}", f"{st.cm2}/{st.n}"])
+        keys.append(rk)
+        points.append((f["max_offset_cm"], st.cm2 / st.n if st.n else 0.0))
+    table = Table("field", "Field check against the closed loop", ["row", "field maximum from goal cm",
+                  "places above goal", "1 cm toward beats away", "success px<20", "3D<2cm"], rows, keys)
+    blocks = [Block("h2", table.title),
+              Block("p", "Each learned row's task functions scored on exact robot renders around the goal (a grid "
+                         "within 6 cm and each camera's ray out to 15 cm, R(goal -> place) summed over the cameras), "
+                         "before any trial: where the maximum lies, how much of it scores above the goal, and from how "
+                         "many seeded starts a 1 cm move toward the goal outscores the same move away."),
+              Block("table", table=table)]
+    path = figs / "field_vs_loop.png"
+    if _plot_field_vs_loop(points, path):
+        blocks.append(Block("figures", figures=[Figure("field maximum vs closed-loop success",
+                                                       [Image(path.relative_to(out).as_posix(), "field vs loop", 420)])]))
+    return blocks
+
+
+def _plot_field_vs_loop(points: list[tuple[float, float]], path: Path) -> bool:
+    if not points:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    ax.scatter([p[0] for p in points], [100 * p[1] for p in points], s=40)
+    ax.set(xlabel="field maximum from the goal (cm)", ylabel="trials within 2 cm (%)", ylim=(-5, 105))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def write_report(results: dict, out: Path, title: str = "eyehand evaluation report",

@@ -49,7 +49,8 @@ class FieldGrid:
 
 
 def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", grid: FieldGrid | None = None,
-                starts: int = 10, step_m: float = 0.01, seed: int = 0, keep_grid: bool = False) -> dict:
+                starts: int = 10, step_m: float = 0.01, seed: int = 0, keep_grid: bool = False,
+                variation: str | None = None) -> dict:
     """Field figures of one task function per camera (``runners``: camera name -> TaskFunctionRunner).
 
     Returns a JSON-ready dict; with keep_grid also the offsets and scores of every place
@@ -62,7 +63,7 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
     first = next(iter(runners.values()))
     task = task or first.metadata.get("task", "stack_blocks")
     src = first.metadata.get("source_size") or (580, 580)
-    spec = SceneSpec(robot=robot, task=task, seed=seed)
+    spec = SceneSpec(robot=robot, task=task, seed=seed, variation=variation)
     world = World(spec)
     cams = list(runners)
     renderers = {c: Renderer(spec, width=int(src[0]), height=int(src[1])) for c in cams}

@@ -31,3 +31,24 @@ def test_servo_cost_counts_moves_of_successes_and_false_convergence():
     moves, probes, j0, conv = servo_cost(trials)
     assert moves == "26"  # median of the successes' 16 and 36 moves, failures left out
     assert (probes, j0) == ("4", "6.0") and conv == "3/4 (1 false)"  # the 45 px `converged` is a false claim
+
+
+def test_field_blocks_set_each_rows_field_beside_its_success(tmp_path):
+    from tools.eval.report import field_blocks
+
+    ok = [dict(trial(4.0, 0.5), row="a") for _ in range(3)]
+    bad = [dict(trial(60.0, 9.0, "no_progress"), row="b") for _ in range(3)]
+    results = {"trials": ok + bad, "plan": {"rows": {"a": {"label": "row a"}, "b": {"label": "row b"}}},
+               "fields": {"a": {"max_offset_cm": 0.0, "above_goal_share": 0.0, "toward_share": 0.9},
+                          "b": {"max_offset_cm": 6.4, "above_goal_share": 0.03, "toward_share": None}}}
+    figs = tmp_path / "figures"
+    figs.mkdir()
+    blocks = field_blocks(results, figs, tmp_path)
+    table = next(b.table for b in blocks if b.kind == "table")
+    assert table.rows == [["row a", "0.0", "0.0%", "0.90", "3/3", "3/3"], ["row b", "6.4", "3.0%", "-", "0/3", "0/3"]]
+    png = figs / "field_vs_loop.png"
+    import cv2
+
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] > 200 and img.std() > 5  # a drawn plot, not a blank image
+    assert field_blocks({"trials": [], "plan": {"rows": {}}}, figs, tmp_path) == []
