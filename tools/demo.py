@@ -23,7 +23,7 @@ FIRST_SEED = 100
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="stack_blocks", help="task (default: %(default)s)")
-    parser.add_argument("--demos", type=int, default=60, help="number of demonstrations (default %(default)s; the paper used 11)")
+    parser.add_argument("--demos", type=int, default=11, help="number of demonstrations (default %(default)s, as the paper)")
     parser.add_argument("--carrier", choices=["gripper-tool", "hand"], default="hand",
                         help="what the demonstrator carries the object with (default: %(default)s)")
     parser.add_argument("--codec", choices=["mp4", "lossless"], default="lossless",

@@ -63,18 +63,22 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str]) -> dic
 
 
 def _trials(models: dict[str, Path], robot: str, starts: int, max_steps: int) -> list[dict]:
+    from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
     from services.controller.servo import LearnedTaskFunction, run_servo
-    from services.controller.uvs import UVSSettings
     from services.reward.model import TaskFunctionRunner
     from tools.simrig import SimRig
 
     runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
     task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
+    # the controller's own defaults (as `eyehand run controller` would servo), only the step cap set
+    parser = argparse.ArgumentParser()
+    add_uvs_arguments(parser)
+    settings = uvs_settings_from_args(parser.parse_args(["--max-steps", str(max_steps)]))
     rows = []
     for seed in range(starts):
         rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(models), runners=runners)
         try:
-            res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=max_steps))
+            res = run_servo(rig, LearnedTaskFunction(), settings)
         finally:
             rig.close()
         e = res.end

@@ -86,11 +86,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default weight 1; 0: off)")
     o.add_argument("--goal-frames", type=int, default=3, metavar="N",
                    help="how many of each demo's last frames show the object at its goal (default 3)")
-    o.add_argument("--goal-reach", type=float, default=0.08, metavar="SHARE",
-                   help="goal-peak moves reach this share of the input side (default 0.08)")
-    o.add_argument("--goal-scale", type=float, default=1.0, metavar="FACTOR",
+    o.add_argument("--goal-reach", type=float, default=0.35, metavar="SHARE",
+                   help="goal-peak moves reach this share of the input side, out to where the servo starts "
+                        "(default 0.35)")
+    o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
-                        "looks (default 1: no scaling)")
+                        "looks (default 1.4; 1: no scaling)")
     o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
     o.add_argument("--sigma0-sq", type=float, default=0.16,
                    help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
@@ -113,8 +114,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="augmentation: N boxes per sample, the same in both frames; under focus gray occluders on "
                         "the object, else random single-colour boxes (default: 2 for object-centred bare-hand "
                         "demos, else 0)")
-    t.add_argument("--erase-independent", action="store_true",
-                   help="draw the --erase boxes for each frame of a pair on its own (default: alike in both frames)")
+    t.add_argument("--erase-independent", action=argparse.BooleanOptionalAction, default=True,
+                   help="draw the --erase boxes for each frame of a pair on its own, so the task function learns to "
+                        "ignore what covers the object (default on; --no-erase-independent: alike in both frames)")
     t.add_argument("--seed", type=int, default=0, help="seed for initialisation, shuffling, held-out choice")
     t.add_argument("--time-budget", type=float, default=150.0, metavar="SECONDS",
                    help="stop optimising after this many seconds (default 150; 0: no limit)")

@@ -96,16 +96,16 @@ class TrainSettings(BaseModel):
     """Augmentation: this many boxes per sample, the same in both frames (0: off); under focus, gray
     occluders on the object or target, else random single-colour boxes. None: 2 for object-centred
     bare-hand demos, else 0 (dataset.resolve_erase)."""
-    erase_independent: bool = False
+    erase_independent: bool = True
     """Occluders drawn for each frame of a pair on its own (see _with_erasing), else alike in both."""
     goal_peak: float = Field(1.0, ge=0)
     """Weight of the goal-peak negatives (tools.train.goal_peak; object-centred RGB input only; 0: off):
     the last frames of each demo with the object moved out of its goal score lower."""
     goal_frames: int = Field(3, ge=1, le=30)
     """How many of each demo's last frames show the object at its goal (demos end there)."""
-    goal_reach: float = Field(0.08, gt=0, le=0.5)
+    goal_reach: float = Field(0.35, gt=0, le=0.5)
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
-    goal_scale: float = Field(1.0, ge=1.0, le=2.0)
+    goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
