@@ -37,11 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=60, help="servo steps per trial (default 60, as eval)")
     p.add_argument("--out", type=Path, default=Path("runs/lab"), help="models and results go here")
     p.add_argument("--no-trials", dest="trials", action="store_false", help="train and field check only")
+    p.add_argument("--reuse", action="store_true",
+                   help="use the models an earlier run of this tag left in OUT/TAG instead of training (e.g. to servo "
+                        "another --robot with the same task functions)")
     p.add_argument("--table", action="store_true",
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
 
 
-def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str]) -> dict[str, Path]:
+def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse: bool = False) -> dict[str, Path]:
     from tools.train.cli import add_arguments as train_arguments
     from tools.train.cli import settings_from_args
     from tools.train.trainer import train
@@ -54,6 +57,9 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str]) -> dic
         if not pick:
             raise SystemExit(f"eyehand lab: {draw} has no {cam} videos")
         path = out / f"{draw.name}_{cam}.safetensors"
+        if reuse and path.exists():
+            models[cam] = path
+            continue
         parser = argparse.ArgumentParser()
         train_arguments(parser)
         args = parser.parse_args([*map(str, pick), "--out", str(path), "--no-progress-bar", *extra])
@@ -133,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     per_draw = []
     for draw in args.draws:
         t0 = time.perf_counter()
-        models = _train_pair(draw, cams, out, extra)
+        models = _train_pair(draw, cams, out, extra, reuse=args.reuse)
         t_train = time.perf_counter() - t0
         runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
         field = field_check(runners, robot=args.robot)
@@ -152,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         per_draw.append(row)
     result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
               "starts": args.starts, "max_steps": args.max_steps, "draws": per_draw, "summary": summarise(per_draw)}
-    path = out / "result.json"
+    path = out / ("result.json" if args.robot == "arm6" else f"result-{args.robot}.json")
     path.write_text(json.dumps(result, indent=2))
     print(json.dumps({"tag": args.tag, **result["summary"]}))
     print(f"results: {path}", file=sys.stderr)
