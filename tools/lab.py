@@ -103,6 +103,17 @@ def summarise(per_draw: list[dict]) -> dict:
     return out
 
 
+def _commit() -> str:
+    """The commit this run's code is at, with '+local changes' when the tree differs from it."""
+    import subprocess
+
+    def git(*a: str) -> str:
+        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + (" +local changes" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def table(results: list[dict]) -> str:
     """Markdown: a row per recipe and draw (success counts, median end, field figures), then each recipe's
     mean and worst draw."""
@@ -156,10 +167,12 @@ def run(args: argparse.Namespace) -> int:
                   f"{c['cm2']}/{c['n']} < 2 cm; median end {np.median([t['cm'] for t in trials]):.1f} cm, "
                   f"median moves {np.median([t['moves'] for t in trials]):.0f}", file=sys.stderr)
         per_draw.append(row)
-    result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
-              "starts": args.starts, "max_steps": args.max_steps, "draws": per_draw, "summary": summarise(per_draw)}
-    path = out / ("result.json" if args.robot == "arm6" else f"result-{args.robot}.json")
-    path.write_text(json.dumps(result, indent=2))
+        # after every draw, so an interrupted run keeps the draws it finished
+        result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
+                  "starts": args.starts, "max_steps": args.max_steps, "code": _commit(),
+                  "draws": per_draw, "summary": summarise(per_draw)}
+        path = out / ("result.json" if args.robot == "arm6" else f"result-{args.robot}.json")
+        path.write_text(json.dumps(result, indent=2))
     print(json.dumps({"tag": args.tag, **result["summary"]}))
     print(f"results: {path}", file=sys.stderr)
     return 0
