@@ -453,6 +453,23 @@ def _old_demos(records: list[dict], pre: PreprocessSettings, cache_dir: Path, no
     return out
 
 
+def _diagnostic(name: str, run, fmt, model, pre, task, sizes, notes: list[str]) -> dict | None:
+    """Run a robot-side diagnostic `run(runner)` on the trained model (the robot probe, the field check),
+    log `fmt(result)`; None with a note when it fails, since a diagnostic must not lose a trained model."""
+    from services.reward.model import TaskFunctionRunner
+
+    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
+    try:
+        result = run(TaskFunctionRunner(model, meta, device=next(model.parameters()).device))
+    except Exception as e:  # reported in the notes: the trained model is kept
+        notes.append(f"{name} failed: {type(e).__name__}: {e}")
+        return None
+    finally:
+        model.train()
+    _log(fmt(result))
+    return result
+
+
 def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) -> dict | None:
     if not s.probe or s.probe_starts < 1:
         return None
@@ -462,20 +479,10 @@ def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) ->
         return None
     if task not in TASKS:
         return None
-    from services.reward.model import TaskFunctionRunner
     from tools.train.probe import format_probe, robot_probe
 
-    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
-    try:
-        runner = TaskFunctionRunner(model, meta, device=next(model.parameters()).device)
-        result = robot_probe(runner, task, starts=s.probe_starts, seed=s.seed)
-    except Exception as e:  # a diagnostic must not lose a trained model; say why it is missing
-        notes.append(f"robot probe failed: {type(e).__name__}: {e}")
-        return None
-    finally:
-        model.train()
-    _log(format_probe(result))
-    return result
+    return _diagnostic("robot probe", lambda r: robot_probe(r, task, starts=s.probe_starts, seed=s.seed),
+                       format_probe, model, pre, task, sizes, notes)
 
 
 def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str]) -> dict | None:
@@ -488,20 +495,10 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
     if task not in TASKS or camera not in CAMERAS:
         notes.append(f"field check: skipped (task {task!r} or camera {camera!r} is not a simulated one)")
         return None
-    from services.reward.model import TaskFunctionRunner
     from tools.train.field import field_check, format_field
 
-    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
-    try:
-        runner = TaskFunctionRunner(model, meta, device=next(model.parameters()).device)
-        result = field_check({camera: runner}, task, seed=s.seed)
-    except Exception as e:  # a diagnostic must not lose a trained model; say why it is missing
-        notes.append(f"field check failed: {type(e).__name__}: {e}")
-        return None
-    finally:
-        model.train()
-    _log(format_field(result))
-    return result
+    return _diagnostic("field check", lambda r: field_check({camera: r}, task, seed=s.seed), format_field,
+                       model, pre, task, sizes, notes)
 
 
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
