@@ -55,7 +55,9 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     assert sorted(details) == sorted(r["label"] for r in rows.values())  # every row once, with how its trials ended
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
         assert (out / ref).is_file(), ref
-    assert "took" in md and (out / "report.html").read_text().count("<table>") == 2  # Table I and the details
+    # Table I, the details and the field check of the learned row (beside its success)
+    assert "took" in md and (out / "report.html").read_text().count("<table>") == 3
+    assert set(res["fields"]) == set(learned) and "Field check against the closed loop" in md
     examples = [t for t in trials if t["frames"]]
     assert examples and all((out / p).is_file() for t in examples for p in t["frames"].values())
 
