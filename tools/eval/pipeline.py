@@ -91,6 +91,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
     from tools.eval.runner import EvalError, run_plan
 
     started = datetime.now(UTC).isoformat(timespec="seconds")
+    code = code_version()  # at the start: a run that outlives a commit is still the code it started with
     t0 = time.perf_counter()
     try:
         model_paths = prepare(plan, cache, jobs=jobs, progress=progress)
@@ -125,7 +126,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         "machine": {"cpus": os.cpu_count(), "jobs": jobs}, "plan": plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
         "fields": fields,
-        "service_logs": str(cache / "logs" / run_id), "code": code_version(),
+        "service_logs": str(cache / "logs" / run_id), "code": code,
         "trials": [t.to_json() for t in trials],
     }
     results.setdefault("notes", [])
