@@ -68,13 +68,11 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
     return models
 
 
-def _trials(models: dict[str, Path], robot: str, starts: int, max_steps: int) -> list[dict]:
+def _trials(runners: dict, robot: str, starts: int, max_steps: int) -> list[dict]:
     from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
     from services.controller.servo import LearnedTaskFunction, run_servo
-    from services.reward.model import TaskFunctionRunner
     from tools.simrig import SimRig
 
-    runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
     task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
     # the controller's own defaults (as `eyehand run controller` would servo), only the step cap set
     parser = argparse.ArgumentParser()
@@ -82,7 +80,7 @@ def _trials(models: dict[str, Path], robot: str, starts: int, max_steps: int) ->
     settings = uvs_settings_from_args(parser.parse_args(["--max-steps", str(max_steps)]))
     rows = []
     for seed in range(starts):
-        rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(models), runners=runners)
+        rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(runners), runners=runners)
         try:
             res = run_servo(rig, LearnedTaskFunction(), settings)
         finally:
@@ -101,17 +99,6 @@ def summarise(per_draw: list[dict]) -> dict:
     out["field_max_cm"] = {"mean": float(np.mean([d["field"]["max_offset_cm"] for d in per_draw])),
                            "worst": float(max(d["field"]["max_offset_cm"] for d in per_draw))}
     return out
-
-
-def _commit() -> str:
-    """The commit this run's code is at, with '+local changes' when the tree differs from it."""
-    import subprocess
-
-    def git(*a: str) -> str:
-        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
-
-    head = git("rev-parse", "--short", "HEAD") or "unknown"
-    return head + (" +local changes" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def table(results: list[dict]) -> str:
@@ -141,8 +128,10 @@ def run(args: argparse.Namespace) -> int:
         print(table([json.loads(Path(p).read_text()) for p in args.draws]))
         return 0
     from services.reward.model import TaskFunctionRunner
+    from tools.eval.pipeline import code_version
     from tools.train.field import field_check, format_field
 
+    code = code_version()  # at the start: the code this run is, even if it outlives a commit
     cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
     extra = shlex.split(args.train_args)
     out = args.out / args.tag
@@ -157,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)
         row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) for c, p in models.items()}}
         if args.trials:
-            trials = _trials(models, args.robot, args.starts, args.max_steps)
+            trials = _trials(runners, args.robot, args.starts, args.max_steps)
             row["trials"] = trials
             ok = [judge(t["px"], t["cm"] / 100) for t in trials]
             row["counts"] = {"px20": sum(o["success_px"] for o in ok), "cm1": sum(o["success_3d"] for o in ok),
@@ -169,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         per_draw.append(row)
         # after every draw, so an interrupted run keeps the draws it finished
         result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
-                  "starts": args.starts, "max_steps": args.max_steps, "code": _commit(),
+                  "starts": args.starts, "max_steps": args.max_steps, "code": code,
                   "draws": per_draw, "summary": summarise(per_draw)}
         path = out / ("result.json" if args.robot == "arm6" else f"result-{args.robot}.json")
         path.write_text(json.dumps(result, indent=2))

@@ -267,10 +267,11 @@ class _Pool:
         self.gap = gap
         self.gaps = gaps
         self.need_back = need_back
+        self.goal_idx = np.zeros(0, np.int64)
+        """The demos' last frames, the object at its goal (set_goal_frames; empty: no goal peak)."""
+        self.goal_masks: torch.Tensor | None = None
         # Per frame: which demo, and how far through it (frame index scaled to [0, 1]: what any
         # video has, no ground truth needed), for ranking frames of different demos.
-        self.goal_idx = np.zeros(0, np.int64)
-        self.goal_masks: torch.Tensor | None = None
         self.demo_of = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)]) if lengths else np.zeros(0, int)
         self.time_frac = np.concatenate([np.arange(n) / max(n - 1, 1) for n in lengths]) if lengths else np.zeros(0)
 
@@ -357,9 +358,10 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
         a, b = (t.clone() for t in shift(pair, sel))
         pa = plan if sel is None else plan[sel]
         pb = plan_b if sel is None else plan_b[sel]
-        ref_b = b.clone()  # alike boxes are centred on b's kept pixels in both frames
-        paint(a, pa, a.clone() if independent else ref_b)
-        paint(b, pb, ref_b)
+        # each sample's kept pixels are read before its boxes are painted, so no copies are needed;
+        # alike boxes are centred on b's kept pixels in both frames (a is painted first)
+        paint(a, pa, a if independent else b)
+        paint(b, pb, b)
         return a, b
 
     return erase
