@@ -22,6 +22,8 @@ from services.bus import Bus, BusSettings
 from services.bus.session import zenoh_config
 
 PING, PONG, FLOOD, COUNT = "bench/ping", "bench/pong", "bench/flood", "bench/count"
+LINK_TIMEOUT_S = 20.0
+ANSWER_TIMEOUT_S = 10.0
 
 
 def _image(nbytes: int) -> np.ndarray:
@@ -88,21 +90,32 @@ def _measure(port: int, mode: str, image: np.ndarray, n_rtt: int, n_flood: int) 
                 bus.session.declare_subscriber(PONG, lambda s: (s.payload.to_bytes(), got.set()))
                 send_ping = lambda: zping.put(payload())  # noqa: E731
                 send_flood = lambda: zflood.put(payload())  # noqa: E731
-            time.sleep(1.0)  # let the peers link up
+            # The peers link up in their own time (seconds on a loaded machine): ping until the echo answers
+            # once, then time the round trips.
+            deadline = time.monotonic() + LINK_TIMEOUT_S
+            while True:
+                got.clear()
+                send_ping()
+                if got.wait(0.5):
+                    break
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"echo did not answer within {LINK_TIMEOUT_S:.0f} s of starting")
             rtts = []
             for i in range(n_rtt + 5):
                 got.clear()
                 t0 = time.perf_counter()
                 send_ping()
-                if not got.wait(2.0):
-                    raise RuntimeError("echo did not answer within 2 s")
+                if not got.wait(ANSWER_TIMEOUT_S):
+                    raise RuntimeError(f"echo linked up but did not answer ping {i} within {ANSWER_TIMEOUT_S:.0f} s")
                 if i >= 5:  # warm-up
                     rtts.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             for _ in range(n_flood):
                 send_flood()
             time.sleep(0.5)
-            reply = next(iter(bus.session.get(COUNT, timeout=2.0)))
+            reply = next(iter(bus.session.get(COUNT, timeout=ANSWER_TIMEOUT_S)), None)
+            if reply is None or reply.ok is None:
+                raise RuntimeError(f"echo did not report its count within {ANSWER_TIMEOUT_S:.0f} s")
             counted = json.loads(reply.ok.payload.to_bytes())
         span = max(counted["last"] - counted["first"], 1e-9)
         return {
