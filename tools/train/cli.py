@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("demos", nargs="*", metavar="DEMO_DIR_OR_FILES",
                         help="demo videos, frame folders, or folders holding them (optional with --resume)")
-    parser.add_argument("--task", default="stack_blocks", help="task name stored in the model (default stack_blocks)")
+    parser.add_argument("--task", default=None,
+                        help="task name stored in the model (default: the one the demo sidecars name, else stack_blocks)")
     parser.add_argument("--out", required=True, type=Path, help="model file to write, e.g. runs/stack.safetensors")
     parser.add_argument("--d", type=int, default=3, help="task DOF d: length of the reward vector (default 3)")
     g = parser.add_argument_group("input")

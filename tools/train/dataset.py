@@ -243,6 +243,24 @@ def resolve_crop(paths: list[Path], use_crop: bool, explicit: tuple[int, int, in
     return distinct.pop()
 
 
+def resolve_task(paths: list[Path], explicit: str | None, notes: list[str]) -> str:
+    """The task the model is for: explicit, else the one the demo sidecars name (they must agree), else
+    stack_blocks with a note. An explicit task that the sidecars contradict is an error: the task decides
+    the scene the model is checked and servoed in."""
+    named = {p: sidecar_of(p).get("task") for p in paths}
+    distinct = {t for t in named.values() if t}
+    if explicit is not None:
+        if distinct and distinct != {explicit}:
+            raise DemoError(f"--task {explicit} but the demo sidecars name {sorted(distinct)}")
+        return explicit
+    if len(distinct) > 1:
+        raise DemoError(f"demo sidecars name different tasks ({sorted(distinct)}): train one task per model")
+    if distinct:
+        return distinct.pop()
+    notes.append("task: no demo sidecar names one, stored as stack_blocks (--task names it)")
+    return "stack_blocks"
+
+
 def parse_colour(text: str) -> tuple[float, float, float]:
     """'#rrggbb' (or 'rrggbb') -> RGB in 0..1."""
     h = text.strip().lstrip("#")

@@ -37,6 +37,7 @@ from tools.train.dataset import (
     resolve_crop,
     resolve_erase,
     resolve_focus,
+    resolve_task,
 )
 from tools.train.metrics import evaluate, format_metrics
 
@@ -50,7 +51,7 @@ class TrainSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    task: str = "stack_blocks"
+    task: str | None = None  # None: the demo sidecars' task
     d: int = Field(3, description="task DOF: length of the reward vector")
     size: int = 160
     colour: Literal["gray", "rgb"] = "rgb"
@@ -554,7 +555,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         history = list(meta.get("history", []))
         epochs_before = int(meta.get("training", {}).get("epochs_total", 0))
         notes.append(f"resumed from {s.resume}: {len(old_train)} earlier + {len(new)} new training demos")
-        task = meta.get("task", s.task)
+        task = meta.get("task") or s.task or "stack_blocks"
     else:
         crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
         focus = resolve_focus(paths + eval_paths, s.focus, notes)
@@ -572,7 +573,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             train_demos, hold_demos = demos, []
         model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout,
                              noise_floor=s.noise_floor, input=s.input_kind)
-        task = s.task
+        task = resolve_task(paths + eval_paths, s.task, notes)
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")
     sizes = {d.source_size for d in train_demos + hold_demos if d.source_size}

@@ -16,7 +16,7 @@ def test_help_explains_the_options():
 def test_cli_trains_a_tiny_model(square_demos, tmp_path):
     out = tmp_path / "m.safetensors"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.train.cli", str(square_demos[0].parent), "--task", "square", "--out", str(out),
+        [sys.executable, "-m", "tools.train.cli", str(square_demos[0].parent), "--task", "square_to_goal", "--out", str(out),
          "--size", "24", "--epochs", "1", "--cache-dir", str(tmp_path / "c"), "--no-progress-bar", "--json",
          "--objective", "paper", "--colour", "gray", "--no-crop"],
         capture_output=True, text=True, timeout=120,
@@ -25,7 +25,7 @@ def test_cli_trains_a_tiny_model(square_demos, tmp_path):
     summary = json.loads(proc.stdout)
     assert summary["epochs"] == 1 and out.exists()
     side = json.loads((tmp_path / "m.safetensors.json").read_text())
-    assert side["task"] == "square" and side["input"]["colour"] == "gray" and side["input"]["crop"] is None
+    assert side["task"] == "square_to_goal" and side["input"]["colour"] == "gray" and side["input"]["crop"] is None
     assert "diagnostics" in proc.stderr
 
 

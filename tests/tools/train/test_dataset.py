@@ -16,6 +16,7 @@ from tools.train.dataset import (
     resolve_crop,
     resolve_erase,
     resolve_focus,
+    resolve_task,
 )
 
 
@@ -76,6 +77,25 @@ def test_disagreeing_crops_are_an_error(square_demos, tmp_path):
     with pytest.raises(DemoError, match="disagree"):
         resolve_crop([a, b], True, None)
     assert resolve_crop([a, b], True, (1, 2, 3, 4)) == (1, 2, 3, 4)
+
+
+def test_task_comes_from_the_sidecars_unless_given(square_demos, tmp_path):
+    """A plug_in model once said stack_blocks (train's old default), so its field check and trials ran the
+    wrong scene: the sidecars' task is the default, and a --task they contradict is an error."""
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    for src, dst in ((square_demos[0], a), (square_demos[1], b)):
+        os.symlink(src, dst)
+    notes = []
+    assert resolve_task([a, b], None, notes) == "stack_blocks" and "no demo sidecar" in notes[-1]
+    assert resolve_task([a, b], "plug_in", notes) == "plug_in"  # a webcam's videos: the user names it
+    for p in (a, b):
+        p.with_suffix(".json").write_text(json.dumps({"task": "plug_in"}))
+    assert resolve_task([a, b], None, notes) == "plug_in"
+    with pytest.raises(DemoError, match="--task stack_blocks but the demo sidecars name"):
+        resolve_task([a, b], "stack_blocks", notes)
+    b.with_suffix(".json").write_text(json.dumps({"task": "screw_driver"}))
+    with pytest.raises(DemoError, match="different tasks"):
+        resolve_task([a, b], None, notes)
 
 
 def test_focus_colours_from_sidecars_or_given(square_demos, tmp_path):

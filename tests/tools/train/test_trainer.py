@@ -22,7 +22,7 @@ def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_pa
     assert m["kendall_direct"] > 0.2, m
     assert res.curve_path.exists() and res.curve_path.stat().st_size > 1000
     side = json.loads(res.sidecar_path.read_text())
-    assert side["task"] == "stack_blocks" and side["d"] == 3
+    assert side["task"] == "square_to_goal" and side["d"] == 3  # the demos' own task, from their sidecars
     assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4, "focus": []}
     assert side["objective"]["name"] == "ranking" and side["objective"]["antisymmetric"]
     assert len(side["data"]["train"]) == 4 and len(side["data"]["holdout"]) == 2
