@@ -201,6 +201,9 @@ class RewardPairReply(Message):
 
     ok: bool
     r: Vector = Field(default_factory=list)
+    to_goal: Vector = Field(default_factory=list)
+    """R(b -> goal) per camera, stacked like r: what is left to gain from b (about 0 at the goal, near 1
+    far out); empty when a camera's model has no goal level (the servo then cannot tell it is done)."""
     error: Text = ""
     model: Text = ""
     infer_ms: float = Field(0.0, ge=0)
@@ -226,6 +229,7 @@ class ControllerStatus(Message):
     stop_reason: Text = ""
     message: str = Field("", max_length=8000)  # phase "done": the run's JSON summary
     accumulated_reward: float = 0.0
+    goal_gap: Vector = Field(default_factory=list)  # per view, R(here -> goal) where the models know it: ~0 when done
     # Ground truth from world state when the rig is simulated: for monitoring and reports only.
     pixel_error: float | None = Field(None, ge=0)
     error_3d_m: float | None = Field(None, ge=0)

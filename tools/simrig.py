@@ -34,6 +34,7 @@ class SimRig:
         self._seq = 0
         self._frames: dict[int, list[np.ndarray]] = {}
         self.renders = 0
+        self.last_to_goal: np.ndarray | None = None  # R(b -> goal) of the last reward, as the bus rig has it
 
     def close(self) -> None:
         for r in self.renderers.values():
@@ -68,7 +69,11 @@ class SimRig:
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         fa, fb = self._frames[a.seqs[0]], self._frames[b.seqs[0]]
-        return np.concatenate([self.runners[c].reward(fa[i], fb[i]) for i, c in enumerate(self.cameras)])
+        parts = [self.runners[c].reward_and_goal_prepped(self.runners[c].prep(fa[i]), self.runners[c].prep(fb[i]))
+                 for i, c in enumerate(self.cameras)]
+        gaps = [g for _, g in parts]
+        self.last_to_goal = None if any(g is None for g in gaps) else np.concatenate(gaps)
+        return np.concatenate([r for r, _ in parts])
 
     def truth(self) -> Truth:
         e = self.world.errors()

@@ -13,7 +13,7 @@ from services.runtime import run_until_signal
 def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("servo (UVS)")
     g.add_argument("--step", choices=["transpose", "pinv"], default="transpose",
-                   help="transpose: gradient step J^T R_max (default, measured best); pinv: the paper's J^+ R_max")
+                   help="transpose: gradient step J^T R_max (default); pinv: the paper's J^+ R_max")
     g.add_argument("--max-step", type=float, default=0.05, help="trust region on ||dq|| per step (rad or m)")
     g.add_argument("--probe", type=float, default=0.02, help="J0 exploration amplitude (rad or m)")
     g.add_argument("--j0", choices=["one_sided", "central", "random"], default="one_sided",
@@ -25,14 +25,16 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="engineered: converged when every camera's point error is at most this (px)")
     g.add_argument("--refine", choices=["auto", "on", "off"], default="auto",
                    help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
-                        "(auto: on for the learned task function, whose rewards saturate; measured 9/10 vs 2/10 "
-                        "within 20 px)")
+                        "(auto: on for the learned task function, whose rewards saturate; see reports/)")
     g.add_argument("--reprobe-after", type=int, default=2,
-                   help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale "
-                        "(measured, 10 learned trials: 2 vs 1: 103 vs 111 moves, 50 vs 70 probes, 7/10 within 20 px both)")
+                   help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale")
     g.add_argument("--converge-progress", type=float, default=0.05,
-                   help="learned: converged when no check probe away from the best pose scores a mean reward above "
-                        "this in any camera (above the task function's noise, measured 0.02-0.03)")
+                   help="learned, models without a goal level: converged when no check probe away from the best pose "
+                        "scores a mean reward above this in any camera (set it above the task function's noise)")
+    g.add_argument("--goal-tolerance", type=float, default=0.2,
+                   help="learned, models with a goal level: converged when every camera's goal gap "
+                        "tanh(goal level - potential here) is at most this; a check that finds no better "
+                        "probe while the gap is larger stops local_optimum")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -42,7 +44,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
-                       reprobe_after=args.reprobe_after)
+                       reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance)
 
 
 def main(argv: list[str] | None = None) -> int:

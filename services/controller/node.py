@@ -85,6 +85,7 @@ class BusRig:
         self.frames: dict[str, Frame] = {}
         self.world: WorldState | None = None
         self.last_infer_ms: float | None = None
+        self.last_to_goal: np.ndarray | None = None  # R(b -> goal) of the last reward query, if the models tell
         self.cmd = cmd  # one publisher per robot for the node's life: its seqs must keep growing
         self.desc = self._query_info()
         self._subs = [bus.subscribe(K.robot_state(rig, robot_id), JointState, self._on_state),
@@ -209,7 +210,10 @@ class BusRig:
                 raise ServoError(f"reward service: {exc}") from exc
         if not reply.ok:
             raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
+        if reply.to_goal and len(reply.to_goal) != len(reply.r):
+            raise ServoError(f"reward service sent {len(reply.to_goal)} goal gaps for {len(reply.r)} rewards")
         self.last_infer_ms = reply.infer_ms
+        self.last_to_goal = np.array(reply.to_goal) if reply.to_goal else None
         return np.array(reply.r)
 
     def truth(self) -> Truth | None:
@@ -299,7 +303,7 @@ class ControllerNode:
             j0_moves=st.get("j0_moves", 0), j0_time_s=st.get("j0_time_s", 0.0), reestimates=st.get("reestimates", 0),
             J=st.get("J", []), last_reward=st.get("last_reward") or [], dq=st.get("dq") or [],
             stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:8000],
-            accumulated_reward=float(st.get("accumulated_reward", 0.0)),
+            accumulated_reward=float(st.get("accumulated_reward", 0.0)), goal_gap=st.get("goal_gap") or [],
             pixel_error=None if truth is None else truth.pixel_error, error_3d_m=None if truth is None else truth.error_3d_m))
 
     def _pick_robot(self) -> str | None:

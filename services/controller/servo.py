@@ -79,6 +79,7 @@ class Rig(Protocol):
     def capture(self, with_images: bool) -> Capture: ...
     def reward(self, a: Capture, b: Capture) -> np.ndarray: ...
     def truth(self) -> Truth | None: ...
+    # last_to_goal: np.ndarray | None, R(b -> goal) of the last reward() call where the models know it
 
 
 class TaskFunction(Protocol):
@@ -88,6 +89,7 @@ class TaskFunction(Protocol):
     def start(self, rig: Rig, first: Capture) -> int: ...  # -> d
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray: ...
     def desired(self, b: Capture) -> np.ndarray | None: ...
+    # to_goal(rig) -> np.ndarray | None: optional (the learned reward), R(b -> goal) of the last observe
 
 
 class LearnedTaskFunction:
@@ -108,6 +110,11 @@ class LearnedTaskFunction:
 
     def desired(self, b: Capture) -> np.ndarray | None:
         return None
+
+    @staticmethod
+    def to_goal(rig: Rig) -> np.ndarray | None:
+        """R(b -> goal) that came with the last reward (None: the models have no goal level)."""
+        return getattr(rig, "last_to_goal", None)
 
 
 class EngineeredTaskFunction:
@@ -196,6 +203,7 @@ class StepRecord:
     dq: list[float]
     r: list[float]
     accumulated_reward: float
+    goal_gap: float | None = None  # the largest view's mean R(b -> goal), where the models know it
     pixel_error: float | None = None
     error_3d_m: float | None = None
     robot_time_s: float = 0.0  # robot time (sum of settle times) after this move
@@ -320,6 +328,10 @@ def run_servo(
     desired = task_function.desired(a)
     if desired is not None:
         uvs.set_desired(desired, valid=getattr(task_function, "goal_valid", True))
+    to_goal = getattr(task_function, "to_goal", lambda _rig: None)
+    gap = to_goal(rig)  # start() scored R(a -> a), which carries a's goal gap
+    if gap is not None:
+        uvs.set_goal_gap(gap)
     j0: np.ndarray | None = None
     start = rig.truth()
     records: list[StepRecord] = []
@@ -343,14 +355,15 @@ def run_servo(
         applied = settled.q[idx] - q0[idx]
         try:
             r = task_function.observe(rig, a, b)
+            gap = to_goal(rig)
             t4 = time.perf_counter()
             desired = task_function.desired(b)
         except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
             log.warning("object out of view (%s): back to the best pose, then stop", exc)
             uvs.lost_view(applied)
-            r, desired, t4 = np.zeros(uvs.d), None, time.perf_counter()
+            r, gap, desired, t4 = np.zeros(uvs.d), None, None, time.perf_counter()
         else:
-            uvs.observe(applied, r)
+            uvs.observe(applied, r, gap)
         t5 = time.perf_counter()
         timer.add("command", t2 - t1)
         timer.add("capture", t3 - t2)
@@ -368,6 +381,7 @@ def run_servo(
         status = uvs.status()
         rec = StepRecord(move=moves, kind=move.kind, phase=uvs.phase, dq=[float(x) for x in applied],
                          r=[float(x) for x in r], accumulated_reward=float(status.get("accumulated_reward", 0.0)),
+                         goal_gap=None if gap is None else float(np.max(uvs.goal_gap)),
                          pixel_error=None if truth is None else truth.pixel_error,
                          error_3d_m=None if truth is None else truth.error_3d_m, robot_time_s=clock.t)
         records.append(rec)

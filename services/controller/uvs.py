@@ -67,17 +67,23 @@ its noisy smallest singular direction (measured 71-92 degrees off the goal, the 
 
 A step's *progress* is mean(r) (reward target) or the relative error reduction
 (||e|| - ||e - r||) / ||e|| (error target). The *score* of a pose, the controller's own evidence
-of how good it is, is the accumulated mean reward (reward target) or -||e|| (error target); the
+of how good it is, is the accumulated mean reward (reward target; with goal gaps the views' mean gap
+decides first, being absolute where the accumulated reward drifts, unless both poses' gaps sit on
+tanh's flat end) or -||e|| (error target); the
 best pose is the servo pose (start, steps, trusted checks) with the highest score.
 
 Stopping rules:
 
-- ``converged``: reward target: a check found no improving probe (above); error target: every
+- ``converged``: reward target with goal gaps (a task function that knows its goal level gives
+  R(here -> goal) with every observation): every view's gap is within ``goal_tolerance``; without
+  them, a check found no improving probe (above); error target: every
   view's point error ||e_view|| <= ``tolerance`` (pixels) while the desired features are valid
   (``set_desired(e, valid=False)`` says they are not yet, e.g. the target is occluded). A local
   minimum of ||e|| is no success: it ends by ``no_progress``.
 - ``goal_unverified``: error target: within tolerance of desired features that are not valid (a
   guess): where the servo was asked to go, but nothing says it is the goal.
+- ``local_optimum``: reward target with goal gaps: a check found no improving probe, but the goal gap
+  says there is more to gain (a false optimum of the task function, not the goal).
 - ``lost_view``: the object left the views (all blind after a probe-size step), or a view (the caller's
   ``lost_view()`` when its features vanished): back to the best pose, then stop.
 - ``singular_jacobian``: J (nearly) zero, or it maps the desired change to no motion, and no
@@ -105,8 +111,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Phase = Literal["estimating", "servoing", "done"]
 MoveKind = Literal["probe", "step", "return"]
-StopReason = Literal["converged", "goal_unverified", "lost_view", "singular_jacobian", "max_steps", "no_progress",
-                     "stopped"]
+StopReason = Literal["converged", "goal_unverified", "local_optimum", "lost_view", "singular_jacobian", "max_steps",
+                     "no_progress", "stopped"]
 
 # Applied moves shorter than this carry no direction information (e.g. a joint at its limit).
 _MIN_MOVE = 1e-9
@@ -118,6 +124,9 @@ _BLIND_R = 1e-6
 _AT_POSE = 0.01
 # A Jacobian whose largest singular value is under this is treated as zero.
 _ZERO_J = 1e-12
+# A goal gap R(here -> goal) above this sits on tanh's flat end, where it no longer orders poses (a
+# few cm out float32 rounds it to 1): there the accumulated reward decides which pose is best.
+_GAP_SATURATED = 0.99
 # Error target: when even the least-squares step of J would cut the error by less than this share,
 # J cannot reach the goal from here (it is wrong, or this is a local minimum of ||e||): re-probe
 # instead of creeping.
@@ -174,6 +183,9 @@ class UVSSettings(BaseModel):
     """Error target: converged when every view's point error is at most this (feature units: px)."""
     converge_progress: float = Field(0.0, ge=-1.0, le=1.0)
     """Reward target: converged when no check probe away from the best pose scored a mean reward above this."""
+    goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
+    """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
+    most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""
     min_scale: float = Field(0.125, gt=0, le=1.0)
     """The trust-region scale never falls under this: a bad step there triggers a check (reward) or a re-probe (error)."""
     grow: float = Field(2.0, ge=1.0, le=4.0)
@@ -316,6 +328,8 @@ class UVS:
         self.accumulated_reward = 0.0
         """Sum of mean(r) over all observed moves (the paper's Fig. 2C curve)."""
 
+        self._gap: np.ndarray | None = None
+        """Reward target: each view's mean R(here -> goal) at the current pose, when the caller knows it."""
         self._desired: np.ndarray | None = np.ones(d) if settings.target == "reward" else None
         self._desired_valid = True
         self._pending: Move | None = None
@@ -323,6 +337,7 @@ class UVS:
         self._scale = 1.0
         self._stopping: StopReason | None = None
         self._best_score = 0.0 if settings.target == "reward" else -math.inf
+        self._best_gap = math.inf  # the best pose's mean goal gap (reward target with gaps)
         self._best_offset = np.zeros(n_joints)
         self._since_best = 0
         self._bad_run = 0
@@ -360,6 +375,27 @@ class UVS:
         self._desired = _finite_vector("desired error", e, self.d)
         self._desired_valid = bool(valid)
 
+    def set_goal_gap(self, to_goal: Any) -> None:
+        """Reward target: R(here -> goal) of the start pose (d values, views stacked), before the first
+        move; later poses' gaps come with their observation (``observe(dq, r, to_goal)``).
+
+        What is left to gain from here, from a task function that knows its goal level: the servo then
+        stops ``converged`` once every view's gap is within ``goal_tolerance``, scores poses by the gap
+        (absolute, where the accumulated reward drifts), and calls an optimum with a larger gap a
+        ``local_optimum``. Without it the servo relies on the probes alone."""
+        if self.settings.target != "reward":
+            raise ProtocolError("set_goal_gap() is for target='reward'")
+        if self._pending is not None:
+            raise ProtocolError("set_goal_gap() while a move awaits observe(); measure after the move")
+        self._gap = _finite_vector("goal gap", to_goal, self.d).reshape(self.views, -1).mean(axis=1)
+        if not np.any(self.offset):
+            self._best_gap = float(self._gap.mean())  # the start is the first pose seen
+
+    @property
+    def goal_gap(self) -> np.ndarray | None:
+        """Each view's mean R(here -> goal) as last given (set_goal_gap), or None."""
+        return None if self._gap is None else self._gap.copy()
+
     def next_move(self) -> Move | None:
         """The next move to execute, or None once done. Call observe() after executing it."""
         if self._pending is not None:
@@ -377,12 +413,18 @@ class UVS:
             return self._emit(dq, kind)
         return self._next_servo_move()
 
-    def observe(self, dq_applied: Any, r: Any) -> None:
-        """Record what the robot applied for the pending move and the observation it caused."""
+    def observe(self, dq_applied: Any, r: Any, to_goal: Any = None) -> None:
+        """Record what the robot applied for the pending move and the observation it caused
+        (``to_goal``: reward target, R(new pose -> goal) when the task function knows it)."""
         if self._pending is None:
             raise ProtocolError("observe() without a pending move; call next_move() first")
         dq = _finite_vector("applied dq", dq_applied, self.n_joints)
         r = _finite_vector("observation r", r, self.d)
+        if to_goal is not None:
+            if self.settings.target != "reward":
+                raise ProtocolError("a goal gap is for target='reward'")
+            gap = _finite_vector("goal gap", to_goal, self.d).reshape(self.views, -1).mean(axis=1)
+            self._gap = gap
         move, self._pending = self._pending, None
         self.last_dq, self.last_reward = dq, r
         self.offset = self.offset + dq
@@ -445,6 +487,8 @@ class UVS:
             "last_progress": self.last_progress,
             "accumulated_reward": self.accumulated_reward,
             "best_score": self._best_score,
+            "goal_gap": [] if self._gap is None else self._gap.tolist(),
+            "best_goal_gap": None if self._best_gap == math.inf else self._best_gap,
             "scale": self._scale,
             "stop_reason": self.stop_reason or "",
         }
@@ -505,7 +549,7 @@ class UVS:
         self.J = fit_jacobian(np.array(applied), np.array(obs))
         self.phase = "servoing"
         if central and self.settings.target == "reward" and not self._any_improves(obs):
-            self._finish("converged")  # central probes around the start: it is an optimum already
+            self._optimum()  # central probes around the start: it is an optimum already
 
     def _any_improves(self, obs: list[np.ndarray]) -> bool:
         """Central probes (-p, +2p, -p per direction): did any move away from the start score above
@@ -575,13 +619,22 @@ class UVS:
         return -float(np.linalg.norm(self._desired))
 
     def _update_best(self) -> None:
-        score = self._score()
-        if score > self._best_score + self.settings.min_improvement:
-            self._best_score = score
+        if self._is_better():
+            self._best_score = self._score()
+            self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
             self._best_offset = self.offset.copy()
             self._since_best = 0
         else:
             self._since_best += 1
+
+    def _is_better(self) -> bool:
+        """The current pose beats the best: by the goal gap where it orders poses, else by the score."""
+        eps = self.settings.min_improvement
+        if self._gap is not None:
+            gap = float(self._gap.mean())
+            if min(gap, self._best_gap) < _GAP_SATURATED:
+                return gap < self._best_gap - eps
+        return self._score() > self._best_score + eps
 
     def _view_errors(self) -> np.ndarray:
         assert self._desired is not None
@@ -603,6 +656,9 @@ class UVS:
         s = self.settings
         if self._stopping is not None:
             self._finish(self._stopping)
+            return None
+        if self._gap is not None and float(self._gap.max()) <= s.goal_tolerance:
+            self._finish("converged")  # every view: nothing left to gain here
             return None
         if s.target == "error":
             if self._desired is None:
@@ -689,10 +745,17 @@ class UVS:
     def _check_done(self, applied: list[np.ndarray], obs: list[np.ndarray]) -> None:
         self.phase = "servoing"
         if not self._any_improves(obs):
-            self._finish("converged")
+            self._optimum()
             return
         # The check shows J was wrong at this scale: take the J it measured and go on from here.
         self.J = fit_jacobian(np.array(applied), np.array(obs))
+
+    def _optimum(self) -> None:
+        """No probe improves on this pose: the goal, unless the goal gap says there is more to gain."""
+        if self._gap is not None and float(self._gap.max()) > self.settings.goal_tolerance:
+            self._stop_after_return("local_optimum")
+        else:
+            self._finish("converged")
 
     def _broyden(self, dq: np.ndarray, r: np.ndarray) -> None:
         self.J = broyden_update(self.J, dq, r, self.settings.broyden_alpha)
@@ -746,15 +809,19 @@ def closed_loop(
     error: Callable[[np.ndarray], np.ndarray] | None = None,
     clamp: Callable[[np.ndarray], np.ndarray] | None = None,
     max_moves: int = 10_000,
+    to_goal: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> LoopTrace:
     """Drive ``uvs`` against an in-process plant until done (tests, offline experiments).
 
     ``observe(q_a, q_b)`` returns the observation r of moving from q_a to q_b; ``error(q)`` the
     error e = f* - f(q) for the error target (given with set_desired() before every move);
-    ``clamp(q)`` the position the robot really reaches (joint limits).
+    ``clamp(q)`` the position the robot really reaches (joint limits); ``to_goal(q)`` the goal
+    gap R(q -> goal) of the reward target (set_goal_gap, then with every observation).
     """
     q = np.asarray(q0, dtype=float).copy()
     trace = LoopTrace(q=[q.copy()], moves=[], observations=[])
+    if to_goal is not None:
+        uvs.set_goal_gap(to_goal(q))
     for _ in range(max_moves):
         if error is not None and uvs.phase != "done":
             uvs.set_desired(error(q))
@@ -765,7 +832,7 @@ def closed_loop(
         if clamp is not None:
             q_b = clamp(q_b)
         r = observe(q, q_b)
-        uvs.observe(q_b - q, r)
+        uvs.observe(q_b - q, r, None if to_goal is None else to_goal(q_b))
         q = q_b
         trace.q.append(q.copy())
         trace.moves.append(move)

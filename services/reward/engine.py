@@ -35,12 +35,20 @@ class RewardEngine:
         self.rings[camera].add(seq, self.runners[camera].prep(image))
 
     def reward(self, cameras: list[str], seq_a: list[int], seq_b: list[int]) -> np.ndarray:
-        parts = []
+        return self.reward_and_goal(cameras, seq_a, seq_b)[0]
+
+    def reward_and_goal(self, cameras: list[str], seq_a: list[int],
+                        seq_b: list[int]) -> tuple[np.ndarray, np.ndarray | None]:
+        """R(a -> b) and R(b -> goal), stacked over cameras; the second is None unless every camera's
+        model has a goal level."""
+        parts, gaps = [], []
         for cam, a, b in zip(cameras, seq_a, seq_b, strict=True):
             ring = self._ring(cam)
             pa, pb = self._frame(ring, a), self._frame(ring, b)
-            parts.append(self.runners[cam].reward_prepped(pa, pb))
-        return np.concatenate(parts)
+            r, gap = self.runners[cam].reward_and_goal_prepped(pa, pb)
+            parts.append(r)
+            gaps.append(gap)
+        return np.concatenate(parts), (None if any(g is None for g in gaps) else np.concatenate(gaps))
 
     def _ring(self, cam: str) -> FrameRing:
         if cam not in self.rings:
@@ -71,10 +79,10 @@ class RewardEngine:
         """Never raises for a bad request: the reply says what was wrong."""
         t0 = time.perf_counter()
         try:
-            r = self.reward(query.cameras, query.seq_a, query.seq_b)
+            r, gap = self.reward_and_goal(query.cameras, query.seq_a, query.seq_b)
         except FrameLookupError as exc:
             return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
-        if not np.all(np.isfinite(r)):
+        if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):
             return RewardPairReply(ok=False, error="task function returned a non-finite reward", model=self.model_name)
-        return RewardPairReply(ok=True, r=[float(x) for x in r], model=self.model_name,
-                               infer_ms=(time.perf_counter() - t0) * 1e3)
+        return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],
+                               model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3)

@@ -139,6 +139,27 @@ class TaskFunction(nn.Module):
         # masks would add noise larger than the few-pixel change being scored); the bias cancels.
         return torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), self.fc2.weight))
 
+    def potential(self, x: torch.Tensor) -> torch.Tensor:
+        """State input: W2 h(x) for prepared uint8 frames (N, C, size, size), the g that ``pair``
+        differences (without the bias, which cancels there). Its level at the demos' goal frames,
+        stored as ``goal_level``, makes R(x -> goal) = tanh(goal_level - potential(x))."""
+        if self.input != "state":
+            raise TypeError("only a state-input task function scores a frame on its own")
+        self._check(x, "frame")
+        h = torch.relu(self.fc1(self.features(x.float().div(255.0))))
+        return nn.functional.linear(self.drop(h), self.fc2.weight)
+
+    def pair_and_goal(self, a: torch.Tensor, b: torch.Tensor,
+                      goal_level: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(R(a -> b), R(b -> goal)) in one pass over both frames (state input)."""
+        self._check(a, "frame")
+        self._check(b, "frame")
+        n = a.shape[0]
+        h = torch.relu(self.fc1(self.features(torch.cat([a, b]).float().div_(255.0))))
+        w = self.fc2.weight
+        r = torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), w))
+        return r, torch.tanh(goal_level - nn.functional.linear(self.drop(h[n:]), w))
+
     def _check(self, x: torch.Tensor, what: str) -> None:
         if x.dtype != torch.uint8:
             raise TypeError(f"TaskFunction takes uint8 {what}s, got {x.dtype}")
@@ -313,6 +334,13 @@ class TaskFunctionRunner:
                 f"({model.in_channels} channels, {model.size} px)"
             )
         self.preprocess = Preprocess(self.settings)
+        level = metadata.get("goal_level")
+        self._goal_level = None
+        if level is not None and model.input == "state":
+            level = np.asarray(level, dtype=np.float32)
+            if level.shape != (model.d,) or not np.all(np.isfinite(level)):
+                raise ModelFileError(f"goal_level {metadata.get('goal_level')!r} must be {model.d} finite numbers")
+            self._goal_level = level
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, device: str | torch.device = "auto") -> TaskFunctionRunner:
@@ -322,6 +350,12 @@ class TaskFunctionRunner:
     @property
     def d(self) -> int:
         return self.model.d
+
+    @property
+    def goal_level(self) -> np.ndarray | None:
+        """The potential at the demos' goal frames (tools.train: the median over each demo's last
+        frames), or None for a model without one (the change input, or trained before it existed)."""
+        return self._goal_level
 
     def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
         return self.preprocess.prep(frame_rgb)
@@ -356,3 +390,31 @@ class TaskFunctionRunner:
         if not out:
             return np.zeros((0, self.d), np.float32)
         return np.concatenate(out).astype(np.float32, copy=False)
+
+    @torch.inference_mode()
+    def reward_and_goal_prepped(self, pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(R(a -> b), R(b -> goal)) for one pair of prepared frames; the second is None without a goal level.
+
+        R(b -> goal) is what is left to gain from b: about 0 at the goal, near 1 far from it. It is
+        the servo's evidence of being done and of which pose seen was best."""
+        if self._goal_level is None:
+            return self.reward_prepped(pa, pb), None
+        if pa.shape != pb.shape or pa.dtype != np.uint8 or pb.dtype != np.uint8:
+            raise PreprocessError(f"frame pairs need equal uint8 shapes, got {pa.shape} {pa.dtype} and "
+                                  f"{pb.shape} {pb.dtype}")
+        a = torch.from_numpy(np.ascontiguousarray(pa[None])).to(self.device)
+        b = torch.from_numpy(np.ascontiguousarray(pb[None])).to(self.device)
+        level = torch.from_numpy(self._goal_level).to(self.device)
+        r, g = self.model.pair_and_goal(a, b, level)
+        return r[0].float().cpu().numpy(), g[0].float().cpu().numpy()
+
+    @torch.inference_mode()
+    def to_goal_prepped(self, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        """R(b -> goal) for prepared frames (N, C, H, W) -> (N, d) float32; needs a goal level."""
+        if self._goal_level is None:
+            raise ModelFileError("this task function has no goal_level (retrain it with eyehand train)")
+        level = torch.from_numpy(self._goal_level).to(self.device)
+        out = [torch.tanh(level - self.model.potential(torch.from_numpy(np.ascontiguousarray(pb[i : i + batch]))
+                                                       .to(self.device))).float().cpu().numpy()
+               for i in range(0, len(pb), batch)]
+        return np.concatenate(out) if out else np.zeros((0, self.d), np.float32)

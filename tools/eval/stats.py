@@ -46,6 +46,8 @@ def failure_kinds(trials: list[dict]) -> dict[str, int]:
             add("blobs lost (occlusion or out of view)")
         elif t["stop_reason"] == "lost_view":
             add("object left a view (back at the best pose)")
+        elif t["stop_reason"] == "local_optimum":
+            add("a false optimum of the task function (its goal gap said so)")
         elif t["stop_reason"] == "max_steps":
             add("out of steps")
         else:

@@ -113,6 +113,15 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         at_goal = scores[best] <= 0
         best_off = np.zeros(3) if at_goal else offsets[best]
 
+        # The goal gap R(x -> goal) (models with a goal level): near 0 for the robot at the goal, and
+        # no place 2 cm or more away may come as near, or the servo's `converged` is not the goal's.
+        gap = None
+        if all(getattr(r, "goal_level", None) is not None for r in runners.values()):
+            gap_here = {c: float(runners[c].to_goal_prepped(goal_view[c][None]).mean()) for c in cams}
+            view_gaps = np.max([runners[c].to_goal_prepped(np.stack(views[c])).mean(1) for c in cams], axis=0)
+            far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
+            gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
+
         toward_wins, moves = [], []
         for i in range(starts):
             q0 = world.reset(seed + i)
@@ -142,6 +151,7 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         "toward_share": float(np.mean(toward_wins)) if toward_wins else None,
         "starts": len(toward_wins),
         "step_cm": step_m * 100,
+        "goal_gap": gap,
     }
     if keep_grid:
         out["grid_offsets_m"] = offsets.tolist()
@@ -155,7 +165,15 @@ def format_field(f: dict) -> str:
     toward = "n/a" if f["toward_share"] is None else f"{f['toward_share']:.2f} of {f['starts']} starts"
     return (f"field check ({cams}, {f['grid']['places']} places, {f['grid']['spacing_cm']:.1f} cm apart): "
             f"maximum {f['max_offset_cm']:.1f} cm from the goal, {f['above_goal_share'] * 100:.1f}% of places "
-            f"above the goal, {f['step_cm']:.0f} cm toward beats away on {toward}")
+            f"above the goal, {f['step_cm']:.0f} cm toward beats away on {toward}" + _format_gap(f.get("goal_gap")))
+
+
+def _format_gap(gap: dict | None) -> str:
+    if not gap:
+        return ""
+    at = ", ".join(f"{c} {v:+.2f}" for c, v in gap["at_goal"].items())
+    out = "" if gap["min_2cm_out"] is None else f", at least {gap['min_2cm_out']:.2f} from 2 cm out"
+    return f"; goal gap R(x -> goal) at the goal {at}{out}"
 
 
 def plot_field(f: dict, out, title: str = "") -> None:

@@ -107,3 +107,18 @@ def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Gener
     near = np.rint(unit * r[:, None])
     far = np.rint(unit * 2 * r[:, None])
     return (near, np.exp(log_k)), (far, np.exp(2 * log_k))
+
+
+@torch.inference_mode()
+def goal_level(model, demos, frames: int) -> np.ndarray:
+    """The potential (state input) at the goal: per output, the median over every demo's last
+    ``frames`` frames (the demos end at the goal). The runner's R(x -> goal) is measured from it;
+    a median, so one demo that stops short does not move it."""
+    was_training = model.training
+    model.eval()
+    device = next(model.parameters()).device
+    try:
+        goal = np.concatenate([d.frames[-frames:] for d in demos])
+        return np.median(model.potential(torch.from_numpy(goal).to(device)).float().cpu().numpy(), axis=0)
+    finally:
+        model.train(was_training)

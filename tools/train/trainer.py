@@ -456,12 +456,13 @@ def _old_demos(records: list[dict], pre: PreprocessSettings, cache_dir: Path, no
     return out
 
 
-def _diagnostic(name: str, run, fmt, model, pre, task, sizes, notes: list[str]) -> dict | None:
+def _diagnostic(name: str, run, fmt, model, pre, task, sizes, notes: list[str], level=None) -> dict | None:
     """Run a robot-side diagnostic `run(runner)` on the trained model (the robot probe, the field check),
     log `fmt(result)`; None with a note when it fails, since a diagnostic must not lose a trained model."""
     from services.reward.model import TaskFunctionRunner
 
-    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None}
+    meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None,
+            "goal_level": None if level is None else level.tolist()}
     try:
         result = run(TaskFunctionRunner(model, meta, device=next(model.parameters()).device))
     except Exception as e:  # reported in the notes: the trained model is kept
@@ -488,7 +489,7 @@ def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) ->
                        format_probe, model, pre, task, sizes, notes)
 
 
-def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str]) -> dict | None:
+def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str], level=None) -> dict | None:
     if not s.field:
         return None
     try:
@@ -501,7 +502,7 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
     from tools.train.field import field_check, format_field
 
     return _diagnostic("field check", lambda r: field_check({camera: r}, task, seed=s.seed), format_field,
-                       model, pre, task, sizes, notes)
+                       model, pre, task, sizes, notes, level)
 
 
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
@@ -655,7 +656,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     camera = next((d.sidecar.get("_camera") for d in train_demos if d.sidecar.get("_camera")), None)
     if camera is None and s.resume:
         camera = meta.get("camera")
-    field = _field_check(model, pre, task, camera, sizes, s, notes) if camera else None
+    level = goal_peak.goal_level(model, train_demos + hold_demos, s.goal_frames) if model.input == "state" else None
+    field = _field_check(model, pre, task, camera, sizes, s, notes, level) if camera else None
     if field is not None:
         metrics["field"] = field
     total_s = time.perf_counter() - t_start
@@ -703,6 +705,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "threads": torch.get_num_threads(),
             "resumed_from": str(s.resume) if s.resume else None,
         },
+        # R(x -> goal) = tanh(goal_level - potential(x)): the servo's evidence of being done (state input)
+        "goal_level": None if level is None else [float(v) for v in level],
         "data": {"train": [d.record() for d in train_demos], "holdout": [d.record() for d in hold_demos]},
         "final_cost": final_cost,
         "history": history,

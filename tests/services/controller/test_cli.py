@@ -25,3 +25,9 @@ def test_refine_follows_the_task_function_unless_given(argv, refine):
 def test_bad_min_scale_names_the_field():
     with pytest.raises(ValueError, match="min_scale"):
         uvs_settings_from_args(parse("--min-scale", "0"))
+
+
+def test_goal_tolerance_reaches_the_settings_and_is_bounded():
+    assert uvs_settings_from_args(parse("--goal-tolerance", "0.35")).goal_tolerance == 0.35
+    with pytest.raises(ValueError, match="goal_tolerance"):
+        uvs_settings_from_args(parse("--goal-tolerance", "1.5"))

@@ -602,3 +602,75 @@ def test_one_blind_view_alone_is_no_lost_view():
     uvs = UVS(UVSSettings(max_steps=5, patience=5), n_joints=3, d=6, views=2)
     trace = closed_loop(uvs, np.zeros(3), lambda a, b: np.concatenate([np.eye(3) @ (b - a), np.zeros(3)]))
     assert uvs.stop_reason == "max_steps" and [m.kind for m in trace.moves[4:]] == ["step"] * 5
+
+
+# ------------------------------------------------------------------------- goal gap (reward target)
+
+SHARPNESS = 2000.0  # saturating_plant's potential: tanh(40 * 50 * ||x - x*||^2)
+
+
+def goal_gap(q: np.ndarray) -> np.ndarray:
+    """R(q -> goal) of saturating_plant's potential: 0 at the goal, near 1 a few cm out."""
+    return np.full(3, np.tanh(SHARPNESS * float(np.sum((fk(q) - X_GOAL) ** 2))))
+
+
+def test_a_goal_gap_stops_converged_within_its_tolerance_and_sooner():
+    """With R(here -> goal) the servo knows when it is done: every run ends converged where the gap
+    is within tolerance (here: within 1 cm), with fewer moves than the probe-checked stop."""
+    tol = 0.2
+    radius = float(np.sqrt(np.arctanh(tol) / SHARPNESS))  # where the gap reaches the tolerance: 1.0 cm
+    with_gap, without = [], []
+    for q0 in starts(6, seed=3):
+        s = UVSSettings(refine=True, max_steps=60, patience=60, min_scale=0.05, goal_tolerance=tol)
+        uvs = UVS(s, n_joints=3, d=3)
+        trace = closed_loop(uvs, q0, saturating_plant, to_goal=goal_gap)
+        assert uvs.stop_reason == "converged"
+        assert np.linalg.norm(fk(trace.q[-1]) - X_GOAL) <= radius + 1e-9
+        assert_bounded(trace, s.max_step)
+        with_gap.append(len(trace.moves))
+        plain = UVS(s, n_joints=3, d=3)
+        without.append(len(closed_loop(plain, q0, saturating_plant).moves))
+    assert np.median(with_gap) < np.median(without), (with_gap, without)
+
+
+Q_FALSE = Q_GOAL + np.array([0.12, 0.0, 0.0])  # the base turned: the gripper about 8 cm off
+X_FALSE = fk(Q_FALSE)
+
+
+def two_peaks(q: np.ndarray) -> float:
+    """A potential with its maximum at the goal and a lower, false peak 8 cm off."""
+    assert 0.07 < np.linalg.norm(X_FALSE - X_GOAL) < 0.09
+    x = fk(q)
+    return max(1.0 - 400.0 * float(np.sum((x - X_GOAL) ** 2)), 0.6 - 400.0 * float(np.sum((x - X_FALSE) ** 2)))
+
+
+def test_an_optimum_whose_goal_gap_is_large_is_a_local_optimum_not_converged():
+    """The learned check's false `converged` far out (a local optimum of the field): the goal gap
+    tells it apart. Started on the false peak, without gaps the run claims converged there."""
+    q0 = Q_FALSE.copy()
+    plant = lambda a, b: np.full(3, np.tanh(5.0 * (two_peaks(b) - two_peaks(a))))  # noqa: E731
+    gap = lambda q: np.full(3, np.tanh(5.0 * (two_peaks(Q_GOAL) - two_peaks(q))))  # noqa: E731
+    s = UVSSettings(j0_scheme="central", probe=0.01, max_step=0.02)
+    plain = UVS(s, n_joints=3, d=3)
+    closed_loop(plain, q0, plant)
+    assert plain.stop_reason == "converged"  # the false claim the gap prevents
+    uvs = UVS(s, n_joints=3, d=3)
+    trace = closed_loop(uvs, q0, plant, to_goal=gap)
+    assert uvs.stop_reason == "local_optimum"
+    assert np.linalg.norm(fk(trace.q[-1]) - X_FALSE) < 0.01  # it stays at the best place it found
+
+
+def test_goal_gaps_are_checked_like_observations():
+    uvs = UVS(UVSSettings(), n_joints=3, d=3)
+    with pytest.raises(InvalidObservation, match="goal gap"):
+        uvs.set_goal_gap([0.1, np.nan, 0.1])
+    with pytest.raises(InvalidObservation, match="goal gap"):
+        uvs.set_goal_gap([0.1, 0.1])
+    m = uvs.next_move()
+    with pytest.raises(ProtocolError):
+        uvs.set_goal_gap([0.1] * 3)  # mid-move: the gap comes with the observation
+    with pytest.raises(InvalidObservation, match="goal gap"):
+        uvs.observe(m.dq, np.zeros(3), [np.inf] * 3)
+    err = UVS(UVSSettings(target="error"), n_joints=3, d=4)
+    with pytest.raises(ProtocolError):
+        err.set_goal_gap([0.0] * 4)

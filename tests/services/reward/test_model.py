@@ -172,3 +172,33 @@ def test_noise_floor_drops_small_changes_and_keeps_antisymmetry():
     assert torch.allclose(m(negate_change(x)), -m(x), atol=1e-6)
     small = torch.randint(0, 5, (2, 3, 32, 32), dtype=torch.uint8)  # codec-noise-sized changes only
     assert torch.equal(m(small), torch.zeros(2, 3))
+
+
+def test_goal_gap_is_the_reward_of_going_to_the_goal_level(tmp_path):
+    """R(b -> goal) = tanh(goal_level - potential(b)): 0 for a frame at the goal level, computed in the
+    same pass as R(a -> b), and the reward service's runner refuses a level that does not fit."""
+    torch.manual_seed(3)
+    m = TaskFunction(3, 3, 32, input="state").eval()
+    goal = changes(3, seed=5)
+    with torch.no_grad():
+        level = m.potential(goal).numpy()[1]  # frame 1 of the "goal frames" sits at the level
+    path = save_model(tmp_path / "m.safetensors", m, _meta() | {"goal_level": level.tolist()})
+    runner = TaskFunctionRunner.from_file(path, device="cpu")
+    np.testing.assert_allclose(runner.goal_level, level, rtol=1e-6)
+    pa, pb = changes(1, seed=1)[0].numpy(), goal[0].numpy()
+    r, gap = runner.reward_and_goal_prepped(pa, pb)
+    np.testing.assert_allclose(r, runner.reward_prepped(pa, pb), atol=1e-6)
+    with torch.no_grad():
+        expected = np.tanh(level - m.potential(goal[:1]).numpy()[0])
+    np.testing.assert_allclose(gap, expected, atol=1e-5)
+    np.testing.assert_allclose(runner.to_goal_prepped(goal.numpy()), np.tanh(level - m.potential(goal).detach().numpy()),
+                               atol=1e-5)
+    assert np.abs(runner.to_goal_prepped(goal[1:2].numpy())).max() < 1e-5  # at the level: nothing left to gain
+    plain = TaskFunctionRunner(m, _meta(), device="cpu")  # trained before goal levels existed
+    assert plain.goal_level is None and plain.reward_and_goal_prepped(pa, pb)[1] is None
+    with pytest.raises(ModelFileError, match="goal_level"):
+        plain.to_goal_prepped(goal.numpy())
+    with pytest.raises(ModelFileError, match="3 finite numbers"):
+        TaskFunctionRunner(m, _meta() | {"goal_level": [0.0, 1.0]}, device="cpu")
+    with pytest.raises(TypeError, match="state-input"):
+        TaskFunction(3, 3, 32).potential(goal)

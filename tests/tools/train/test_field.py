@@ -21,9 +21,16 @@ class CentroidOracle:
         c = np.array([xs.mean(), ys.mean()]) if len(xs) else np.array([1e4, 1e4])
         return c.astype(np.float32)[None, None, None, :]  # a (1, 1, 2) "prepared frame"
 
+    goal_level = np.zeros(3)  # the potential's level at its optimum
+
+    def _potential(self, p):
+        return -np.linalg.norm(p.reshape(len(p), 2) - self.aim, axis=1) / 50.0
+
     def rewards_prepped(self, pa, pb):
-        pot = lambda p: -np.linalg.norm(p.reshape(len(p), 2) - self.aim, axis=1) / 50.0  # noqa: E731
-        return np.repeat(np.tanh(pot(pb) - pot(pa))[:, None], 3, 1)
+        return np.repeat(np.tanh(self._potential(pb) - self._potential(pa))[:, None], 3, 1)
+
+    def to_goal_prepped(self, pb):
+        return np.repeat(np.tanh(0.0 - self._potential(pb))[:, None], 3, 1)
 
 
 def _goal_px():
@@ -44,6 +51,10 @@ def test_field_check_finds_the_optimum_of_a_known_field():
     assert right["max_offset_cm"] == 0.0 and right["above_goal_share"] == 0.0, right
     assert right["toward_share"] == 1.0 and right["starts"] == 3
     assert "maximum 0.0 cm from the goal" in format_field(right)
+    gap = right["goal_gap"]  # R(x -> goal): nothing left at the goal, something from every place 2 cm out
+    assert gap["at_goal"] == {"main": 0.0, "left": 0.0} and gap["min_2cm_out"] > 0.1, gap
     # aim 40 px to the right of the goal in both views: the optimum moves off the goal
     off = field_check({c: CentroidOracle(goal[c] + (40, 0)) for c in goal}, grid=grid, starts=3)
     assert off["max_offset_cm"] >= 2.0 and off["above_goal_share"] > 0.0, off
+    g = off["goal_gap"]  # the goal is no longer where nothing is left: places 2 cm or more out have less
+    assert min(g["at_goal"].values()) > 0.1 and g["min_2cm_out"] < min(g["at_goal"].values()), g

@@ -45,6 +45,16 @@ def test_state_input_model_ranks_held_out_pairs_and_round_trips(square_demos, tm
 
     frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     assert np.all(runner.reward(frame, frame) == 0)
+    # The goal level: the median potential of every demo's last frames, so R(x -> goal) there has median 0
+    # and the start frames have more left to gain.
+    from tools.train.dataset import iter_frames
+
+    assert len(meta["goal_level"]) == 3
+    frames = [list(iter_frames(p)) for p in square_demos]
+    last = runner.to_goal_prepped(np.stack([runner.prep(f) for fs in frames for f in fs[-3:]]))
+    np.testing.assert_allclose(np.median(last, axis=0), 0.0, atol=1e-5)
+    first = runner.to_goal_prepped(np.stack([runner.prep(fs[0]) for fs in frames]))
+    assert np.median(first.mean(1)) > np.median(last.mean(1)) + 0.05, (first, last)
     with pytest.raises(TrainError, match="input"):
         train([], tmp_path / "t.safetensors", TrainSettings(resume=res.model_path, input="change",
                                                             cache_dir=tmp_path / "cache", progress_bar=False))

@@ -1,0 +1,39 @@
+"""The reward service's logic without the bus: the goal gap travels with every pair reply."""
+
+import numpy as np
+import torch
+
+from schemas import RewardPairQuery
+from services.reward.engine import RewardEngine
+from services.reward.model import TaskFunction, TaskFunctionRunner
+from services.reward.preprocess import PreprocessSettings
+
+
+def runner(seed: int, goal_level: bool) -> TaskFunctionRunner:
+    torch.manual_seed(seed)
+    meta = {"task": "stack_blocks", "input": PreprocessSettings(size=32).model_dump(mode="json")}
+    if goal_level:
+        meta["goal_level"] = [0.5, -0.2, 0.1]
+    return TaskFunctionRunner(TaskFunction(3, 3, 32, input="state"), meta, device="cpu")
+
+
+def test_pair_replies_carry_the_goal_gap_stacked_like_the_rewards():
+    rng = np.random.default_rng(0)
+    imgs = {c: [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(2)] for c in ("main", "left")}
+    engine = RewardEngine({"main": runner(1, True), "left": runner(2, True)})
+    for cam, frames in imgs.items():
+        for seq, img in enumerate(frames, start=1):
+            engine.add_frame(cam, seq, img)
+    reply = engine.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[1, 1], seq_b=[2, 2]))
+    assert reply.ok, reply.error
+    expected = np.concatenate([engine.runners[c].to_goal_prepped(engine.runners[c].prep(imgs[c][1])[None])[0]
+                               for c in ("main", "left")])
+    np.testing.assert_allclose(reply.to_goal, expected, atol=1e-5)
+    assert len(reply.to_goal) == len(reply.r) == 6
+
+    mixed = RewardEngine({"main": runner(1, True), "left": runner(2, False)})  # one model without a level
+    for cam, frames in imgs.items():
+        for seq, img in enumerate(frames, start=1):
+            mixed.add_frame(cam, seq, img)
+    reply = mixed.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[1, 1], seq_b=[2, 2]))
+    assert reply.ok and len(reply.r) == 6 and reply.to_goal == []  # no gap rather than half a gap
