@@ -16,6 +16,7 @@ from schemas.messages import (
     RobotInfo,
     SceneRef,
     ServoGoal,
+    ServoSummary,
     SimReset,
     WorldState,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "SceneRef",
     "SchemaError",
     "ServoGoal",
+    "ServoSummary",
     "SimReset",
     "WorldState",
     "decode",

@@ -209,6 +209,39 @@ class RewardPairReply(Message):
     infer_ms: float = Field(0.0, ge=0)
 
 
+class SectionTiming(BaseModel):
+    """Wall time of one section of the servo cycle over a run's moves."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    median_ms: float = Field(ge=0)
+    p99_ms: float = Field(ge=0)
+    n: int = Field(ge=0)
+
+
+class ServoSummary(BaseModel):
+    """How one servo run went: what the controller's final `done` status carries.
+
+    Errors are the simulator's ground truth at the start and the end (None on a real rig)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    stop_reason: Text
+    steps: int = Field(ge=0)
+    moves: int = Field(ge=0)
+    j0_moves: int = Field(ge=0)
+    j0_time_s: float = Field(ge=0)
+    reestimates: int = Field(ge=0)
+    wall_s: float = Field(ge=0)
+    j0_source: Name = "probes"  # probes, or the warm start of an earlier run
+    move_kinds: dict[Name, int] = Field(default_factory=dict, max_length=16)  # probe, step, return
+    robot_time_s: float = Field(0.0, ge=0)
+    time_to_success_s: float | None = Field(None, ge=0)  # robot time until under schemas.tasks.SUCCESS_PX for good
+    start_pixel_error: float | None = Field(None, ge=0)
+    start_error_3d_m: float | None = Field(None, ge=0)
+    pixel_error: float | None = Field(None, ge=0)
+    error_3d_m: float | None = Field(None, ge=0)
+    timings: dict[Name, SectionTiming] = Field(default_factory=dict, max_length=16)  # per cycle section
+
+
 # waiting_peers: a robot is there, but not yet (or no longer) the cameras or reward service the servo needs.
 Phase = Literal["idle", "waiting_robot", "waiting_peers", "estimating", "servoing", "holding", "done", "error"]
 
@@ -227,7 +260,8 @@ class ControllerStatus(Message):
     last_reward: Vector = Field(default_factory=list)
     dq: Joints = Field(default_factory=list)
     stop_reason: Text = ""
-    message: str = Field("", max_length=8000)  # phase "done": the run's JSON summary
+    message: str = Field("", max_length=8000)  # for people: what it waits for, why it failed
+    summary: ServoSummary | None = None  # phase "done": how the run went (the final status only)
     accumulated_reward: float = 0.0
     goal_gap: Vector = Field(default_factory=list)  # per view, R(here -> goal) where the models know it: ~0 when done
     # Ground truth from world state when the rig is simulated: for monitoring and reports only.

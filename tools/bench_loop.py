@@ -13,10 +13,12 @@ import argparse
 import tempfile
 from pathlib import Path
 
+from schemas import ServoSummary
+from services.controller.servo import CycleTimer
 from tools.eval.plan import RowSpec
 from tools.eval.runner import RowRig
 
-SECTIONS = ("command", "capture", "reward", "inference", "transport", "control")
+SECTIONS = CycleTimer.SECTIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,15 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=300)
 
 
-def _row(name: str, summary: dict) -> list[str]:
-    t = summary.get("timings", {})
-    cells = [f"{t[s]['median_ms']:.1f} / {t[s]['p99_ms']:.1f}" if s in t else "-" for s in SECTIONS]
+def _row(name: str, summary: ServoSummary | None) -> list[str]:
+    t = summary.timings if summary is not None else {}
+    cells = [f"{t[s].median_ms:.1f} / {t[s].p99_ms:.1f}" if s in t else "-" for s in SECTIONS]
     return [name, *cells]
 
 
 def _cost(name: str, res) -> str:
-    k = res.summary.get("move_kinds", {})
-    tts = res.summary.get("time_to_success_s")
+    k = res.summary.move_kinds if res.summary is not None else {}
+    tts = res.summary.time_to_success_s if res.summary is not None else None
     px = "-" if res.pixel_error is None else f"{res.pixel_error:.1f}"
     return (f"{name:22s} {res.stop_reason:18s} {res.moves:5d} {k.get('probe', 0):6d} {k.get('step', 0):5d} "
             f"{k.get('return', 0):7d} {res.j0_time_s:6.1f} {'-' if tts is None else f'{tts:.1f}':>12s} {px:>7s}")
@@ -62,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
                             rows.append(_row(f"{tf} seed {args.seed + i}", s))
                             costs.append(_cost(f"{tf} seed {args.seed + i}", res))
                         else:
-                            rates.append((tf, s.get("moves", 0) / max(s.get("wall_s", 1e-9), 1e-9)))
+                            rates.append((tf, 0.0 if s is None else s.moves / max(s.wall_s, 1e-9)))
     print("per-move latency, realtime clock, median / p99 ms (command includes the robot's motion;")
     print("reward = query round trip = transport + inference)")
     widths = [22] + [17] * len(SECTIONS)

@@ -71,14 +71,13 @@ def goal_offsets(rig, p2p) -> list[np.ndarray]:
 
 def run_trials(controller: str, args: argparse.Namespace, cameras: tuple[str, ...], runners: dict | None) -> list[dict]:
     from services.controller.__main__ import uvs_settings_from_args
-    from services.controller.node import rgb255
+    from services.controller.config import task_colours
     from services.controller.servo import (
         EngineeredTaskFunction,
         LearnedTaskFunction,
         point_to_point_for,
         run_servo,
     )
-    from services.scene import TASKS
     from tools.simrig import SimRig
 
     args.task_function = controller
@@ -91,14 +90,13 @@ def run_trials(controller: str, args: argparse.Namespace, cameras: tuple[str, ..
             seed = args.seed + i
             rig.world.reset(seed)
             if controller == "engineered":
-                t = TASKS[args.task]
-                p2p = point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb))
+                p2p = point_to_point_for(*task_colours(args.task))
                 tf = EngineeredTaskFunction(p2p, goal_offsets(rig, p2p) if args.goal == "render" else None)
             else:
                 tf = LearnedTaskFunction()
             res = run_servo(rig, tf, settings, warm_start=warm if args.warm else None)
             warm = res.warm_start or warm
-            s = res.summary()
+            s = res.summary().model_dump()
             s.update(controller=controller, seed=seed)
             out.append(s)
             print(_line(s), flush=True)

@@ -1,11 +1,16 @@
-"""`eyehand run controller [--robot ID] [--task-function learned|engineered] [--step transpose|pinv]`"""
+"""`eyehand run controller [--robot ID] [--task-function learned|engineered] [--step transpose|pinv]`
+
+Engineered: the colours to track come from `--object-rgb`/`--target-rgb`, or else from `--task`
+(a catalogue task's colours; a real rig names its own).
+"""
 
 from __future__ import annotations
 
 import argparse
 
+from schemas.tasks import TASKS
 from services.bus import add_bus_arguments, bus_settings_from_args
-from services.controller.config import ControllerSettings
+from services.controller.config import ControllerSettings, task_colours
 from services.controller.uvs import UVSSettings
 from services.runtime import run_until_signal
 
@@ -47,23 +52,49 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance)
 
 
-def main(argv: list[str] | None = None) -> int:
+def rgb_arg(text: str) -> tuple[int, int, int]:
+    """`R,G,B`, each 0..255."""
+    try:
+        rgb = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        rgb = ()
+    if len(rgb) != 3 or not all(0 <= x <= 255 for x in rgb):
+        raise argparse.ArgumentTypeError(f"{text!r} is not R,G,B with each 0..255")
+    return rgb
+
+
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="eyehand run controller", description="Uncalibrated visual servoing driven by "
                                 "a learned task function (reward service) or the engineered colour-blob baseline.")
     p.add_argument("--robot", default=None, help="robot id to drive (default: the first robot that appears)")
     p.add_argument("--camera", action="append", default=None, help="camera(s) to use; give twice for two views")
     p.add_argument("--task-function", choices=["learned", "engineered"], default="learned")
-    p.add_argument("--task", default="stack_blocks", help="engineered: the task whose colours to track")
+    p.add_argument("--task", default="stack_blocks", choices=sorted(TASKS),
+                   help="engineered: track this catalogue task's object and target colours (default: %(default)s)")
+    p.add_argument("--object-rgb", type=rgb_arg, default=None, metavar="R,G,B",
+                   help="engineered: the object's colour, 0..255 each (instead of the task's)")
+    p.add_argument("--target-rgb", type=rgb_arg, default=None, metavar="R,G,B",
+                   help="engineered: the target's colour, 0..255 each (instead of the task's)")
     p.add_argument("--goal-image", action="append", default=[], metavar="FILE",
                    help="engineered: image of the goal state per camera (PNG/JPG or a demo video: its last frame)")
     p.add_argument("--no-autostart", action="store_true", help="wait for a start goal on controller/goal")
     p.add_argument("--once", action="store_true", help="exit after one finished servo run")
     add_uvs_arguments(p)
     add_bus_arguments(p)
-    args = p.parse_args(argv)
-    settings = ControllerSettings(robot=args.robot, cameras=args.camera or ["main"], task_function=args.task_function,
-                                  task=args.task, goal_images=args.goal_image, uvs=uvs_settings_from_args(args), autostart=not args.no_autostart,
-                                  once=args.once)
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> ControllerSettings:
+    object_rgb, target_rgb = task_colours(args.task)
+    return ControllerSettings(robot=args.robot, cameras=args.camera or ["main"], task_function=args.task_function,
+                              object_rgb=args.object_rgb or object_rgb, target_rgb=args.target_rgb or target_rgb,
+                              goal_images=args.goal_image, uvs=uvs_settings_from_args(args),
+                              autostart=not args.no_autostart, once=args.once)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    settings = settings_from_args(args)
     from services.controller.node import serve
 
     return run_until_signal(lambda stop: serve(settings, bus_settings_from_args(args), stop))

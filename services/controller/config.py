@@ -1,13 +1,28 @@
-"""Settings of the controller service."""
+"""Settings of the controller service.
+
+The controller knows nothing of a simulated scene: the engineered task function tracks the two
+colours its settings name (`object_rgb`, `target_rgb`). Whoever starts it with a catalogue task
+(`--task`, the eval harness) has them filled in from `task_colours`, plain data in schemas.tasks.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from schemas.tasks import TASKS
+from services.controller.features import RGB
 from services.controller.uvs import UVSSettings
+
+
+def task_colours(task: str) -> tuple[RGB, RGB]:
+    """The object's and the target's colour (0-255 RGB) of a catalogue task."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}: one of {', '.join(sorted(TASKS))}")
+    t = TASKS[task]
+    return tuple(round(255 * c) for c in t.object_rgb), tuple(round(255 * c) for c in t.target_rgb)
 
 
 class ControllerSettings(BaseModel):
@@ -16,7 +31,8 @@ class ControllerSettings(BaseModel):
     robot: str | None = Field(None, description="robot id to drive; None: the first robot that appears")
     cameras: list[str] = Field(default_factory=lambda: ["main"], min_length=1, max_length=4)
     task_function: Literal["learned", "engineered"] = "learned"
-    task: str = Field("stack_blocks", description="engineered: whose object/target colours to track")
+    object_rgb: RGB | None = Field(None, description="engineered: colour (0-255 RGB) of the object to move")
+    target_rgb: RGB | None = Field(None, description="engineered: colour (0-255 RGB) of the target it goes to")
     goal_images: list[Path] = Field(default_factory=list, description="engineered: an image of the goal per camera "
                                     "(PNG/JPG, or a video whose last frame is used, e.g. a demonstration)")
     uvs: UVSSettings = UVSSettings()
@@ -25,3 +41,9 @@ class ControllerSettings(BaseModel):
     frame_timeout_s: float = Field(30.0, gt=0, le=600, description="longest wait for a frame showing the settled state")
     reward_timeout_s: float = Field(5.0, gt=0, le=600)
     once: bool = Field(False, description="exit after one finished servo run (scripts, evaluation)")
+
+    @model_validator(mode="after")
+    def _colours(self) -> ControllerSettings:
+        if self.task_function == "engineered" and (self.object_rgb is None or self.target_rgb is None):
+            raise ValueError("the engineered task function needs object_rgb and target_rgb (the colours it tracks)")
+        return self

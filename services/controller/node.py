@@ -7,7 +7,6 @@ engineered task function), liveliness and goals.
 
 from __future__ import annotations
 
-import json
 import logging
 import secrets
 import threading
@@ -26,6 +25,7 @@ from schemas import (
     RewardPairReply,
     RobotInfo,
     ServoGoal,
+    ServoSummary,
     WorldState,
 )
 from schemas import keys as K
@@ -66,10 +66,6 @@ def load_goal_image(path) -> np.ndarray:
         if not ok:
             raise ServoError(f"goal image {path} is neither an image nor a readable video")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def rgb255(rgb) -> tuple[int, int, int]:
-    return tuple(int(round(255 * c)) for c in rgb)
 
 
 class BusRig:
@@ -296,7 +292,7 @@ class ControllerNode:
         return ControllerStatus(phase="idle", message=f"goal {goal.action} accepted")
 
     def publish(self, phase: str, robot: str = "", message: str = "", status: dict | None = None, stop_reason: str = "",
-                truth: Truth | None = None) -> None:
+                truth: Truth | None = None, summary: ServoSummary | None = None) -> None:
         st = status or {}
         self.status_pub.put(ControllerStatus(
             phase=phase, robot=robot, task_function=self.s.task_function, step=st.get("step", 0),
@@ -304,7 +300,8 @@ class ControllerNode:
             J=st.get("J", []), last_reward=st.get("last_reward") or [], dq=st.get("dq") or [],
             stop_reason=stop_reason or (st.get("stop_reason") or ""), message=message[:8000],
             accumulated_reward=float(st.get("accumulated_reward", 0.0)), goal_gap=st.get("goal_gap") or [],
-            pixel_error=None if truth is None else truth.pixel_error, error_3d_m=None if truth is None else truth.error_3d_m))
+            pixel_error=None if truth is None else truth.pixel_error, error_3d_m=None if truth is None else truth.error_3d_m,
+            summary=summary))
 
     def _pick_robot(self) -> str | None:
         with self.robots_changed:
@@ -316,10 +313,7 @@ class ControllerNode:
     def task_function(self):
         if self.s.task_function == "learned":
             return LearnedTaskFunction()
-        from services.scene import TASKS
-
-        t = TASKS[self.s.task]
-        p2p = point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb))
+        p2p = point_to_point_for(self.s.object_rgb, self.s.target_rgb)
         offsets = None
         if self.s.goal_images:
             if len(self.s.goal_images) != len(self.s.cameras):
@@ -398,8 +392,9 @@ class ControllerNode:
             if result.warm_start is not None:
                 self.warm_starts[rid] = result.warm_start
             summary = result.summary()
-            log.info("servo done: %s", summary)
-            self.publish("done", robot=rid, stop_reason=result.stop_reason, message=json.dumps(summary), truth=result.end)
+            log.info("servo done: %s", summary.model_dump_json())
+            self.publish("done", robot=rid, stop_reason=result.stop_reason, truth=result.end, summary=summary,
+                         message=f"{result.stop_reason} after {result.steps} steps ({result.moves} moves)")
         finally:
             rig.close()
 

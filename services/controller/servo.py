@@ -12,10 +12,11 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
+from schemas.messages import ServoSummary
 from schemas.tasks import SUCCESS_PX
 from services.controller.features import FeatureError, PointToPoint
 from services.controller.uvs import UVS, UVSSettings
@@ -257,18 +258,20 @@ class ServoResult:
                 t = r.robot_time_s
         return t
 
-    def summary(self) -> dict[str, Any]:
-        return {
-            "stop_reason": self.stop_reason, "steps": self.steps, "moves": self.moves, "j0_moves": self.j0_moves,
-            "j0_time_s": self.j0_time_s, "reestimates": self.reestimates, "wall_s": self.wall_s,
-            "j0_source": self.j0_source, "move_kinds": self.move_kinds(), "robot_time_s": self.records[-1].robot_time_s if self.records else 0.0,
-            "time_to_success_s": self.time_to_success_s(),
-            "start_pixel_error": None if self.start is None else self.start.pixel_error,
-            "start_error_3d_m": None if self.start is None else self.start.error_3d_m,
-            "pixel_error": None if self.end is None else self.end.pixel_error,
-            "error_3d_m": None if self.end is None else self.end.error_3d_m,
-            "timings": self.timings,
-        }
+    def summary(self) -> ServoSummary:
+        """What the controller's final status carries (schemas.messages.ServoSummary)."""
+        return ServoSummary(
+            stop_reason=self.stop_reason, steps=self.steps, moves=self.moves, j0_moves=self.j0_moves,
+            j0_time_s=self.j0_time_s, reestimates=self.reestimates, wall_s=self.wall_s,
+            j0_source=self.j0_source, move_kinds=self.move_kinds(),
+            robot_time_s=self.records[-1].robot_time_s if self.records else 0.0,
+            time_to_success_s=self.time_to_success_s(),
+            start_pixel_error=None if self.start is None else self.start.pixel_error,
+            start_error_3d_m=None if self.start is None else self.start.error_3d_m,
+            pixel_error=None if self.end is None else self.end.pixel_error,
+            error_3d_m=None if self.end is None else self.end.error_3d_m,
+            timings=self.timings,
+        )
 
 
 class CycleTimer:

@@ -20,6 +20,7 @@ from schemas import (
     SceneRef,
     SchemaError,
     ServoGoal,
+    ServoSummary,
     SimReset,
     WorldState,
     decode,
@@ -28,7 +29,7 @@ from schemas import (
     encode_frame,
 )
 from schemas.codec import MAX_PAYLOAD
-from schemas.messages import KeyCount
+from schemas.messages import KeyCount, SectionTiming
 
 names = st.from_regex(r"^[A-Za-z0-9_\-.]{1,12}$", fullmatch=True)
 floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -71,8 +72,15 @@ def messages(draw):
     if kind == "RewardPairReply":
         return RewardPairReply(seq=seq, stamp_ns=stamp, ok=draw(st.booleans()), r=draw(joint_lists()), error=draw(st.text(max_size=20)))
     if kind == "ControllerStatus":
-        return ControllerStatus(seq=seq, stamp_ns=stamp, phase=draw(st.sampled_from(["idle", "servoing", "done"])),
-                                step=draw(st.integers(0, 1000)), J=[draw(joint_lists(3))], dq=draw(joint_lists(3)))
+        phase = draw(st.sampled_from(["idle", "servoing", "done"]))
+        summary = None if phase != "done" else ServoSummary(
+            stop_reason="converged", steps=draw(st.integers(0, 99)), moves=draw(st.integers(0, 99)), j0_moves=4,
+            j0_time_s=draw(st.floats(0, 1e3)), reestimates=0, wall_s=draw(st.floats(0, 1e3)),
+            move_kinds={"probe": 4, "step": 2}, time_to_success_s=draw(st.none() | st.floats(0, 1e3)),
+            pixel_error=draw(st.none() | st.floats(0, 1e3)),
+            timings={"command": SectionTiming(median_ms=draw(st.floats(0, 1e3)), p99_ms=1e3, n=draw(st.integers(0, 99)))})
+        return ControllerStatus(seq=seq, stamp_ns=stamp, phase=phase, step=draw(st.integers(0, 1000)),
+                                J=[draw(joint_lists(3))], dq=draw(joint_lists(3)), summary=summary)
     if kind == "SimReset":
         return SimReset(seq=seq, stamp_ns=stamp, seed=draw(st.integers(0, 2**31 - 1)))
     if kind == "Health":
@@ -160,6 +168,19 @@ def test_bool_schema_version_rejected_on_the_zero_copy_frame_path_too():
 def test_oversized_payload_rejected_before_parsing():
     with pytest.raises(SchemaError, match="exceeds"):
         decode(b"\x00" * (MAX_PAYLOAD + 1), JointCommand)
+
+
+def test_a_done_status_carries_its_summary_typed():
+    s = ServoSummary(stop_reason="converged", steps=3, moves=9, j0_moves=4, j0_time_s=1.5, reestimates=0, wall_s=2.0,
+                     move_kinds={"probe": 4, "step": 3, "return": 2}, pixel_error=4.0, error_3d_m=0.004,
+                     timings={"command": SectionTiming(median_ms=3.0, p99_ms=9.0, n=9)})
+    back = decode(encode(ControllerStatus(phase="done", summary=s)), ControllerStatus)
+    assert back.summary == s and back.summary.timings["command"].p99_ms == 9.0
+    body = msgpack.unpackb(encode(ControllerStatus(phase="done", summary=s)))
+    body["summary"]["pixel_error"] = -1.0  # a summary is checked like every other field
+    with pytest.raises(SchemaError) as err:
+        decode(msgpack.packb(body), ControllerStatus)
+    assert err.value.field == "summary.pixel_error"
 
 
 def test_lengths_are_cross_checked():

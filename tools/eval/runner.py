@@ -15,7 +15,6 @@ taken it), and ends on the controller's summary, an error, `holding` (robot lost
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import sys
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas import ControllerStatus, Frame, JointState, ServoGoal, SimReset, WorldState
+from schemas import ControllerStatus, Frame, JointState, ServoGoal, ServoSummary, SimReset, WorldState
 from schemas import keys as K
 from schemas.tasks import judge
 from services.bus import Bus, BusSettings, QueryTimeout, RemoteError, free_loopback_port
@@ -66,7 +65,7 @@ class TrialResult:
     message: str = ""
     curve: list[dict] = field(default_factory=list)  # per move: phase, mean reward, accumulated, errors
     frames: dict[str, str] = field(default_factory=dict)  # "start"/"end" -> image path (examples only)
-    summary: dict = field(default_factory=dict)
+    summary: ServoSummary | None = None
     """The controller's own summary of a normal end (per-section timings, ...): for `bench loop`,
     not written to results.json (the fields above are what a report shows)."""
 
@@ -237,9 +236,9 @@ class RowRig:
                           ok=end.phase == "done", start_pixel_error=start_world.pixel_error,
                           start_error_3d_m=start_world.error_3d_m, wall_s=wall, curve=points)
         if end.phase == "done":
-            summary = res.summary = json.loads(end.message)
-            res.steps, res.moves = summary["steps"], summary["moves"]
-            res.j0_moves, res.j0_time_s, res.reestimates = summary["j0_moves"], summary["j0_time_s"], summary["reestimates"]
+            s = res.summary = end.summary
+            res.steps, res.moves = s.steps, s.moves
+            res.j0_moves, res.j0_time_s, res.reestimates = s.j0_moves, s.j0_time_s, s.reestimates
         else:
             res.message = end.message
             res.steps, res.moves = end.step, len(points)
@@ -259,7 +258,7 @@ class RowRig:
 
 def _final(s: ControllerStatus) -> bool:
     """The status that ends a servo run: the summary `done`, an `error`, or `holding` (robot lost)."""
-    return (s.phase == "done" and s.message.startswith("{")) or s.phase in ("error", "holding")
+    return (s.phase == "done" and s.summary is not None) or s.phase in ("error", "holding")
 
 
 def save_thumbnail(img: np.ndarray, path: Path, side: int = 200) -> str:

@@ -2,7 +2,9 @@ import argparse
 
 import pytest
 
-from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
+from schemas.tasks import TASKS
+from services.controller.__main__ import add_uvs_arguments, parser, settings_from_args, uvs_settings_from_args
+from services.controller.config import ControllerSettings
 
 
 def parse(*argv: str) -> argparse.Namespace:
@@ -31,3 +33,26 @@ def test_goal_tolerance_reaches_the_settings_and_is_bounded():
     assert uvs_settings_from_args(parse("--goal-tolerance", "0.35")).goal_tolerance == 0.35
     with pytest.raises(ValueError, match="goal_tolerance"):
         uvs_settings_from_args(parse("--goal-tolerance", "1.5"))
+
+
+def test_engineered_colours_come_from_the_task_or_the_command_line():
+    plug = settings_from_args(parser().parse_args(["--task-function", "engineered", "--task", "plug_in"]))
+    assert plug.object_rgb == tuple(round(255 * c) for c in TASKS["plug_in"].object_rgb)
+    assert plug.target_rgb == tuple(round(255 * c) for c in TASKS["plug_in"].target_rgb)
+    assert settings_from_args(parser().parse_args([])).object_rgb != plug.object_rgb  # stack_blocks' red block
+    own = settings_from_args(parser().parse_args(["--task-function", "engineered", "--object-rgb", "10,200,30",
+                                                  "--target-rgb", "0,0,255"]))
+    assert (own.object_rgb, own.target_rgb) == ((10, 200, 30), (0, 0, 255))
+
+
+@pytest.mark.parametrize("bad", ["1,2", "1,2,300", "a,b,c"])
+def test_a_bad_colour_is_refused_by_the_parser(bad, capsys):
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--object-rgb", bad])
+    assert "R,G,B" in capsys.readouterr().err
+
+
+def test_engineered_settings_without_colours_are_refused():
+    with pytest.raises(ValueError, match="object_rgb and target_rgb"):
+        ControllerSettings(task_function="engineered")
+    assert ControllerSettings().object_rgb is None  # the learned task function needs none

@@ -1,6 +1,5 @@
 """The closed loop through real processes: robot-sim, camera and controller on a private bus."""
 
-import json
 import subprocess
 import sys
 import threading
@@ -59,12 +58,12 @@ def test_engineered_loop_shrinks_the_error(procs, goal_video):
         assert ctl.wait(240) == 0, procs.log("controller")
         assert wait_for(lambda: "done" in log.phases(), 5), procs.log("controller")
     done = next(s for s in log.items if s.phase == "done")
-    summary = json.loads(done.message)
-    assert summary["j0_moves"] == 4  # one-sided J0: 3 joints + 1 move back
-    assert summary["move_kinds"]["probe"] == 4 and summary["moves"] == sum(summary["move_kinds"].values())
-    assert summary["pixel_error"] < 0.5 * summary["start_pixel_error"], summary
-    if summary["stop_reason"] == "converged":  # a convergence claim is checked against the ground truth
-        assert summary["pixel_error"] < 20, summary
+    summary = done.summary
+    assert summary is not None and summary.j0_moves == 4  # one-sided J0: 3 joints + 1 move back
+    assert summary.move_kinds["probe"] == 4 and summary.moves == sum(summary.move_kinds.values())
+    assert summary.pixel_error < 0.5 * summary.start_pixel_error, summary
+    if summary.stop_reason == "converged":  # a convergence claim is checked against the ground truth
+        assert summary.pixel_error < 20, summary
     assert "estimating" in log.phases() and "servoing" in log.phases()
 
 
@@ -94,12 +93,12 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
     after = log.items[n_before:]
     assert any(s.phase == "estimating" and s.robot == "gantry3" for s in after)  # J0 re-estimated for the new robot
     done = next(s for s in after if s.phase == "done")
-    summary = json.loads(done.message)
-    assert summary["j0_moves"] == 4 and summary["j0_source"] == "probes"  # no warm start from another robot
-    # The final ground truth after the swap: the new robot ends at the goal (a `converged` 45 px off
-    # was seen with the geometric guess of the goal; measured now: converged 2.3 px from the goal).
-    assert summary["stop_reason"] == "converged" and summary["pixel_error"] < 20, summary
-    assert summary["pixel_error"] < 0.5 * summary["start_pixel_error"], summary
+    summary = done.summary
+    assert summary is not None and summary.j0_moves == 4 and summary.j0_source == "probes"  # no warm start
+    # The final ground truth after the swap: the new robot ends at the goal (a `converged` far off
+    # the goal was once seen with the geometric guess of the goal).
+    assert summary.stop_reason == "converged" and summary.pixel_error < 20, summary
+    assert summary.pixel_error < 0.5 * summary.start_pixel_error, summary
     assert any("/gantry3/" in k for _, _, k in log.commands)
 
 

@@ -165,12 +165,10 @@ def test_invalid_goal_features_are_remeasured_until_the_target_bottom_is_in_view
 
 
 def _engineered(rig, goal_from_render: bool) -> EngineeredTaskFunction:
-    from services.controller.node import rgb255
-    from services.scene import TASKS
+    from services.controller.config import task_colours
     from tools.bench_servo import goal_offsets
 
-    t = TASKS[rig.spec.task]
-    p2p = point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb))
+    p2p = point_to_point_for(*task_colours(rig.spec.task))
     return EngineeredTaskFunction(p2p, goal_offsets(rig, p2p) if goal_from_render else None)
 
 

@@ -13,9 +13,8 @@ SEED, MAX_STEPS = 7, 3
 
 
 def in_process_trial() -> dict:
-    from services.controller.node import rgb255
+    from services.controller.config import task_colours
     from services.controller.servo import EngineeredTaskFunction, point_to_point_for, run_servo
-    from services.scene import TASKS
     from tools.simrig import SimRig
 
     p = argparse.ArgumentParser()
@@ -25,9 +24,8 @@ def in_process_trial() -> dict:
     rig = SimRig(task="stack_blocks", seed=SEED)
     try:
         rig.world.reset(SEED)
-        t = TASKS["stack_blocks"]
-        tf = EngineeredTaskFunction(point_to_point_for(rgb255(t.object_rgb), rgb255(t.target_rgb)), None)
-        return run_servo(rig, tf, uvs_settings_from_args(args)).summary()
+        tf = EngineeredTaskFunction(point_to_point_for(*task_colours("stack_blocks")), None)
+        return run_servo(rig, tf, uvs_settings_from_args(args)).summary().model_dump()
     finally:
         rig.close()
 
