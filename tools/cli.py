@@ -41,6 +41,7 @@ def _optional_commands() -> None:
         "up": ("tools.up", "start and supervise the services of a stack file"),
         "record": ("tools.record", "record a key expression to an MCAP file"),
         "replay": ("tools.replay", "replay an MCAP recording onto the bus"),
+        "export": ("tools.export", "convert an MCAP recording to another profile (foxglove: JSON and RawImage)"),
         "view": ("tools.view", "live web view of frames with rewards and controller state"),
     }
     for name, (module, help_text) in extra.items():

@@ -1,7 +1,9 @@
-"""`eyehand record [KEYEXPR] -o run.mcap [--duration S]`: record raw bus payloads to an MCAP file.
+"""`eyehand record [KEYEXPR] -o run.mcap [--duration S] [--profile foxglove]`: record bus payloads to an MCAP file.
 
-One channel per key, payloads exactly as received (msgpack), each key's message JSON Schema
-embedded; log time = receive time, publish time = the message's stamp_ns (tools.mcap_io).
+One channel per key, each with its JSON Schema; log time = receive time, publish time = the
+message's stamp_ns (tools.mcap_io). Profile "lossless" (the default) keeps the payloads exactly
+as received (msgpack); "foxglove" writes frames as foxglove.RawImage and the other messages as
+JSON, which Foxglove shows (tools.foxglove); `eyehand export` converts a file between the two.
 Stops after --duration seconds, --max-messages messages, or on Ctrl-C/SIGTERM, and always
 finishes the file (an MCAP without its summary is still readable by `mcap recover`).
 """
@@ -22,7 +24,7 @@ from schemas import keys
 from schemas.codec import now_ns
 from services.bus import Bus, add_bus_arguments, bus_settings_from_args
 from services.runtime import stop_on_signals
-from tools.mcap_io import COMPRESSION, McapRecorder
+from tools.mcap_io import COMPRESSION, PROFILES, McapRecorder
 
 log = logging.getLogger("eyehand.record")
 QUEUE_DEPTH = 4096  # samples waiting for the writer; at 30 frames/s about two minutes of slack
@@ -37,7 +39,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
     parser.add_argument("--compression", choices=list(COMPRESSION), default="zstd",
                         help="chunk compression (default: %(default)s; lz4 is lighter on the CPU)")
+    add_profile_argument(parser, default="lossless")
     add_bus_arguments(parser)
+
+
+def add_profile_argument(parser: argparse.ArgumentParser, *, default: str) -> None:
+    parser.add_argument("--profile", choices=PROFILES, default=default,
+                        help="lossless: msgpack payloads as on the bus; foxglove: frames as foxglove.RawImage and the "
+                             "other messages as JSON, for Foxglove and other MCAP viewers (more CPU and bytes per "
+                             "frame; replay converts it back) (default: %(default)s)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     started_ns = now_ns()
     meta = {"keyexpr": keyexpr, "rig": settings.rig, "host": socket.gethostname(), "started_ns": str(started_ns)}
-    recorder = McapRecorder(args.output, compression=args.compression, metadata=meta)
+    recorder = McapRecorder(args.output, compression=args.compression, metadata=meta, profile=args.profile)
     bar = tqdm(desc=f"recording {keyexpr}", unit="msg", file=sys.stderr, disable=None)
     t0 = time.monotonic()
     try:
@@ -98,11 +108,22 @@ def run(args: argparse.Namespace) -> int:
         recorder.close()
     elapsed = time.monotonic() - t0
     print(f"recorded {recorder.total()} messages on {len(recorder.counts)} keys in {elapsed:.1f} s to {args.output}"
+          + (f" ({args.profile} profile)" if args.profile != "lossless" else "")
           + (f"; {dropped} dropped (writer too slow)" if dropped else ""))
+    print_written(recorder)
+    return 0
+
+
+def print_written(recorder: McapRecorder) -> None:
+    """Per key: type, messages and bytes written; then what the foxglove profile could not convert."""
     for key in sorted(recorder.counts):
         print(f"  {key:<48} {keys.message_type_for(key) or '-':<16} {recorder.counts[key]:>7} msgs "
               f"{recorder.bytes[key] / 1e6:>9.2f} MB")
-    return 0
+    if recorder.skipped_count:
+        print(f"  left out {recorder.skipped_count} payloads that do not decode as their key's message "
+              f"(the {recorder.profile} profile cannot convert them):", file=sys.stderr)
+        for key, reason in sorted(recorder.skipped.items()):
+            print(f"    {key}: {reason}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Payloads go out byte for byte as recorded, each on its original key (or the same key under
 another rig with --rig), with the recorded receive-time spacing divided by --rate
 (--rate 0: as fast as the bus takes them). Publishers block rather than drop, so every
-recorded message is delivered to whoever subscribes.
+recorded message is delivered to whoever subscribes. A recording of the foxglove profile
+(JSON, RawImage) is converted back to the bus's msgpack messages as it is read.
 """
 
 from __future__ import annotations
@@ -132,7 +133,9 @@ def run(args: argparse.Namespace) -> int:
             for p in pubs.values():
                 p.undeclare()
     moved = f" into rig {args.rig}" if args.rig else ""
-    print(f"replayed {stats.sent} of {total} messages{moved} in {stats.elapsed:.2f} s "
+    profile = summary.metadata.get("profile", "lossless")
+    converted = f" ({profile} profile, converted back to msgpack)" if profile != "lossless" else ""
+    print(f"replayed {stats.sent} of {total} messages{moved}{converted} in {stats.elapsed:.2f} s "
           f"(recorded {summary.duration:.2f} s, rate {args.rate:g}); worst lateness {stats.max_late * 1e3:.1f} ms")
     return 130 if stop.is_set() else 0
 

@@ -1,5 +1,6 @@
 """MCAP record and replay: real processes on a private loopback bus, byte-identical payloads, timing kept."""
 
+import base64
 import json
 import socket
 import subprocess
@@ -8,12 +9,13 @@ import threading
 import time
 from pathlib import Path
 
+import jsonschema
 import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from schemas import JointCommand, encode, encode_frame
+from schemas import Frame, JointCommand, decode, encode, encode_frame
 from schemas.export import json_schema
 from services.bus import Bus, BusSettings
 from tools.mcap_io import McapRecorder, RecordingError, peek_stamp, read_messages, rename_rig, summarize
@@ -77,31 +79,43 @@ def test_broken_recordings_are_named(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    """A real recording: `eyehand record` in one process, the publisher in another (made once per module)."""
+def recordings(tmp_path_factory) -> dict[str, Path]:
+    """One real stream recorded twice at once, lossless and foxglove: `eyehand record` twice, the publisher in
+    a third process (made once per module)."""
     eyehand_cmd = [sys.executable, "-m", "tools.cli"]
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         free_port = s.getsockname()[1]
-    out = tmp_path_factory.mktemp("rec") / "run.mcap"
+    folder = tmp_path_factory.mktemp("rec")
+    out = {"lossless": folder / "run.mcap", "foxglove": folder / "run.foxglove.mcap"}
     total = sum(EXPECTED.values())
-    rec = subprocess.Popen([*eyehand_cmd, "record", "eyehand/rr/**", "-o", str(out), "--port", str(free_port),
-                            "--max-messages", str(total), "--duration", "30"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    recs = {profile: subprocess.Popen([*eyehand_cmd, "record", "eyehand/rr/**", "-o", str(path), "--port", str(free_port),
+                                       "--max-messages", str(total), "--duration", "30"]
+                                      + (["--profile", profile] if profile != "lossless" else []),
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for profile, path in out.items()}
     try:
-        while "recording eyehand/rr/**" not in (line := rec.stderr.readline()):
-            assert line, "recorder died before subscribing"
+        for rec in recs.values():
+            while "recording eyehand/rr/**" not in (line := rec.stderr.readline()):
+                assert line, "recorder died before subscribing"
         pub = subprocess.run([sys.executable, str(PUBLISHER), str(free_port), "rr", str(N)], capture_output=True,
                              text=True, timeout=30)
         assert pub.stdout.strip() == "sent", pub.stderr
-        stdout, stderr = rec.communicate(timeout=30)
+        for profile, rec in recs.items():
+            stdout, stderr = rec.communicate(timeout=30)
+            assert rec.returncode == 0, stderr
+            assert f"recorded {total} messages on 3 keys" in stdout, (profile, stdout)
     finally:
-        if rec.poll() is None:
-            rec.kill()
-            rec.wait()
-    assert rec.returncode == 0, stderr
-    assert f"recorded {total} messages on 3 keys" in stdout
+        for rec in recs.values():
+            if rec.poll() is None:
+                rec.kill()
+                rec.wait()
     return out
+
+
+@pytest.fixture(scope="module")
+def recording(recordings) -> Path:
+    return recordings["lossless"]
 
 
 def test_record_writes_one_channel_per_key_with_schemas(recording):
@@ -177,3 +191,163 @@ def test_replay_rate_and_key_filter(recording, eyehand_cmd, free_port):
     bad = subprocess.run([*eyehand_cmd, "replay", str(recording), "--keys", "nothing/**"], capture_output=True,
                          text=True, timeout=30)
     assert bad.returncode == 2 and "no key of" in bad.stderr and "eyehand/rr/robot/arm/command" in bad.stderr
+
+
+# --- the foxglove profile: JSON messages, frames as foxglove.RawImage ---
+
+
+def by_key(messages) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for m in messages:
+        out.setdefault(m.key, []).append(m)
+    return out
+
+
+def stored(path: Path) -> list[tuple]:
+    """(schema, channel, message) of every message of a file, as the mcap reader gives them."""
+    with open(path, "rb") as f:
+        return list(make_reader(f).iter_messages(log_time_order=True))
+
+
+def test_foxglove_profile_decodes_every_message_with_the_schema_it_names(recordings):
+    lossless = by_key(read_messages(recordings["lossless"]))
+    frames = {f.seq: f for f in (decode(m.payload, Frame) for m in lossless["eyehand/rr/camera/main/frame"])}
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    names, images = {}, 0
+    with open(recordings["foxglove"], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        assert counts == EXPECTED
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["eyehand"]["profile"] == "foxglove"
+    for schema, channel, message in stored(recordings["foxglove"]):
+        assert channel.message_encoding == "json" and schema is not None and schema.encoding == "jsonschema"
+        names[channel.topic] = schema.name
+        if schema.id not in validators:
+            doc = json.loads(schema.data)
+            jsonschema.validators.validator_for(doc).check_schema(doc)
+            validators[schema.id] = jsonschema.validators.validator_for(doc)(doc)
+        body = json.loads(message.data)
+        validators[schema.id].validate(body)  # raises with the path of the first field that does not fit
+        if schema.name == "foxglove.RawImage":
+            assert json.loads(schema.data)["properties"]["data"] == {"type": "string", "contentEncoding": "base64",
+                                                                      "description": "Raw image data"}
+            pixels = base64.b64decode(body["data"], validate=True)
+            original = frames[body["eyehand"]["seq"]]
+            assert (body["frame_id"], body["width"], body["height"], body["encoding"], body["step"]) == (
+                "main", original.width, original.height, "rgb8", original.width * 3)
+            assert np.array_equal(np.frombuffer(pixels, np.uint8).reshape(original.image().shape), original.image())
+            t = original.capture_ns or original.stamp_ns
+            assert body["timestamp"] == {"sec": t // 10**9, "nsec": t % 10**9}
+            assert message.publish_time == original.stamp_ns
+            images += 1
+        elif schema.name == "eyehand.Opaque":
+            assert base64.b64decode(body["data"], validate=True).startswith(b"not msgpack ")
+        else:
+            assert body["_t"] == schema.name and message.publish_time == body["stamp_ns"]
+    assert names == {"eyehand/rr/robot/arm/command": "JointCommand", "eyehand/rr/camera/main/frame": "foxglove.RawImage",
+                     "eyehand/rr/extra/blob": "eyehand.Opaque"}
+    assert images == len(frames) == EXPECTED["eyehand/rr/camera/main/frame"]
+    # Read back, the foxglove file gives the bus payloads of the same stream, byte for byte.
+    again = by_key(read_messages(recordings["foxglove"]))
+    assert {k: [m.payload for m in v] for k, v in again.items()} == {k: [m.payload for m in v] for k, v in lossless.items()}
+
+
+def test_export_converts_both_ways_with_the_function_record_uses(recordings, eyehand_cmd, tmp_path):
+    fox, back = tmp_path / "out" / "fox.mcap", tmp_path / "back.mcap"
+    out = subprocess.run([*eyehand_cmd, "export", str(recordings["lossless"]), str(fox)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert f"exported {sum(EXPECTED.values())} messages on 3 keys" in out.stdout and "(foxglove profile)" in out.stdout
+    src = stored(recordings["lossless"])
+    exported = stored(fox)
+    assert [(c.topic, m.log_time, m.publish_time) for _, c, m in exported] == [
+        (c.topic, m.log_time, m.publish_time) for _, c, m in src]
+    # The same JSON as `record --profile foxglove` wrote from the live stream.
+    recorded = {k: [m.data for _, _, m in v] for k, v in by_key_stored(stored(recordings["foxglove"])).items()}
+    assert {k: [m.data for _, _, m in v] for k, v in by_key_stored(exported).items()} == recorded
+    with open(fox, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["eyehand"]
+    assert meta["profile"] == "foxglove" and meta["exported_from"] == "run.mcap" and meta["keyexpr"] == "eyehand/rr/**"
+    out = subprocess.run([*eyehand_cmd, "export", str(fox), str(back), "--profile", "lossless"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert [(c.topic, c.message_encoding, m.data, m.log_time) for _, c, m in stored(back)] == [
+        (c.topic, c.message_encoding, m.data, m.log_time) for _, c, m in src]
+    assert not list(tmp_path.rglob("*.part"))
+
+
+def by_key_stored(messages) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for item in messages:
+        out.setdefault(item[1].topic, []).append(item)
+    return out
+
+
+def test_replay_of_a_foxglove_recording_publishes_the_bus_messages(recordings, eyehand_cmd, free_port):
+    want = by_key(read_messages(recordings["lossless"]))
+    got: dict[str, list[bytes]] = {}
+    lock = threading.Lock()
+
+    def on_raw(key, payload):
+        with lock:
+            got.setdefault(key, []).append(payload)
+
+    with Bus(BusSettings.loopback(free_port, rig="rr"), service="test") as bus:
+        bus.subscribe_raw("eyehand/rr/**", on_raw)
+        out = subprocess.run([*eyehand_cmd, "replay", str(recordings["foxglove"]), "--port", str(free_port), "--rate", "0"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        end = time.monotonic() + 5
+        while sum(map(len, got.values())) < sum(EXPECTED.values()) and time.monotonic() < end:
+            time.sleep(0.02)
+    assert "(foxglove profile, converted back to msgpack)" in out.stdout
+    assert got == {k: [m.payload for m in v] for k, v in want.items()}
+
+
+def test_foxglove_profile_bad_input_is_named(recording, eyehand_cmd, tmp_path):
+    for cmd in (["record", "-o", str(tmp_path / "x.mcap")], ["export", str(recording), str(tmp_path / "x.mcap")]):
+        out = subprocess.run([*eyehand_cmd, *cmd, "--profile", "rosbag"], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 2 and "--profile: invalid choice: 'rosbag'" in out.stderr, out.stderr
+    out = subprocess.run([*eyehand_cmd, "export", str(tmp_path / "missing.mcap"), str(tmp_path / "x.mcap")],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "cannot read recording" in out.stderr and "missing.mcap" in out.stderr
+    out = subprocess.run([*eyehand_cmd, "export", str(recording), str(recording)], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 2 and "is the recording itself" in out.stderr
+    assert not (tmp_path / "x.mcap").exists()
+    with pytest.raises(RecordingError, match="profile 'rosbag' must be one of lossless, foxglove"):
+        McapRecorder(tmp_path / "y.mcap", profile="rosbag")
+
+
+def test_foxglove_recorder_leaves_out_payloads_it_cannot_convert(tmp_path):
+    path = tmp_path / "f.mcap"
+    with McapRecorder(path, profile="foxglove") as rec:
+        assert rec.add("eyehand/a/camera/main/frame", encode_frame("main", np.zeros((4, 5, 3), np.uint8), seq=1), 10)
+        assert not rec.add("eyehand/a/camera/main/frame", b"\xc1 not a frame", 20)
+    assert rec.counts == {"eyehand/a/camera/main/frame": 1} and rec.skipped_count == 1
+    assert "eyehand/a/camera/main/frame" in rec.skipped
+    assert [m.log_time for m in read_messages(path)] == [10]
+
+
+def test_replay_refuses_a_foxglove_file_it_cannot_convert_back(tmp_path, eyehand_cmd, free_port):
+    """A RawImage written elsewhere (no eyehand fields): replay names the foxglove profile and stops."""
+    from mcap.writer import Writer
+
+    from tools.foxglove import RAW_IMAGE, RAW_IMAGE_SCHEMA
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(name=RAW_IMAGE, encoding="jsonschema", data=json.dumps(RAW_IMAGE_SCHEMA).encode())
+        cid = w.register_channel(topic="eyehand/rr/camera/main/frame", message_encoding="json", schema_id=sid)
+        body = {"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "cam", "width": 1, "height": 1, "encoding": "rgb8",
+                "step": 3, "data": base64.b64encode(b"abc").decode()}
+        w.add_message(channel_id=cid, log_time=1, publish_time=1, data=json.dumps(body).encode())
+        w.finish()
+    with pytest.raises(RecordingError, match="foxglove profile.*eyehand fields"):
+        list(read_messages(path))
+    out = subprocess.run([*eyehand_cmd, "replay", str(path), "--wait", "0", "--port", str(free_port)], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "foxglove profile" in out.stderr and "Traceback" not in out.stderr, out.stderr
