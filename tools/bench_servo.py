@@ -59,7 +59,7 @@ def _models(specs: list[str], cameras: tuple[str, ...]) -> dict:
 
 def goal_offsets(rig, p2p) -> list[np.ndarray]:
     """Teaching by showing: the object-minus-target offsets in a render of the robot at the goal."""
-    from services.controller.servo import EngineeredTaskFunction
+    from services.controller.engineered import EngineeredTaskFunction
 
     w = rig.world
     q = w.q
@@ -72,12 +72,8 @@ def goal_offsets(rig, p2p) -> list[np.ndarray]:
 def run_trials(controller: str, args: argparse.Namespace, cameras: tuple[str, ...], runners: dict | None) -> list[dict]:
     from services.controller.__main__ import uvs_settings_from_args
     from services.controller.config import task_colours
-    from services.controller.servo import (
-        EngineeredTaskFunction,
-        LearnedTaskFunction,
-        point_to_point_for,
-        run_servo,
-    )
+    from services.controller.engineered import EngineeredTaskFunction, point_to_point_for
+    from services.controller.servo import LearnedTaskFunction, run_servo
     from tools.simrig import SimRig
 
     args.task_function = controller

@@ -12,7 +12,6 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
@@ -31,9 +30,9 @@ from schemas import (
 from schemas import keys as K
 from services.bus import Bus, BusSettings, Publisher, QueryTimeout, RemoteError
 from services.controller.config import ControllerSettings
+from services.controller.engineered import EngineeredTaskFunction, load_goal_image, point_to_point_for
 from services.controller.servo import (
     Capture,
-    EngineeredTaskFunction,
     LearnedTaskFunction,
     RobotDesc,
     RobotLost,
@@ -42,30 +41,11 @@ from services.controller.servo import (
     Settled,
     Truth,
     WarmStart,
-    point_to_point_for,
     run_servo,
 )
 
 log = logging.getLogger("eyehand.controller")
 REPEAT_S = 0.25
-
-
-def load_goal_image(path) -> np.ndarray:
-    """RGB image from a PNG/JPG, or the last frame of a video (a demonstration ends at the goal)."""
-    import cv2
-
-    if not Path(path).is_file():
-        raise ServoError(f"goal image {path} does not exist")
-    img = cv2.imread(str(path))
-    if img is None:
-        cap = cv2.VideoCapture(str(path))
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        cap.set(cv2.CAP_PROP_POS_FRAMES, max(n - 1, 0))
-        ok, img = cap.read()
-        cap.release()
-        if not ok:
-            raise ServoError(f"goal image {path} is neither an image nor a readable video")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 class BusRig:

@@ -6,20 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from schemas.tasks import SUCCESS_PX
+from services.controller.engineered import EngineeredTaskFunction, point_to_point_for
 from services.controller.features import BlobNotFound, PointToPoint, PointToPointSettings
-from services.controller.servo import (
-    Capture,
-    EngineeredTaskFunction,
-    RobotDesc,
-    Settled,
-    Truth,
-    point_to_point_for,
-    run_servo,
-)
+from services.controller.servo import Capture, RobotDesc, Settled, Truth, run_servo
 from services.controller.uvs import UVSSettings
 
 RED, BLUE = (220, 30, 30), (30, 60, 220)
-SUCCESS_PX = 20.0
 
 
 # ---------------------------------------------------------------------- a fake rig, no rendering

@@ -14,7 +14,8 @@ SEED, MAX_STEPS = 7, 3
 
 def in_process_trial() -> dict:
     from services.controller.config import task_colours
-    from services.controller.servo import EngineeredTaskFunction, point_to_point_for, run_servo
+    from services.controller.engineered import EngineeredTaskFunction, point_to_point_for
+    from services.controller.servo import run_servo
     from tools.simrig import SimRig
 
     p = argparse.ArgumentParser()
