@@ -2,6 +2,7 @@ import json
 import shutil
 
 import pytest
+from images import assert_picture
 
 from services.reward.model import TaskFunctionRunner, load_model
 from tools.train.trainer import TrainError, TrainSettings, train
@@ -20,7 +21,7 @@ def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_pa
     assert m["rank_share"] > 0.6, m
     assert m["step_rank"]["8"] > 0.7, m
     assert m["kendall_direct"] > 0.2, m
-    assert res.curve_path.exists() and res.curve_path.stat().st_size > 1000
+    assert_picture(res.curve_path, 300, 200, min_colours=32)  # a drawn learning curve, not a blank canvas
     side = json.loads(res.sidecar_path.read_text())
     assert side["task"] == "square_to_goal" and side["d"] == 3  # the demos' own task, from their sidecars
     assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4, "focus": []}
