@@ -26,6 +26,13 @@ def goal_video(tmp_path_factory):
     return str(out / "demo_000.avi")
 
 
+def wait_up(bus: Bus, procs, robot: str = "arm6", cameras: tuple[str, ...] = ("main",)) -> None:
+    """Until the robot's and the cameras' liveliness tokens reach this test's session."""
+    want = {K.alive(bus.rig, "robot", robot)} | {K.alive(bus.rig, "camera", c) for c in cameras}
+    up = lambda: want <= set(bus.alive_now(K.alive_all(bus.rig), timeout=0.5))  # noqa: E731
+    assert wait_for(up, 60), f"not all up of {sorted(want)}"
+
+
 class StatusLog:
     def __init__(self, bus: Bus):
         self.items: list[ControllerStatus] = []
@@ -52,7 +59,7 @@ def test_engineered_loop_shrinks_the_error(procs, goal_video):
     procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         log = StatusLog(bus)
-        time.sleep(2.0)
+        wait_up(bus, procs)
         ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "40",
                           "--goal-image", goal_video)
         assert ctl.wait(240) == 0, procs.log("controller")
@@ -72,7 +79,7 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
     procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         log = StatusLog(bus)
-        time.sleep(2.0)
+        wait_up(bus, procs)
         procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40",
                     "--goal-image", goal_video)
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
@@ -81,7 +88,7 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
         assert wait_for(lambda: "holding" in log.phases(), 10), procs.log("controller")
         holding = next(s for s in log.items if s.phase == "holding")
         assert holding.stop_reason == "robot_lost"
-        time.sleep(1.0)
+        time.sleep(1.0)  # not a synchronisation: the window in which a late command would show
         # no command to the lost robot after it went (one in flight at the kill may land just after)
         late = [c for t, c, k in log.commands if t > t_kill + 0.5 and "/arm6/" in k]
         assert not late
@@ -113,7 +120,7 @@ def test_a_hostile_huge_seq_does_not_stop_the_servo(procs):
         log = StatusLog(bus)
         states: list[JointState] = []
         bus.subscribe(K.robot_state(bus.rig, "arm6"), JointState, lambda m, k: states.append(m))
-        time.sleep(2.0)
+        wait_up(bus, procs)
         ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "20")
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
         pub = hostile.publisher(K.robot_command(bus.rig, "arm6"))
@@ -138,7 +145,7 @@ def test_realtime_moves_complete_without_a_hold_and_a_killed_controller_is_held_
         log = StatusLog(bus)
         states: list[tuple[float, JointState]] = []
         bus.subscribe(K.robot_state(bus.rig, "arm6"), JointState, lambda m, k: states.append((time.monotonic(), m)))
-        time.sleep(2.0)
+        wait_up(bus, procs)
         procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40")
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 2 for s in log.items), 180), procs.log("controller")
         moves = len({c.seq for _, c, _ in log.commands})
@@ -152,7 +159,7 @@ def test_realtime_moves_complete_without_a_hold_and_a_killed_controller_is_held_
               f"{'held' if states[-1][1].holding else 'settled'} in {stopped_s:.2f} s")
         assert stopped_s < 1.0
         q = states[-1][1].q
-        time.sleep(1.0)
+        time.sleep(1.0)  # the window in which a held robot would drift
         assert max(abs(a - b) for a, b in zip(states[-1][1].q, q, strict=True)) < 0.01  # and stays
 
 
@@ -166,7 +173,7 @@ def test_the_controller_waits_for_a_late_reward_service_and_starts_over_after_it
         procs.start("controller", "run", "controller", "--max-steps", "200")
         waiting = lambda: [s for s in log.items if s.phase == "waiting_peers"]  # noqa: E731
         assert wait_for(lambda: any("reward service" in s.message for s in waiting()), 60), procs.log("controller")
-        time.sleep(1.0)
+        time.sleep(1.0)  # the window in which a controller that did not wait would start
         assert "estimating" not in log.phases()  # nothing moves without the reward service
         reward = ["run", "reward", "--model", str(model_file), "--device", "cpu"]
         procs.start("reward", *reward)
