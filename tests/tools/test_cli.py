@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import wait_for
 
 PEER = Path(__file__).resolve().parents[1] / "services" / "bus" / "peer_process.py"
 
@@ -67,8 +68,7 @@ def test_monitor_shows_a_publisher_from_another_process(eyehand_cmd, free_port):
         mon = subprocess.Popen([*eyehand_cmd, "monitor", "eyehand/**", "--duration", "4", "--listen", "tcp/127.0.0.1:0",
                                 "--connect", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_line(mon.stderr, "watching")
-        time.sleep(0.5)  # the subscription reaches the peer
-        peer.stdin.write("go\n")
+        peer.stdin.write("go\n")  # the peer publishes once the monitor's subscription has reached it
         peer.stdin.flush()
         out, _ = mon.communicate(timeout=30)
         assert mon.returncode == 0
@@ -152,7 +152,7 @@ def test_demos_record_writes_a_live_camera_to_video(eyehand_cmd, free_port, tmp_
     with Bus(BusSettings.loopback(free_port, rig="r")) as bus:
         pub = bus.publisher("eyehand/r/camera/main/frame")
         wait_line(rec.stderr, "recording")
-        time.sleep(0.5)
+        assert wait_for(lambda: pub._pub.matching_status.matching, 30)  # the recorder's subscription is here
         for _ in range(200):
             img = np.zeros((48, 64, 3), np.uint8)
             img[:, :, 0] = 200  # red in RGB

@@ -15,6 +15,9 @@ def main() -> None:
         pub = bus.publisher(f"eyehand/{rig}/robot/arm/command")
         print("ready", flush=True)
         sys.stdin.readline()  # the test says go
+        end = time.monotonic() + 30
+        while not pub._pub.matching_status.matching and time.monotonic() < end:
+            time.sleep(0.01)  # the test's subscription has not reached us yet
         for i in range(20):
             pub.put(JointCommand(session="test", robot="arm", q=[0.1 * i, 0.0]))
             pub.put_bytes(b"\xc1 not msgpack")

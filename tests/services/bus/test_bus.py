@@ -38,8 +38,7 @@ def test_typed_messages_cross_processes_and_garbage_is_counted(peer, free_port):
     got: list[JointCommand] = []
     with Bus(BusSettings.loopback(free_port, rig="t"), service="test") as bus:
         bus.subscribe("eyehand/t/robot/*/command", JointCommand, lambda m, k: got.append(m))
-        time.sleep(0.5)
-        peer.stdin.write("go\n")
+        peer.stdin.write("go\n")  # the peer publishes once this subscription has reached it
         peer.stdin.flush()
         assert peer.stdout.readline().strip() == "sent"
         assert wait_for(lambda: len(got) == 20)
@@ -50,7 +49,7 @@ def test_typed_messages_cross_processes_and_garbage_is_counted(peer, free_port):
 
 def test_query_reply_and_remote_errors(peer, free_port):
     with Bus(BusSettings.loopback(free_port, rig="t"), service="test") as bus:
-        time.sleep(0.3)
+        assert wait_for(lambda: bus.alive_now("eyehand/t/alive/**", timeout=0.5))  # the peer's declarations are here
         status = bus.query("eyehand/t/controller/goal", ServoGoal(action="hold"), ControllerStatus)
         assert status.message == "hold"
         # the wrong request type is refused by the far side with a reason
