@@ -10,6 +10,7 @@ from procs import wait_for
 
 from schemas import ControllerStatus, JointCommand
 from schemas import keys as K
+from schemas.tasks import SUCCESS_PX
 from services.bus import Bus, BusSettings
 
 pytestmark = pytest.mark.slow
@@ -70,7 +71,7 @@ def test_engineered_loop_shrinks_the_error(procs, goal_video):
     assert summary.move_kinds["probe"] == 4 and summary.moves == sum(summary.move_kinds.values())
     assert summary.pixel_error < 0.5 * summary.start_pixel_error, summary
     if summary.stop_reason == "converged":  # a convergence claim is checked against the ground truth
-        assert summary.pixel_error < 20, summary
+        assert summary.pixel_error < SUCCESS_PX, summary
     assert "estimating" in log.phases() and "servoing" in log.phases()
 
 
@@ -104,7 +105,7 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
     assert summary is not None and summary.j0_moves == 4 and summary.j0_source == "probes"  # no warm start
     # The final ground truth after the swap: the new robot ends at the goal (a `converged` far off
     # the goal was once seen with the geometric guess of the goal).
-    assert summary.stop_reason == "converged" and summary.pixel_error < 20, summary
+    assert summary.stop_reason == "converged" and summary.pixel_error < SUCCESS_PX, summary
     assert summary.pixel_error < 0.5 * summary.start_pixel_error, summary
     assert any("/gantry3/" in k for _, _, k in log.commands)
 

@@ -1,12 +1,13 @@
 """Report arithmetic on hand-made trial records: success counts, the paper's 'mean error' over
 successes, and the failure kinds the report names."""
 
+from schemas.tasks import judge
 from tools.eval.stats import failure_kinds, row_stats, servo_cost
 
 
 def trial(px, cm, reason="converged", ok=True, steps=10):
-    return {"pixel_error": px, "error_3d_m": None if cm is None else cm / 100, "success_px": px is not None and px < 20,
-            "success_3d": cm is not None and cm < 1, "success_3d_2cm": cm is not None and cm < 2, "stop_reason": reason,
+    m = None if cm is None else cm / 100
+    return {"pixel_error": px, "error_3d_m": m, **judge(px, m), "stop_reason": reason,
             "ok": ok, "steps": steps, "j0_time_s": 6.0, "wall_s": 3.0, "moves": steps + 6, "j0_moves": 4}
 
 
