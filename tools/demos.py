@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--shadows", action="store_true", help="render shadows (about 3x slower; match the camera)")
     g.add_argument("--codec", choices=["mp4", "lossless"], default="mp4",
                    help="mp4 (mp4v, small) or lossless (FFV1 .avi: no codec noise in frame differences)")
+    g.add_argument("--hide-carrier", action="store_true",
+                   help="paint the hand (or tool) gray in every frame, from the renderer's segmentation; train on "
+                        "such demos and the task function sees no carrier, which the sim camera's --hide-carrier "
+                        "matches for the robot (works for objects and targets of any colour, e.g. plug_in's white socket)")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("sheet", help="contact-sheet PNG of a video", description="Write a grid of evenly spaced "
@@ -80,7 +84,7 @@ def _generate(args: argparse.Namespace) -> int:
         paths = generate_demos(args.task, args.count, args.out, seed=args.seed, carrier=args.carrier, codec=args.codec,
                                hand_appearance=args.hand_appearance, robot=args.robot, camera=cams, fps=args.fps,
                                size=args.size, variation=args.variation, shadows=args.shadows,
-                               max_frames=args.max_frames)
+                               max_frames=args.max_frames, hide_carrier=args.hide_carrier)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

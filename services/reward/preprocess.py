@@ -75,6 +75,10 @@ class PreprocessSettings(BaseModel):
     """Object-centred input: keep only pixels of these RGB colours (0..1; the task's object and
     target), everything else turns mid-gray. Hides what carries the object, so a model trained on
     a bare hand sees the same input when the robot's arm carries it (empty: off)."""
+    carrier_hidden: bool = False
+    """The frames come with their carrier (hand, tool or robot) already painted the focus fill:
+    demos made with ``--hide-carrier`` and the sim camera's ``--hide-carrier``. Preprocessing
+    changes nothing for it; a model trained so must be fed such frames, and its checks render so."""
 
     @field_validator("size")
     @classmethod

@@ -62,10 +62,13 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
                    hand_appearance: Literal["fixed", "varied"] = "varied", robot: str = "arm6",
                    camera: str | Sequence[str] = "main", fps: int = 30, size: int = 580,
                    variation: str | None = None, shadows: bool = False, max_frames: int = 150,
-                   progress: bool = True, codec: Literal["mp4", "lossless"] = "mp4") -> list[Path]:
+                   progress: bool = True, codec: Literal["mp4", "lossless"] = "mp4",
+                   hide_carrier: bool = False) -> list[Path]:
     """Render `count` demonstrations; returns the main video paths (demo_XXX.mp4, plus
     demo_XXX_<cam>.mp4 for other cameras). Same arguments, same videos. codec "lossless" writes
-    FFV1 .avi instead: no codec noise in the frame differences (live sim frames have none)."""
+    FFV1 .avi instead: no codec noise in the frame differences (live sim frames have none).
+    hide_carrier: the hand (or tool) is painted gray in every frame (Renderer.render), as the sim
+    camera paints the robot with --hide-carrier; the sidecar says so (carrier_hidden)."""
     if carrier not in ("hand", "gripper-tool"):
         raise ValueError(f"carrier {carrier!r} must be 'hand' or 'gripper-tool'")
     if hand_appearance not in ("fixed", "varied"):
@@ -102,7 +105,7 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
             rec = {"frame": k, "t": k / fps, "progress": float(prog), "object_pos": scene.object_pos.tolist(),
                    "error_px": err.pixel, "error_m": err.metric_m, "angle_deg": err.angle_deg, "object_px": {}}
             for c, (_, wr) in writers.items():
-                wr.write(cv2.cvtColor(renderer.render(camera=c), cv2.COLOR_RGB2BGR))
+                wr.write(cv2.cvtColor(renderer.render(camera=c, hide_carrier=hide_carrier), cv2.COLOR_RGB2BGR))
                 rec["object_px"][c] = project(CAMERAS[c], scene.object_pos, size, size).tolist()
             frames.append(rec)
         for _, wr in writers.values():
@@ -112,6 +115,7 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
         side = {
             "task": task, "task_dof": t.dof, "variation": variation, "carrier": carrier,
             "hand_appearance": hand_appearance, "hand": look.model_dump(mode="json"), "robot": robot,
+            "carrier_hidden": bool(hide_carrier),
             "cameras": cams, "videos": {c: writers[c][0].name for c in cams}, "fps": fps, "size": size,
             "n_frames": len(frames), "seed": seed, "index": i, "spec": spec.model_dump(mode="json"),
             "workspace_box": {c: list(workspace_box(task, c, size)) for c in cams},

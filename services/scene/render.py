@@ -15,6 +15,10 @@ from .errors import SnapshotMismatch  # noqa: E402
 from .scene import Scene  # noqa: E402
 from .spec import SceneSpec  # noqa: E402
 
+CARRIER_FILL = 128
+"""Hidden carrier pixels turn this gray: the reward preprocess' focus fill, so object-centred and
+carrier-hiding input read a covered pixel alike (a test keeps the two equal)."""
+
 
 class Renderer:
     """Deterministic offscreen rendering of a scene (HxWx3 uint8 RGB). Shadows are off by default:
@@ -27,15 +31,31 @@ class Renderer:
         self._r = mujoco.Renderer(self.scene.model, self.height, self.width)
         self._shadows = shadows
 
-    def render(self, snapshot: dict | None = None, camera: str = "main") -> np.ndarray:
-        """Render `snapshot` (default: the scene's current state) from `camera` (main or side)."""
+    def render(self, snapshot: dict | None = None, camera: str = "main", hide_carrier: bool = False) -> np.ndarray:
+        """Render `snapshot` (default: the scene's current state) from `camera` (main or side).
+
+        hide_carrier: what carries the object (the robot, or a demonstrator's hand) turns
+        CARRIER_FILL gray, read exactly off a segmentation pass, so a task function learned from
+        people never sees the arm that servos and the arm is not the hand it learned from."""
         if camera not in CAMERAS:
             raise SnapshotMismatch(f"camera {camera!r} is not one of {sorted(CAMERAS)}")
         if snapshot is not None:
             self.scene.apply(snapshot)
         self._r.update_scene(self.scene.data, camera)
         self._r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self._shadows
-        return self._r.render().copy()
+        img = self._r.render().copy()
+        if hide_carrier:
+            img[self.carrier_mask()] = CARRIER_FILL
+        return img
+
+    def carrier_mask(self) -> np.ndarray:
+        """(H, W) bool: the carrier's pixels in the last rendered view (segmentation of the same scene)."""
+        self._r.enable_segmentation_rendering()
+        try:
+            seg = self._r.render()
+        finally:
+            self._r.disable_segmentation_rendering()
+        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self.scene.carrier_geoms)
 
     def close(self) -> None:
         self._r.close()

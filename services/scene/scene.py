@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from .build import build_model
+from .build import ROBOT_PREFIX, build_model
 from .cameras import CAMERAS, ERROR_IMAGE_SIZE, metres_per_pixel, project
 from .errors import SnapshotMismatch
 from .geom import quat_axis_angle, quat_to_mat, rotation_angle_deg
@@ -61,6 +61,9 @@ class Scene:
         self._kinematics()
         self._goal_pos = self.data.site_xpos[self._goal].copy()
         self._goal_mat = self.data.site_xmat[self._goal].reshape(3, 3).copy()
+        self.carrier_geoms = _carrier_geoms(self.model)
+        """Geom ids of what carries the object (the robot, or the demonstrator's hand or tool),
+        the object itself excluded: the pixels a carrier-hiding render paints over."""
 
     def _kinematics(self) -> None:
         # poses of bodies, sites, cameras and lights: all rendering and errors need
@@ -140,6 +143,24 @@ class Scene:
     def carrier_pose_for(self, ref_pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """Carrier position that puts the object reference point at `ref_pos` with orientation `quat`."""
         return np.asarray(ref_pos) - quat_to_mat(quat) @ np.asarray(self.info.task.object_ref)
+
+
+def _carrier_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Geoms of the bodies under the robot's root or the demo's `carrier` body, minus the object's
+    subtree (the object hangs from the robot's grasp site or the carrier)."""
+    def under(body: int, root: int) -> bool:
+        while body > 0:
+            if body == root:
+                return True
+            body = int(model.body_parentid[body])
+        return False
+
+    obj = model.body("object").id
+    roots = [b for b in range(model.nbody) if model.body(b).name == "carrier"
+             or (model.body(b).name.startswith(ROBOT_PREFIX) and not model.body(int(model.body_parentid[b])).name.startswith(ROBOT_PREFIX))]
+    ids = [g for g in range(model.ngeom) if not under(int(model.geom_bodyid[g]), obj)
+           and any(under(int(model.geom_bodyid[g]), r) for r in roots)]
+    return np.array(ids, dtype=np.int32)
 
 
 def task_errors(task: TaskDef, obj_pos, obj_mat, goal_pos, goal_mat, camera: str = "main") -> Errors:

@@ -285,6 +285,10 @@ def resolve_focus(paths: list[Path], focus: str | None, notes: list[str]) -> tup
     have no sidecar, and a target left out of view would leave the task function blind to it."""
     if focus == "off":
         return ()
+    if focus is None and resolve_carrier_hidden(paths):
+        notes.append("focus: off (the demos hide their carrier, so whole frames show only the scene and the "
+                     "object; --focus auto: object-centred as well)")
+        return ()
     if focus is None:
         found = _sidecar_colours(paths)
         colours = next(iter(found)) if len(found) == 1 else ()
@@ -319,9 +323,26 @@ def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list
     if erase is not None:
         return erase
     if focus and paths and all(sidecar_of(p).get("carrier") == "hand" for p in paths):
-        notes.append("erase: 2 occluders per sample (object-centred bare-hand demos; --erase 0: none)")
+        notes.append("erase: 2 occluders per sample (object-centred or carrier-hidden bare-hand demos; "
+                     "--erase 0: none)")
         return 2
     return 0
+
+
+def resolve_carrier_hidden(paths: list[Path]) -> bool:
+    """Whether the demos' frames hide their carrier (sidecar carrier_hidden): all do, or none. A mix
+    is an error: one model cannot learn from frames where a hand counts and frames where it is gone."""
+    hidden = {bool(sidecar_of(p).get("carrier_hidden", False)) for p in paths}
+    if len(hidden) > 1:
+        raise DemoError("some demos hide their carrier and some do not (sidecar carrier_hidden): "
+                        "train on demos generated alike")
+    return hidden == {True}
+
+
+def object_colour(paths: list[Path]) -> tuple[float, float, float] | None:
+    """The object's colour the demo sidecars agree on (object_rgb), or None."""
+    found = {tuple(float(c) for c in sidecar_of(p)["object_rgb"]) for p in paths if "object_rgb" in sidecar_of(p)}
+    return found.pop() if len(found) == 1 else None
 
 
 def load_demo(

@@ -69,7 +69,8 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
     renderers = {c: Renderer(spec, width=int(src[0]), height=int(src[1])) for c in cams}
     try:
         def prepped(cam: str) -> np.ndarray:
-            return runners[cam].prep(renderers[cam].render(world.snapshot(), cam))
+            hide = runners[cam].settings.carrier_hidden  # render as the model's camera would
+            return runners[cam].prep(renderers[cam].render(world.snapshot(), cam, hide_carrier=hide))
 
         def views_at(position: np.ndarray, q0: np.ndarray) -> dict[str, np.ndarray] | None:
             try:

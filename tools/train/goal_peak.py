@@ -10,10 +10,11 @@ object about its centre: one camera sees a move along its ray only as a change o
 nearer the camera over the target looks like the goal, larger), and that false optimum of a
 single view is what the servo found when the other view's reward was weaker.
 
-Only object-centred input (PreprocessSettings.focus) tells object pixels apart: they are the
-kept pixels whose hue is nearest the first focus colour (the object's; the others are targets).
-Where the object was, the displaced copy shows the focus fill gray, as anything uncovered does
-under focus when it is not the target's colour.
+The object's pixels: under object-centred input (PreprocessSettings.focus) the kept pixels whose
+hue is nearest the first focus colour (the object's; the others are targets); in carrier-hidden
+whole frames the pixels of the object's own colour (colour_masks). Where the object was, the
+displaced copy shows the focus fill gray, as anything uncovered does under focus and as a hidden
+carrier does.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import cv2
 import numpy as np
 import torch
 
-from services.reward.preprocess import FOCUS_FILL, focus_refs
+from services.reward.preprocess import FOCUS_FILL, focus_mask, focus_refs
 
 KEPT_MIN_DIFF = 12
 """A prepared pixel is kept (not the focus fill) when a channel differs from the fill by more:
@@ -47,6 +48,16 @@ def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ..
         d = np.minimum(d, 360.0 - d)
         out[i] = kept & (np.argmin(d, -1) == 0)
     return out
+
+
+def colour_masks(frames: np.ndarray, rgb: tuple[float, float, float]) -> np.ndarray:
+    """(N, H, W) bool: object pixels of prepared whole RGB frames (N, 3, H, W) uint8 by the object's
+    colour alone (carrier-hidden input, where nothing else is gray-filled: the hue test of focus)."""
+    if frames.ndim != 4 or frames.shape[1] != 3:
+        raise ValueError(f"colour masks need RGB frames (N, 3, H, W), got {frames.shape}")
+    refs = focus_refs([rgb])
+    return np.stack([focus_mask(np.ascontiguousarray(f.transpose(1, 2, 0)), refs) for f in frames]) \
+        if len(frames) else np.zeros((0, *frames.shape[2:]), bool)
 
 
 def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,

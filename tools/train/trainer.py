@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from tqdm import tqdm
 
 from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
-from services.reward.preprocess import FOCUS_FILL, PreprocessSettings
+from services.reward.preprocess import FOCUS_FILL, MIN_FOCUS_SATURATION, PreprocessSettings, saturation
 from tools.train import goal_peak
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
@@ -34,6 +34,8 @@ from tools.train.dataset import (
     find_demos,
     load_cached,
     load_demo,
+    object_colour,
+    resolve_carrier_hidden,
     resolve_crop,
     resolve_erase,
     resolve_focus,
@@ -288,11 +290,12 @@ class _Pool:
         later = self.time_frac[i] > self.time_frac[j]
         return np.where(later, j, i), np.where(later, i, j)
 
-    def set_goal_frames(self, demos: list[Demo], last: int, focus) -> None:
-        """The last `last` frames of every demo (the object at its goal) and their object masks."""
+    def set_goal_frames(self, demos: list[Demo], last: int, masks_of, colours) -> None:
+        """The last `last` frames of every demo (the object at its goal) and their object masks
+        (``masks_of(frames, colours)``: goal_peak.object_masks or colour_masks)."""
         ends = np.cumsum([len(d) for d in demos])
         self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
-        self.goal_masks = torch.from_numpy(goal_peak.object_masks(self.frames[self.goal_idx].numpy(), focus))
+        self.goal_masks = torch.from_numpy(masks_of(self.frames[self.goal_idx].numpy(), colours))
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -432,6 +435,10 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
 
 
+def _pickable(rgb) -> bool:
+    return rgb is not None and saturation(rgb) >= MIN_FOCUS_SATURATION
+
+
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
     demos = []
     it = tqdm(paths, desc="preprocess", unit="demo", file=sys.stderr, disable=not bar or len(paths) < 2)
@@ -560,7 +567,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     else:
         crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
         focus = resolve_focus(paths + eval_paths, s.focus, notes)
-        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus)
+        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus,
+                                 carrier_hidden=resolve_carrier_hidden(paths + eval_paths))
         demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
         if eval_paths:
             train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)
@@ -583,14 +591,19 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
 
     if s.erase is None and s.resume:  # continue with the occluders the model was trained with
         s = s.model_copy(update={"erase": meta.get("training", {}).get("erase")})
-    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes)})
+    occlude = bool(pre.focus) or pre.carrier_hidden  # what covers the object reads as the focus fill
+    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, occlude, notes)})
     model.to(device).train()
-    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=bool(pre.focus))
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
     if s.goal_peak > 0 and s.objective == "ranking":
         if pre.focus and pre.colour == "rgb":
-            pool.set_goal_frames(train_demos, s.goal_frames, pre.focus)
+            pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.object_masks, pre.focus)
+        elif pre.carrier_hidden and pre.colour == "rgb" and _pickable(obj_rgb := object_colour(paths + eval_paths)):
+            pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.colour_masks, obj_rgb)
+            notes.append("goal peak: the object's pixels by its colour (carrier-hidden whole frames)")
         else:
-            notes.append("goal peak: off (needs object-centred RGB input to find the object's pixels)")
+            notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
+                         "carrier-hidden with a saturated object colour in the sidecars)")
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)

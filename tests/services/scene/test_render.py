@@ -48,3 +48,37 @@ def test_renderer_refuses_a_foreign_snapshot():
             r.render(snap)
         with pytest.raises(SnapshotMismatch):
             r.render(camera="top")
+
+
+@pytest.mark.parametrize("robot", ["arm6", "gantry3"])
+def test_hidden_carrier_is_exactly_the_robot_in_the_fill_gray(robot):
+    from services.reward.preprocess import FOCUS_FILL
+    from services.scene.render import CARRIER_FILL
+
+    assert CARRIER_FILL == FOCUS_FILL  # training's occluders and the hidden carrier read alike
+    w = World(SceneSpec(robot=robot, task="plug_in", seed=3))
+    with Renderer(w.spec, 160, 160) as r:
+        plain = r.render(w.snapshot()).astype(int)
+        hidden = r.render(w.snapshot(), hide_carrier=True).astype(int)
+        carrier = r.carrier_mask()
+    changed = (plain != hidden).any(-1)
+    assert carrier.mean() > 0.01  # the robot is in view
+    assert not (changed & ~carrier).any()  # nothing but the carrier changes
+    assert (hidden[carrier] == CARRIER_FILL).all()
+    plug = (hidden[..., 0] > 150) & (hidden[..., 1] > 100) & (hidden[..., 2] < 60)
+    assert plug.sum() > 5  # the held object is not the carrier: it stays in view
+
+
+def test_demo_hand_is_hidden_and_the_sidecar_says_so(tmp_path):
+    import json
+
+    from services.scene.demos import generate_demos, read_video
+
+    kw = dict(seed=1, size=96, max_frames=12, progress=False, codec="lossless")
+    [plain] = generate_demos("plug_in", 1, tmp_path / "plain", **kw)
+    [hidden] = generate_demos("plug_in", 1, tmp_path / "hidden", hide_carrier=True, **kw)
+    a, b = read_video(plain)[-1].astype(int), read_video(hidden)[-1].astype(int)
+    changed = (a != b).any(-1)
+    assert changed.mean() > 0.01 and (b[changed] == 128).all()  # the hand, and only gray where it was
+    assert json.loads(hidden.with_suffix(".json").read_text())["carrier_hidden"] is True
+    assert json.loads(plain.with_suffix(".json").read_text())["carrier_hidden"] is False

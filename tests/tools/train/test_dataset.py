@@ -163,3 +163,22 @@ def test_scene_generator_sidecar_shape(square_demos, tmp_path):
     assert resolve_crop([side], True, None) == (0, 0, 32, 32)
     demo = load_demo(main, PreprocessSettings(size=16, crop=(4, 4, 60, 60)), None)
     assert demo.has_truth and demo.progress[-1] == pytest.approx(1.0)
+
+
+def test_carrier_hidden_demos_turn_focus_off_and_a_mix_is_refused(square_demos, tmp_path):
+    from tools.train.dataset import object_colour, resolve_carrier_hidden
+
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    side = {"object_rgb": [0.95, 0.72, 0.08], "target_rgb": [0.12, 0.32, 0.85], "carrier": "hand", "carrier_hidden": True}
+    for src, dst in ((square_demos[0], a), (square_demos[1], b)):
+        os.symlink(src, dst)
+        dst.with_suffix(".json").write_text(json.dumps(side))
+    notes = []
+    assert resolve_carrier_hidden([a, b]) is True
+    assert resolve_focus([a, b], None, notes) == () and "hide their carrier" in notes[-1]
+    assert resolve_focus([a, b], "auto", notes) != ()  # asked for: object-centred as well
+    assert object_colour([a, b]) == (0.95, 0.72, 0.08)
+    b.with_suffix(".json").write_text(json.dumps({**side, "carrier_hidden": False}))
+    with pytest.raises(DemoError, match="hide their carrier and some do not"):
+        resolve_carrier_hidden([a, b])
+    assert resolve_carrier_hidden([b]) is False

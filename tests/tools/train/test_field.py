@@ -3,13 +3,16 @@
 import numpy as np
 import pytest
 
+from services.reward.preprocess import PreprocessSettings
 from tools.train.field import FieldGrid, field_check, format_field
 
 
 class CentroidOracle:
     """Scores a frame by how close the red block's centroid is to a chosen pixel: its optimum is
     wherever the block shows at that pixel in this camera. A stand-in for a trained model with the
-    same interface (prep, rewards_prepped, metadata), so the check's arithmetic is what is tested."""
+    same interface (prep, rewards_prepped, metadata, settings), so the check's arithmetic is what is tested."""
+
+    settings = PreprocessSettings()  # whole frames, the robot in view
 
     def __init__(self, aim_px):
         self.aim = np.asarray(aim_px, float)

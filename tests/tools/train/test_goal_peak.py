@@ -49,3 +49,13 @@ def test_far_moves_are_twice_the_near_ones_and_never_nothing():
     assert not ((rn < 0.5) & (np.abs(np.log(kn)) < 0.03)).any()
     assert rn.max() <= 6.6 and rf.max() <= 12.6 and np.all(rf >= 2 * rn - 1.5)
     assert np.allclose(np.log(kf), 2 * np.log(kn)) and np.abs(np.log(kf)).max() <= np.log(1.3) + 1e-9
+
+
+def test_colour_masks_find_the_object_in_a_whole_frame():
+    from tools.train.goal_peak import colour_masks
+
+    f = _scene()
+    f[0, :, :, :8] = 60  # a dark static edge of the scene, not the fill: whole frames keep everything
+    m = colour_masks(f, RED)[0]
+    assert m[12:20, 14:24].all() and m.sum() == 80  # the object only, not the target or the scene
+    assert colour_masks(f[:0], RED).shape == (0, 40, 40)

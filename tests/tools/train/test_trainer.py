@@ -24,7 +24,8 @@ def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_pa
     assert_picture(res.curve_path, 300, 200, min_colours=32)  # a drawn learning curve, not a blank canvas
     side = json.loads(res.sidecar_path.read_text())
     assert side["task"] == "square_to_goal" and side["d"] == 3  # the demos' own task, from their sidecars
-    assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4, "focus": []}
+    assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4, "focus": [],
+                             "carrier_hidden": False}
     assert side["objective"]["name"] == "ranking" and side["objective"]["antisymmetric"]
     assert len(side["data"]["train"]) == 4 and len(side["data"]["holdout"]) == 2
     assert all(len(r["sha256"]) == 64 for r in side["data"]["train"])
@@ -184,3 +185,32 @@ def test_independent_occluders_differ_between_the_frames_of_a_pair():
     ca, cb = (oa != a).any(1), (ob != b).any(1)
     assert ca.any() and cb.any() and not torch.equal(ca, cb)  # each frame has boxes of its own
     assert (oa[:, 0][ca] == FOCUS_FILL).all() and (ob[:, 0][cb] == FOCUS_FILL).all()
+
+
+def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_path):
+    """Rendered plug_in demos with the hand hidden (its socket is white: focus cannot pick it out):
+    the model learns from whole frames, finds the plug for the goal peak by its colour, and says
+    in its input settings that it must be fed carrier-hidden frames."""
+    from services.scene.demos import generate_demos
+
+    paths = generate_demos("plug_in", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless", hide_carrier=True)
+    res = train(paths, tmp_path / "h.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0))
+    _, meta = load_model(res.model_path)
+    assert meta["input"]["carrier_hidden"] is True and meta["input"]["focus"] == []
+    assert any("goal peak: the object's pixels by its colour" in n for n in meta["notes"]), meta["notes"]
+    assert meta["training"]["erase"] == 2
+    runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+    assert runner.settings.carrier_hidden
+    # the in-process rig renders what such a model's camera sends: the robot hidden
+    from tools.simrig import SimRig
+
+    seen = []
+    for runners in ({"main": runner}, {}):
+        rig = SimRig(task="plug_in", seed=2, cameras=("main",), runners=runners, size=96)
+        try:
+            seen.append(rig.image(rig.capture(with_images=True)).astype(int))
+        finally:
+            rig.close()
+    changed = (seen[0] != seen[1]).any(-1)
+    assert changed.mean() > 0.01 and (seen[0][changed] == 128).all()
