@@ -43,6 +43,7 @@ from services.controller.servo import (
     WarmStart,
     run_servo,
 )
+from services.runtime import wait_until
 
 log = logging.getLogger("eyehand.controller")
 REPEAT_S = 0.25
@@ -97,22 +98,21 @@ class BusRig:
         self.world = msg
 
     def _wait(self, pred, timeout: float, what: str, every: tuple[float, Callable[[], None]] | None = None) -> None:
-        """Wait for `pred()`; `every=(period, fn)` calls fn each period meanwhile."""
-        end = time.monotonic() + timeout
-        next_call = time.monotonic() + every[0] if every else float("inf")
+        """Wait for `pred()` (woken by the callbacks' notify); `every=(period, fn)` calls fn each period meanwhile."""
+        next_call = [time.monotonic() + every[0] if every else float("inf")]
+
+        def check() -> None:
+            if not self.alive.is_set():
+                raise RobotLost(f"robot {self.id} went away while waiting for {what}")
+            if gone := self.missing_peers():
+                raise ServoError(f"{', '.join(gone)} went away while waiting for {what}")
+            if time.monotonic() >= next_call[0]:
+                every[1]()
+                next_call[0] = time.monotonic() + every[0]
+
         with self.cond:
-            while not pred():
-                if not self.alive.is_set():
-                    raise RobotLost(f"robot {self.id} went away while waiting for {what}")
-                if gone := self.missing_peers():
-                    raise ServoError(f"{', '.join(gone)} went away while waiting for {what}")
-                now = time.monotonic()
-                if now >= end:
-                    raise ServoError(f"timed out after {timeout:.1f} s waiting for {what}")
-                if now >= next_call:
-                    every[1]()
-                    next_call = now + every[0]
-                self.cond.wait(min(end - now, next_call - now, 0.05))
+            if not wait_until(pred, timeout, check=check, sleep=self.cond.wait, step=0.05):
+                raise ServoError(f"timed out after {timeout:.1f} s waiting for {what}")
 
     # -- Rig protocol ----------------------------------------------------------------------
     def robot(self) -> RobotDesc:
