@@ -272,8 +272,8 @@ def build_plan(s: PlanSettings) -> Plan:
     if "carriers" in s.tables:
         # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
         # side) and with object-centred input (main and left: side sees a robot finger, not the
-        # object). Occluders help the hand (its fingers cover other parts of the block than the
-        # robot's) and cost the tool precision (measured in-process: 6/10 vs 3/10, 5/10 vs 8/10).
+        # object). Occluders are used for the hand only: its fingers cover other parts of the block
+        # than the robot's, while for the tool they cost precision (reports/carriers11).
         for m, erase in (("hand", 2), ("tool", 0)):
             focus = TrainOptions(epochs=s.epochs, focus="auto", erase=erase)
             add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
