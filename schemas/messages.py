@@ -45,6 +45,9 @@ class FrameHeader(Message):
     # The world-state seq the image shows (sim source); -1 for real cameras.
     world_seq: int = Field(-1, ge=-1)
     capture_ns: int = Field(0, ge=0)
+    # The carrier (robot or hand) is painted gray (sim camera --hide-carrier): a model trained on
+    # carrier-hidden demos needs such frames, and its reward service refuses others.
+    carrier_hidden: bool = False
 
     def expected_size(self) -> int:
         return self.width * self.height * self.channels

@@ -105,9 +105,11 @@ class Publisher:
         self._pub.put(encode(msg))
         return msg
 
-    def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0) -> int:
+    def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0,
+                  carrier_hidden: bool = False) -> int:
         seq = self._next()
-        self._pub.put(encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns))
+        self._pub.put(encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns,
+                                   carrier_hidden=carrier_hidden))
         return seq
 
     def repeat(self, msg: Message) -> Message:

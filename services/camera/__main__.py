@@ -17,18 +17,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=int, nargs=2, default=[580, 580], metavar=("W", "H"))
     p.add_argument("--noise", type=float, default=0.0, help="sim: Gaussian pixel noise std (0..50)")
     p.add_argument("--loop", action="store_true", help="video: loop the file")
+    p.add_argument("--hide-carrier", action="store_true",
+                   help="sim: paint the robot gray (from the renderer's segmentation), as the demos of a model "
+                        "trained with `eyehand demos generate --hide-carrier` show their hand; such a model's "
+                        "reward service refuses frames that do not hide it")
     add_bus_arguments(p)
     args = p.parse_args(argv)
     if not 0 <= args.noise <= 50:
         p.error(f"--noise {args.noise} is out of range 0..50")
     if not 0 <= args.fps <= 1000:
         p.error(f"--fps {args.fps} is out of range 0..1000")
+    if args.hide_carrier and args.source != "sim":
+        p.error("--hide-carrier needs --source sim: only the simulator's renderer knows which pixels are the robot")
     from services.camera.node import serve
     from services.camera.sources import SourceError
 
     def body(stop):
         try:
-            serve(args.source, args.camera, args.fps, tuple(args.size), args.noise, args.loop, bus_settings_from_args(args), stop)
+            serve(args.source, args.camera, args.fps, tuple(args.size), args.noise, args.loop, bus_settings_from_args(args),
+                  stop, hide_carrier=args.hide_carrier)
         except SourceError as exc:
             raise ValueError(str(exc)) from None
 

@@ -27,11 +27,17 @@ class RewardEngine:
     def cameras(self) -> list[str]:
         return list(self.runners)
 
-    def add_frame(self, camera: str, seq: int, image: np.ndarray) -> None:
+    def add_frame(self, camera: str, seq: int, image: np.ndarray, carrier_hidden: bool = False) -> None:
         if camera not in self.runners:
             return
         if image.shape[2] != 3:
             raise ValueError(f"camera {camera}: frame has {image.shape[2]} channels, the task function needs RGB")
+        wants = self.runners[camera].settings.carrier_hidden
+        if carrier_hidden != wants:
+            raise ValueError(f"camera {camera}: the model was trained on frames whose carrier is "
+                             f"{'hidden' if wants else 'visible'}, this frame's is "
+                             f"{'hidden' if carrier_hidden else 'visible'}: start the camera "
+                             f"{'with' if wants else 'without'} --hide-carrier")
         self.rings[camera].add(seq, self.runners[camera].prep(image))
 
     def reward(self, cameras: list[str], seq_a: list[int], seq_b: list[int]) -> np.ndarray:

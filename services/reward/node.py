@@ -38,7 +38,11 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings)
     stream_gap = settings.stream_gap
 
     def on_frame(frame: Frame, key: str) -> None:
-        engine.add_frame(frame.camera, frame.seq, frame.image())
+        try:
+            engine.add_frame(frame.camera, frame.seq, frame.image(), frame.carrier_hidden)
+        except ValueError as exc:  # a frame this camera's model cannot score: counted, named, not kept
+            bus.rejects.reject(key, str(exc), reason="unusable_frame")
+            return
         if frame.camera == first and frame.seq > stream_gap:
             try:
                 r = engine.reward([first], [frame.seq - stream_gap], [frame.seq])

@@ -117,6 +117,9 @@ def test_frame_from_array_round_trips_without_copy_on_decode():
     assert body["data"] == img.tobytes() and body["_t"] == "Frame"
     gray = encode_frame("main", img[:, :, 0], seq=1)
     assert decode(gray, Frame).image().shape == (20, 30, 1)
+    assert not frame.carrier_hidden and "carrier_hidden" not in body  # only cameras that hide say so
+    hidden = decode(encode_frame("main", img, seq=8, carrier_hidden=True), Frame)
+    assert hidden.carrier_hidden and (hidden.image() == img).all()
 
 
 def _frame_body(**over):

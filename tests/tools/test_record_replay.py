@@ -351,3 +351,18 @@ def test_replay_refuses_a_foxglove_file_it_cannot_convert_back(tmp_path, eyehand
         list(read_messages(path))
     out = subprocess.run([*eyehand_cmd, "replay", str(path), "--wait", "0", "--port", str(free_port)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "foxglove profile" in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+def test_a_carrier_hidden_frame_keeps_its_flag_through_the_foxglove_profile():
+    from schemas import Frame
+    from schemas.codec import decode, encode_frame
+    from schemas.keys import camera_frame
+    from tools.foxglove import RAW_IMAGE, RAW_IMAGE_SCHEMA, from_json, to_json
+
+    img = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    for hidden in (True, False):
+        payload = encode_frame("main", img, seq=3, world_seq=2, capture_ns=9, carrier_hidden=hidden)
+        as_json = to_json(camera_frame("default", "main"), payload)
+        jsonschema.validate(json.loads(as_json), RAW_IMAGE_SCHEMA)
+        back = from_json(RAW_IMAGE, as_json)
+        assert back == payload and decode(back, Frame).carrier_hidden is hidden

@@ -74,6 +74,15 @@ class TrialResult:
 
 
 
+def _hides_carrier(model: Path) -> bool:
+    """Whether a task function was trained on carrier-hidden demos (its camera must hide the robot)."""
+    from services.reward.model import read_metadata
+
+    if not Path(model).exists():
+        return False  # the reward service names the missing file when it starts
+    return bool(read_metadata(model).get("input", {}).get("carrier_hidden", False))
+
+
 def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_images: list[Path] = (),
                      clock: str = "lockstep") -> dict[str, list[str]]:
     """The `eyehand run` argument lists of a row's services (camera name -> model path in `models`;
@@ -86,6 +95,8 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
     cmds = {"robot-sim": robot}
     for cam in row.cameras:
         cmds[f"camera-{cam}"] = ["camera", "--source", "sim", "--camera", cam, "--fps", "0" if clock == "lockstep" else "30"]
+        if row.controller == "learned" and _hides_carrier(models[cam]):
+            cmds[f"camera-{cam}"].append("--hide-carrier")  # the frames the model learned from
     cam_args = [a for c in row.cameras for a in ("--camera", c)]
     if row.controller == "learned":
         cmds["reward"] = ["reward", *[a for c in row.cameras for a in ("--model", f"{c}={models[c]}")], *cam_args,

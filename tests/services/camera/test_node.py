@@ -9,24 +9,48 @@ from schemas import keys as K
 from services.bus import Bus, BusSettings
 
 
-def test_sim_camera_renders_the_world_state_it_is_sent(procs):
-    from services.scene import Renderer, SceneSpec, World
+def _frame_of_world(procs, spec, *camera_args):
+    """Start a sim camera with `camera_args`, send it the world state of `spec`; (its frame, the
+    world-state message, the snapshot sent)."""
+    from services.scene import World
 
-    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0", "--size", "96", "96")
-    world = World(SceneSpec(robot="gantry3", task="stack_blocks", seed=3))
-    snap = world.snapshot()
+    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0", "--size", "96", "96", *camera_args)
+    snap = World(spec).snapshot()
     got: list[Frame] = []
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda f, k: got.append(f))
         assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "camera")), 30), procs.log("camera")
         pub = bus.publisher(K.world_state(bus.rig))
-        ws = pub.put(WorldState(scene=SceneRef(robot="gantry3", task="stack_blocks", seed=3), sim_time=0.0, qpos=snap["qpos"],
-                                mocap_pos=[x for p in snap["mocap_pos"] for x in p], mocap_quat=[x for p in snap["mocap_quat"] for x in p]))
+        ws = pub.put(WorldState(scene=SceneRef(robot=spec.robot, task=spec.task, seed=spec.seed), sim_time=0.0,
+                                qpos=snap["qpos"], mocap_pos=[x for p in snap["mocap_pos"] for x in p],
+                                mocap_quat=[x for p in snap["mocap_quat"] for x in p]))
         assert wait_for(lambda: got, 30), procs.log("camera")
-    frame = got[-1]
-    assert frame.world_seq == ws.seq and (frame.width, frame.height) == (96, 96)
-    expected = Renderer(SceneSpec(robot="gantry3", task="stack_blocks", seed=3), width=96, height=96).render(snap)
+    return got[-1], ws, snap
+
+
+def test_sim_camera_renders_the_world_state_it_is_sent(procs):
+    from services.scene import Renderer, SceneSpec
+
+    spec = SceneSpec(robot="gantry3", task="stack_blocks", seed=3)
+    frame, ws, snap = _frame_of_world(procs, spec)
+    assert frame.world_seq == ws.seq and (frame.width, frame.height) == (96, 96) and not frame.carrier_hidden
+    expected = Renderer(spec, width=96, height=96).render(snap)
     assert np.abs(frame.image().astype(int) - expected.astype(int)).mean() < 1.0
+
+
+def test_sim_camera_hides_the_robot_when_asked_and_says_so(procs):
+    from services.scene import Renderer, SceneSpec
+
+    spec = SceneSpec(robot="arm6", task="plug_in", seed=3)
+    frame, _, snap = _frame_of_world(procs, spec, "--hide-carrier")
+    with Renderer(spec, width=96, height=96) as r:
+        hidden, shown = r.render(snap, hide_carrier=True), r.render(snap)
+    assert frame.carrier_hidden and np.array_equal(frame.image(), hidden) and not np.array_equal(hidden, shown)
+
+
+def test_hide_carrier_needs_the_sim_source(procs, tmp_path):
+    p = procs.start("cam", "run", "camera", "--source", f"video:{tmp_path}/x.mp4", "--hide-carrier")
+    assert p.wait(60) == 2 and "--hide-carrier needs --source sim" in procs.log("cam")
 
 
 def test_video_source_plays_a_file(procs, tmp_path):

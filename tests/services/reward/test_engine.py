@@ -37,3 +37,19 @@ def test_pair_replies_carry_the_goal_gap_stacked_like_the_rewards():
             mixed.add_frame(cam, seq, img)
     reply = mixed.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[1, 1], seq_b=[2, 2]))
     assert reply.ok and len(reply.r) == 6 and reply.to_goal == []  # no gap rather than half a gap
+
+
+def test_a_carrier_hidden_model_refuses_frames_that_show_the_carrier_and_keeps_what_it_had():
+    import pytest
+
+    torch.manual_seed(0)
+    meta = {"task": "plug_in", "input": PreprocessSettings(size=32, carrier_hidden=True).model_dump(mode="json")}
+    engine = RewardEngine({"main": TaskFunctionRunner(TaskFunction(3, 3, 32, input="state"), meta, device="cpu")})
+    img = np.random.default_rng(0).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    engine.add_frame("main", 1, img, carrier_hidden=True)
+    with pytest.raises(ValueError, match="start the camera with --hide-carrier"):
+        engine.add_frame("main", 2, img)  # a camera that shows the robot
+    engine.add_frame("main", 3, img, carrier_hidden=True)
+    assert engine.answer(RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[3])).ok
+    with pytest.raises(ValueError, match="without --hide-carrier"):
+        RewardEngine({"main": runner(1, False)}).add_frame("main", 1, img, carrier_hidden=True)

@@ -91,3 +91,20 @@ def test_carriers_table_pairs_each_carrier_with_and_without_focus():
     assert tool[tool.index("--erase") + 1] == "0"  # occluders cost the tool precision
     needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
     assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}
+
+
+def test_a_carrier_hidden_model_gets_a_camera_that_hides_the_robot(tmp_path):
+    import json
+
+    from tools.eval.runner import service_commands
+
+    plan = build_plan(PlanSettings(tables=("ablation",)))
+    row = next(plan.rows[e.row] for e in plan.tables["ablation"] if e.label == "default (all improvements)")
+    assert row.controller == "learned"
+    hidden, shown = tmp_path / "h.safetensors", tmp_path / "s.safetensors"
+    for path, flag in ((hidden, True), (shown, False)):
+        path.write_bytes(b"")
+        (tmp_path / f"{path.name}.json").write_text(json.dumps({"input": {"carrier_hidden": flag}}))
+    cams = {c: service_commands(row, {c: m for c in row.cameras}, seed=0)[f"camera-{row.cameras[0]}"]
+            for c, m in (("hidden", hidden), ("shown", shown))}
+    assert "--hide-carrier" in cams["hidden"] and "--hide-carrier" not in cams["shown"]
