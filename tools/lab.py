@@ -30,7 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="demo folders, one per draw, each with main and left videos (eyehand demos generate "
                         "--cameras main,left)")
     p.add_argument("--train-args", default="", help="extra `eyehand train` options, quoted, e.g. '--goal-peak 0'")
+    p.add_argument("--servo-args", default="",
+                   help="extra `eyehand run controller` servo options, quoted, e.g. '--goal-tolerance 0.3'")
     p.add_argument("--tag", default="default", help="name of this recipe in the output")
+    p.add_argument("--name", default=None,
+                   help="the result file's name: OUT/TAG/result-NAME.json (default result.json, or result-ROBOT.json "
+                        "for another robot); give one per --servo-args with --reuse, so runs do not overwrite each other")
     p.add_argument("--cameras", default="main,left", help="comma-separated cameras, one model each (default main,left)")
     p.add_argument("--robot", default="arm6", help="robot of the trials and the field check (default arm6)")
     p.add_argument("--starts", type=int, default=10, help="seeded starts per draw (default 10: seeds 0-9)")
@@ -68,16 +73,22 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
     return models
 
 
-def _trials(runners: dict, robot: str, starts: int, max_steps: int) -> list[dict]:
+def servo_settings(max_steps: int, servo_args: list[str] = ()):
+    """The controller's own defaults (as `eyehand run controller` would servo), the step cap and
+    `servo_args` (its servo options) set."""
     from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
+
+    parser = argparse.ArgumentParser(prog="eyehand lab --servo-args")
+    add_uvs_arguments(parser)
+    return uvs_settings_from_args(parser.parse_args(["--max-steps", str(max_steps), *servo_args]))
+
+
+def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = ()) -> list[dict]:
     from services.controller.servo import LearnedTaskFunction, run_servo
     from tools.simrig import SimRig
 
     task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
-    # the controller's own defaults (as `eyehand run controller` would servo), only the step cap set
-    parser = argparse.ArgumentParser()
-    add_uvs_arguments(parser)
-    settings = uvs_settings_from_args(parser.parse_args(["--max-steps", str(max_steps)]))
+    settings = servo_settings(max_steps, servo_args)
     rows = []
     for seed in range(starts):
         rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(runners), runners=runners)
@@ -107,17 +118,18 @@ def table(results: list[dict]) -> str:
     lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | field max | above goal | toward |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for res in results:
+        label = res["tag"] + (f" `{res['servo_args']}`" if res.get("servo_args") else "")
         for d in res["draws"]:
             f, c, t = d["field"], d.get("counts"), d.get("trials", [])
             n = c["n"] if c else 0
             cnt = [f"{c[k]}/{n}" for k in ("px20", "cm1", "cm2")] if c else ["-"] * 3
             med = (f"{np.median([x['cm'] for x in t]):.1f} cm", f"{np.median([x['moves'] for x in t]):.0f}") if t else ("-", "-")
             toward = "-" if f["toward_share"] is None else f"{f['toward_share']:.2f}"
-            lines.append(f"| {res['tag']} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | "
+            lines.append(f"| {label} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | "
                          f"{f['max_offset_cm']:.1f} cm | {f['above_goal_share'] * 100:.1f}% | {toward} |")
         s = res["summary"]
         if len(res["draws"]) > 1 and "cm2" in s:
-            lines.append(f"| {res['tag']} | mean (worst) | {s['px20']['mean']:.1f} ({s['px20']['worst']}) | "
+            lines.append(f"| {label} | mean (worst) | {s['px20']['mean']:.1f} ({s['px20']['worst']}) | "
                          f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | "
                          f"{s['field_max_cm']['mean']:.1f} ({s['field_max_cm']['worst']:.1f}) cm | | |")
     return "\n".join(lines)
@@ -146,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)
         row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) for c, p in models.items()}}
         if args.trials:
-            trials = _trials(runners, args.robot, args.starts, args.max_steps)
+            trials = _trials(runners, args.robot, args.starts, args.max_steps, shlex.split(args.servo_args))
             row["trials"] = trials
             ok = [judge(t["px"], t["cm"] / 100) for t in trials]
             row["counts"] = {"px20": sum(o["success_px"] for o in ok), "cm1": sum(o["success_3d"] for o in ok),
@@ -157,10 +169,12 @@ def run(args: argparse.Namespace) -> int:
                   f"median moves {np.median([t['moves'] for t in trials]):.0f}", file=sys.stderr)
         per_draw.append(row)
         # after every draw, so an interrupted run keeps the draws it finished
-        result = {"tag": args.tag, "train_args": args.train_args, "cameras": cams, "robot": args.robot,
+        result = {"tag": args.tag, "train_args": args.train_args, "servo_args": args.servo_args, "cameras": cams,
+                  "robot": args.robot,
                   "starts": args.starts, "max_steps": args.max_steps, "code": code,
                   "draws": per_draw, "summary": summarise(per_draw)}
-        path = out / ("result.json" if args.robot == "arm6" else f"result-{args.robot}.json")
+        name = args.name or (None if args.robot == "arm6" else args.robot)
+        path = out / ("result.json" if name is None else f"result-{name}.json")
         path.write_text(json.dumps(result, indent=2))
     print(json.dumps({"tag": args.tag, **result["summary"]}))
     print(f"results: {path}", file=sys.stderr)

@@ -1,3 +1,5 @@
+import argparse
+
 from tools.lab import summarise, table
 
 
@@ -14,3 +16,20 @@ def test_summary_and_table_give_mean_and_worst_draw():
     md = table([{"tag": "r", "draws": draws, "summary": s}])
     assert "| r | a | 9/10 | 9/10 | 9/10 | 1.0 cm | 40 | 0.0 cm | 1.0% | 0.90 |" in md
     assert "| r | mean (worst) | 7.5 (6) |" in md
+
+
+def test_servo_args_reach_the_servo_on_top_of_the_controllers_defaults():
+    import pytest
+
+    from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
+    from tools.lab import servo_settings
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--task-function", default="learned")
+    add_uvs_arguments(p)
+    defaults = uvs_settings_from_args(p.parse_args([]))
+    s = servo_settings(40, ["--goal-tolerance", "0.35", "--reprobe-after", "3"])
+    assert (s.max_steps, s.goal_tolerance, s.reprobe_after) == (40, 0.35, 3)
+    assert s.refine == defaults.refine and s.probe == defaults.probe
+    with pytest.raises(SystemExit):
+        servo_settings(40, ["--no-such-flag"])
