@@ -36,6 +36,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--converge-progress", type=float, default=0.05,
                    help="learned, models without a goal level: converged when no check probe away from the best pose "
                         "scores a mean reward above this in any camera (set it above the task function's noise)")
+    g.add_argument("--goal-gap", choices=["auto", "off"], default="auto",
+                   help="learned: auto uses the goal gap where the models know their goal level; off servos on "
+                        "the probes alone (converged when no check probe improves)")
     g.add_argument("--goal-tolerance", type=float, default=0.2,
                    help="learned, models with a goal level: converged when every camera's goal gap "
                         "tanh(goal level - potential here) is at most this; a check that finds no better "
@@ -49,7 +52,8 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
-                       reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance)
+                       reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
+                       use_goal_gap=args.goal_gap == "auto")
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

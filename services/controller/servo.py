@@ -253,7 +253,8 @@ def run_servo(
     desired = task_function.desired(a)
     if desired is not None:
         uvs.set_desired(desired, valid=getattr(task_function, "goal_valid", True))
-    to_goal = getattr(task_function, "to_goal", lambda _rig: None)
+    to_goal = getattr(task_function, "to_goal", None) if settings.use_goal_gap else None
+    to_goal = to_goal or (lambda _rig: None)
     gap = to_goal(rig)  # start() scored R(a -> a), which carries a's goal gap
     if gap is not None:
         uvs.set_goal_gap(gap)

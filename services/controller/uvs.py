@@ -183,6 +183,9 @@ class UVSSettings(BaseModel):
     """Error target: converged when every view's point error is at most this (feature units: px)."""
     converge_progress: float = Field(0.0, ge=-1.0, le=1.0)
     """Reward target: converged when no check probe away from the best pose scored a mean reward above this."""
+    use_goal_gap: bool = True
+    """Reward target: take the goal gap where the task function gives one (run_servo); False: servo on
+    the probes alone, as models without a goal level do (an ablation switch)."""
     goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
     """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
     most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""

@@ -56,3 +56,8 @@ def test_engineered_settings_without_colours_are_refused():
     with pytest.raises(ValueError, match="object_rgb and target_rgb"):
         ControllerSettings(task_function="engineered")
     assert ControllerSettings().object_rgb is None  # the learned task function needs none
+
+
+def test_goal_gap_can_be_switched_off():
+    assert uvs_settings_from_args(parse()).use_goal_gap is True
+    assert uvs_settings_from_args(parse("--goal-gap", "off")).use_goal_gap is False

@@ -81,6 +81,34 @@ class PointFeatures:
         return self.rig.GOAL - self._f(self.rig, b)
 
 
+class PotentialRig(LineRig):
+    """A learned task function with a known goal level: potential(q) = -|f(q) - goal| / 40 px, the
+    reward R(a -> b) = tanh(potential(b) - potential(a)) (d = 3 alike) and the gap tanh(-potential(b))."""
+
+    def potential(self, q: np.ndarray) -> float:
+        return -float(np.linalg.norm(self.f(q) - self.GOAL)) / 40.0
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        qa, qb = self.states[a.seqs[0]], self.states[b.seqs[0]]
+        self.last_to_goal = np.full(3, np.tanh(-self.potential(qb)))
+        return np.full(3, np.tanh(self.potential(qb) - self.potential(qa)))
+
+
+@pytest.mark.parametrize("use_gap", [True, False])
+def test_the_goal_gap_decides_converged_unless_switched_off(use_gap):
+    from services.controller.servo import LearnedTaskFunction
+
+    rig = PotentialRig()
+    res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60, use_goal_gap=use_gap))
+    gaps = [r.goal_gap for r in res.records if r.goal_gap is not None]
+    if use_gap:
+        assert res.stop_reason == "converged" and gaps
+        assert np.tanh(-rig.potential(rig.qv)) <= 0.2  # where it stopped, the gap it trusted is small
+        assert res.end.pixel_error < 0.2 * 40 * 1.1  # and the truth agrees: about tol x 40 px
+    else:
+        assert not gaps  # the servo ran on the probes alone, as for a model without a goal level
+
+
 def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
     rig = LineRig()
     res = run_servo(rig, PointFeatures(), UVSSettings(tolerance=1.0))
