@@ -115,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="augmentation: N boxes per sample, the same in both frames; under focus gray occluders on "
                         "the object, else random single-colour boxes (default: 2 for object-centred bare-hand "
                         "demos, else 0)")
+    t.add_argument("--erase-size", type=float, default=None, metavar="SHARE",
+                   help="largest --erase box side as a share of the input side (default: a tenth for gray "
+                        "occluders, a quarter for coloured boxes; a hidden robot arm covers far more)")
     t.add_argument("--erase-independent", action=argparse.BooleanOptionalAction, default=True,
                    help="draw the --erase boxes for each frame of a pair on its own, so the task function learns to "
                         "ignore what covers the object (default on; --no-erase-independent: alike in both frames)")
@@ -149,6 +152,7 @@ def settings_from_args(args: argparse.Namespace):
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
+        erase_size=args.erase_size,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe, field=args.field,

@@ -101,6 +101,9 @@ class TrainSettings(BaseModel):
     bare-hand demos, else 0 (dataset.resolve_erase)."""
     erase_independent: bool = True
     """Occluders drawn for each frame of a pair on its own (see _with_erasing), else alike in both."""
+    erase_size: float | None = Field(None, gt=0, le=1)
+    """Largest occluder side as a share of the input side. None: a tenth for gray occluders (a finger
+    over the object), a quarter for coloured boxes (see _with_erasing)."""
     goal_peak: float = Field(1.0, ge=0)
     """Weight of the goal-peak negatives (tools.train.goal_peak; object-centred RGB input only; 0: off):
     the last frames of each demo with the object moved out of its goal score lower."""
@@ -322,7 +325,7 @@ def _shifter(n: int, max_shift: int, rng: np.random.Generator):
 
 
 def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: bool = False,
-                  independent: bool = False):
+                  independent: bool = False, size_share: float | None = None):
     """Augmentation after `shift`: `boxes` rectangles per sample (sides up to a quarter of the image)
     painted one random colour, the same in both frames of a pair, so the change they score is kept
     while whatever the boxes cover (a hand, a forearm, an arm link) cannot be relied on.
@@ -334,7 +337,10 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
     independent: each frame of a pair gets boxes of its own. With the state input a frame is
     scored on its own (g(b) - g(a)), and the servo compares frames whose carrier covers different
     parts of the object and target (the robot's fingers straddle the block at the goal, not before
-    it): boxes alike in both frames never teach that g ignores what covers them."""
+    it): boxes alike in both frames never teach that g ignores what covers them.
+
+    size_share: the largest side as a share of the image side, instead of a tenth (occlude) or a
+    quarter (coloured boxes): a hidden robot arm covers far more than a finger."""
     plan = rng.random((n, boxes, 7))
     plan_b = rng.random((n, boxes, 7)) if independent else plan
 
@@ -347,12 +353,12 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
                 if occlude:
                     if not len(kept):
                         break
-                    w, h = 1 + int(w * size / 10), 1 + int(h * size / 10)
+                    w, h = 1 + int(w * size * (size_share or 0.1)), 1 + int(h * size * (size_share or 0.1))
                     cy, cx = kept[int(r * len(kept))].tolist()
                     x0, y0 = max(0, cx - w // 2), max(0, cy - h // 2)
                     colour = fill
                 else:
-                    w, h = 1 + int(w * size / 4), 1 + int(h * size / 4)
+                    w, h = 1 + int(w * size * (size_share or 0.25)), 1 + int(h * size * (size_share or 0.25))
                     x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
                     colour = torch.tensor([r, g, bl][: x.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
                     colour = colour[:, None, None]
@@ -382,7 +388,8 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     rng = rng or np.random.default_rng()
     shift = _shifter(len(idx), s.shift, rng)
     if s.erase:
-        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus, independent=s.erase_independent)
+        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
+                              size_share=s.erase_size)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
     r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
@@ -429,7 +436,8 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     near, far = goal_peak.displace(goal, masks, *near_m), goal_peak.displace(goal, masks, *far_m)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
-        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent)
+        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
+                              size_share=s.erase_size)
     to_goal = _score(model, shift((near, goal)), device)
     inward = _score(model, shift((far, near)), device)
     return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
@@ -708,6 +716,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "shift": s.shift,
             "erase": s.erase,
             "erase_independent": s.erase_independent,
+            "erase_size": s.erase_size,
             "seed": s.seed,
             "samples": len(pool),
             "samples_per_s": sps,

@@ -214,3 +214,20 @@ def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_p
             rig.close()
     changed = (seen[0] != seen[1]).any(-1)
     assert changed.mean() > 0.01 and (seen[0][changed] == 128).all()
+
+
+def test_erase_size_bounds_the_occluders():
+    import numpy as np
+    import torch
+
+    from services.reward.preprocess import FOCUS_FILL
+    from tools.train.trainer import _with_erasing
+
+    a = torch.full((64, 3, 64, 64), 200, dtype=torch.uint8)  # a whole frame: every pixel is kept
+    widest = {}
+    for share in (None, 0.4):
+        oa, _ = _with_erasing(lambda pair, sel=None: pair, 64, 2, np.random.default_rng(0), occlude=True,
+                              size_share=share)((a, a.clone()))
+        covered = (oa == FOCUS_FILL).all(1)
+        widest[share] = max(int(c.any(0).sum()) for c in covered)  # widest box row span per sample
+    assert widest[None] <= 2 * (1 + 64 // 10) and widest[0.4] > 2 * (1 + 64 // 10)
