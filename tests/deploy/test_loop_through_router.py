@@ -8,6 +8,8 @@ import textwrap
 
 import pytest
 
+from schemas import ServoSummary
+
 pytestmark = pytest.mark.slow
 
 
@@ -41,7 +43,8 @@ def test_closed_loop_through_a_router(eyehand_cmd, workdir, free_port, secure):
     log = out.stdout + out.stderr
     assert out.returncode == 0, log
     assert "robot arm6 appeared" in log and "servo done" in log, log
-    moves = re.search(r"'moves': (\d+)", log)
-    assert moves and int(moves.group(1)) > 0, log  # it moved the robot: commands got through the router
+    done = re.search(r"servo done: (\{.*\})$", log, re.M)  # the controller logs its summary as JSON
+    moves = done and ServoSummary.model_validate_json(done.group(1)).moves
+    assert moves and moves > 0, log  # it moved the robot: commands got through the router
     assert "controller finished: the stack exits with its code 0" in log
     assert "robot-sim stopped (ok)" in log and "router stopped (ok)" in log
