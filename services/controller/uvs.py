@@ -1,5 +1,9 @@
 """Uncalibrated visual servoing (UVS) as a pure state machine: no bus, no clock of its own.
 
+(The longest file: one automaton whose phases share the Jacobian, the trust region and the best
+pose; split by phase, each rule would read state kept in another file. Most of its length is
+this docstring and the settings' documentation.)
+
 The caller drives it::
 
     uvs = UVS(UVSSettings(), n_joints=3, d=3)

@@ -1,5 +1,8 @@
 """The task function T(ds) -> R in [-1, 1]^d, its model file, and a runner for raw frames.
 
+(A little over 400 lines: network, file format and runner change together whenever the model
+does, and the reward service needs all three and nothing else.)
+
 Network (the paper's Fig. 3 shape: three convolutions, two fully connected layers, tanh output
 of the task DOF d). Input is a uint8 state change ``ds = (b - a) mod 256`` scaled to [0, 1].
 

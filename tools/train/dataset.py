@@ -1,5 +1,8 @@
 """Demonstrations as preprocessed frame stacks, read from videos or frame folders, cached.
 
+(A little over 400 lines: the sidecar-driven defaults, crop, task, focus, occluders and carrier
+hiding, are resolved here beside the reading they decide, one function each.)
+
 A demo is an mp4/avi video or a folder of image files (sorted by name). The demo generator
 writes ``demo_XXX.json`` beside ``demo_XXX.mp4``; it may carry the fixed workspace ``crop``
 box and per-frame ``progress`` in [0, 1]. Real webcam videos have no sidecar: then progress

@@ -1,5 +1,9 @@
 """InMaxEnt IRL training of the task function (Algorithm 1), faithful and improved variants.
 
+(Longer than most files: the settings, the sample pool, the augmentations and the loop share one
+set of settings and one pool, and read as one algorithm; the objectives, the goal peak, the field
+check and the metrics live in their own modules.)
+
 ``train(demo_paths, out_path, settings) -> TrainResult``. Samples are pairs of prepared frames
 (t, t+k) of the training demos; the state change ds+ = (s[t+k] - s[t]) mod 256 is formed per
 minibatch from a single uint8 frame tensor (ds- is its negation mod 256), so memory holds each

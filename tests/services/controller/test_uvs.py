@@ -1,4 +1,6 @@
-"""The UVS state machine against known maps and simulated plants, no bus."""
+"""The UVS state machine against known maps and simulated plants, no bus.
+
+(Long: one test module per module under test, and the UVS has many stop rules, each with tests.)"""
 
 from __future__ import annotations
 
