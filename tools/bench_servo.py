@@ -1,4 +1,4 @@
-"""`eyehand bench servo`: seeded servo trials in-process (tools/simrig.py), engineered and learned side by side.
+"""`eyehand bench servo`: seeded servo trials in-process (tools/eval/simrig.py), engineered and learned side by side.
 
 The same `run_servo` and UVS as the controller service, without the bus: per trial the robot
 moves (probes, steps, returns), the J0 robot time, the stop reason, the ground-truth error at the
@@ -74,7 +74,7 @@ def run_trials(controller: str, args: argparse.Namespace, cameras: tuple[str, ..
     from services.controller.config import task_colours
     from services.controller.engineered import EngineeredTaskFunction, point_to_point_for
     from services.controller.servo import LearnedTaskFunction, run_servo
-    from tools.simrig import SimRig
+    from tools.eval.simrig import SimRig
 
     args.task_function = controller
     settings = uvs_settings_from_args(args)

@@ -2,7 +2,7 @@
 
 For research on the task function: it trains one model per camera on each demo draw with the
 given train options, runs the field check of each pair (tools.train.field) and seeded servo trials
-on the in-process rig (tools.simrig: the same World, renderer, task function, command gate and
+on the in-process rig (tools.eval.simrig: the same World, renderer, task function, command gate and
 servo loop as the services, without the bus). `eyehand eval` is the through-the-services
 measurement; this is the fast loop that chooses what eval should measure. Writes one JSON per
 run and prints a row per draw plus the mean and the worst draw.
@@ -85,7 +85,7 @@ def servo_settings(max_steps: int, servo_args: list[str] = ()):
 
 def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = ()) -> list[dict]:
     from services.controller.servo import LearnedTaskFunction, run_servo
-    from tools.simrig import SimRig
+    from tools.eval.simrig import SimRig
 
     task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
     settings = servo_settings(max_steps, servo_args)

@@ -195,7 +195,7 @@ def _engineered(rig, goal_from_render: bool) -> EngineeredTaskFunction:
 
 @pytest.mark.slow
 def test_every_engineered_converged_in_the_simulator_is_at_the_goal():
-    from tools.simrig import SimRig
+    from tools.eval.simrig import SimRig
 
     rig = SimRig(cameras=("main", "left"), seed=300)
     ends, warm = [], None

@@ -1,4 +1,4 @@
-"""The in-process rig (tools/simrig.py) and the bus rig (the services, through the trial harness)
+"""The in-process rig (tools/eval/simrig.py) and the bus rig (the services, through the trial harness)
 run the same step protocol: a short seeded engineered trial ends the same way on both."""
 
 import argparse
@@ -16,7 +16,7 @@ def in_process_trial() -> dict:
     from services.controller.config import task_colours
     from services.controller.engineered import EngineeredTaskFunction, point_to_point_for
     from services.controller.servo import run_servo
-    from tools.simrig import SimRig
+    from tools.eval.simrig import SimRig
 
     p = argparse.ArgumentParser()
     add_uvs_arguments(p)

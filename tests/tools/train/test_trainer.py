@@ -203,7 +203,7 @@ def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_p
     runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
     assert runner.settings.carrier_hidden
     # the in-process rig renders what such a model's camera sends: the robot hidden
-    from tools.simrig import SimRig
+    from tools.eval.simrig import SimRig
 
     seen = []
     for runners in ({"main": runner}, {}):
