@@ -1,5 +1,6 @@
-"""Chaos: hostile payloads on every key the services read, and a controller frozen, resumed, killed
-and restarted mid-servo. Real processes on a private loopback bus; each test prints its figures.
+"""Chaos: hostile payloads on every key the services read; a controller frozen, resumed, killed and
+restarted mid-servo; the camera, the robot and the split stack's router killed and restarted; slow
+subscribers on the frame key. Real processes on a private loopback bus; each test prints its figures.
 
 `pytest -m chaos` runs them; CHAOS_PAYLOADS sets the payloads per key (default 200; the issue's
 full figure is 10000).
@@ -250,3 +251,130 @@ def test_router_restart_mid_servo(tmp_path, free_port, model_file):
             assert not procs.dead(), procs.dead()
     finally:
         procs.stop()
+
+
+# A hostile subscriber on the frame key, run as its own process: it joins the bus as the services do,
+# subscribes to the frames and then sleeps DELAY s in its callback for each one (zenoh cannot hand it
+# the next frame meanwhile: the link from the camera backs up). It prints how many frames it got.
+SLOW_SUBSCRIBER = """
+import sys, time
+import zenoh
+from schemas import keys as K
+from services.bus import BusSettings
+from services.bus.session import zenoh_config
+
+port, rig, delay = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
+session = zenoh.open(zenoh_config(BusSettings.loopback(port, rig=rig)))
+got = [0]
+
+def on_frame(sample):
+    got[0] += 1
+    print("got", got[0], flush=True)
+    time.sleep(delay)
+
+sub = session.declare_subscriber(K.camera_frame(rig, "main"), on_frame)
+while True:
+    time.sleep(1)
+"""
+
+
+def test_a_slow_subscriber_on_the_frame_key_slows_nothing_else(procs, model_file):
+    """Two hostile subscribers on the camera's frame key, while a learned servo runs on a realtime robot: one
+    sleeps 1 s in its callback, one is SIGSTOPped (it never reads its socket again). The camera must drop
+    their frames rather than wait for them: its frame rate, the frames' latency at a healthy subscriber and
+    the controller's capture and reward times stay near those of a run without them, the run ends done, and
+    every command the controller sends is applied. One run without them, then one with them, from the same
+    start. (With the camera's publisher set to block on congestion this fails: the controller's capture
+    waits seconds for each frame, or the servo loses the camera and fails.)"""
+    import select
+    import subprocess
+    import sys
+
+    from schemas import Frame
+    from tools.processes import ROOT
+
+    robot = ["run", "robot-sim", "--seed", "2", "--clock", "realtime"]
+    procs.start("robot", *robot)
+    procs.start("camera", "run", "camera", "--source", "sim")  # as `eyehand up local` starts it
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        rig = bus.rig
+        frames: list[tuple[float, float]] = []  # (received, latency s) at a healthy subscriber
+        states: list[JointState] = []
+        commands: list[JointCommand] = []
+        status: list[ControllerStatus] = []
+        health: dict[str, Health] = {}
+        bus.subscribe(K.camera_frame(rig, "main"), Frame,
+                      lambda m, k: frames.append((time.monotonic(), (time.time_ns() - m.capture_ns) / 1e9)))
+        bus.subscribe(K.robot_state(rig, "arm6"), JointState, lambda m, k: states.append(m))
+        bus.subscribe(K.robot_command(rig, "arm6"), JointCommand, lambda m, k: commands.append(m))
+        bus.subscribe(K.controller_status(rig), ControllerStatus, lambda m, k: status.append(m))
+        bus.subscribe(K.service_healths(rig), Health, lambda m, k: health.__setitem__(k.rsplit("/", 1)[-1], m))
+        up = {K.alive(rig, "robot", "arm6"), K.alive(rig, "camera", "main")}
+
+        def servo(label: str) -> dict:
+            """One learned run to its end (--once), from the robot's seeded start: its figures."""
+            assert wait_for(lambda: up <= set(bus.alive_now(K.alive_all(rig), timeout=0.5)) and states and frames, 60)
+            n_frames, n_states, n_cmds, n_status = len(frames), len(states), len(commands), len(status)
+            t0 = time.monotonic()
+            ctl = procs.start("controller", "run", "controller", "--once", "--max-steps", "8")
+            assert ctl.wait(300) == 0, procs.log("controller")
+            wall = time.monotonic() - t0
+            done = [s for s in status[n_status:] if s.phase == "done"]
+            assert done and done[-1].summary, procs.log("controller")
+            run = done[-1].summary
+            sent = {c.seq for c in commands[n_cmds:]}
+            run_states = states[n_states:]
+            applied = {s.applied_seq for s in run_states}
+            fr = frames[n_frames:]
+            lat = np.array([f[1] for f in fr])
+            return dict(label=label, wall=wall, run=run, sent=sent, lost=sent - applied,
+                        holds=sum(1 for s in run_states if s.holding),
+                        foreign=sum(1 for s in run_states if s.applied_seq != -1 and s.session != run_states[-1].session),
+                        fps=len(fr) / (fr[-1][0] - fr[0][0]), lat50=np.median(lat), lat99=np.percentile(lat, 99),
+                        gap=max(np.diff([f[0] for f in fr])), reward=run.timings["reward"], capture=run.timings["capture"])
+
+        def say(f: dict) -> str:
+            r = f["run"]
+            return (f"{f['label']}: camera {f['fps']:.1f} fps at a healthy subscriber (longest gap {f['gap'] * 1e3:.0f} ms), "
+                    f"frame latency p50 {f['lat50'] * 1e3:.0f} ms p99 {f['lat99'] * 1e3:.0f} ms; controller capture "
+                    f"p99 {f['capture'].p99_ms:.0f} ms, reward query median {f['reward'].median_ms:.1f} ms "
+                    f"p99 {f['reward'].p99_ms:.1f} ms; run {r.stop_reason}, {r.moves} moves in {f['wall']:.0f} s; "
+                    f"commands {len(f['sent'])} sent, {len(f['lost'])} lost, {f['foreign']} foreign applied, "
+                    f"{f['holds']} watchdog holds")
+
+        alone = servo("alone")
+        procs.stop("robot")  # back to the seeded start for the second run
+        procs.start("robot", *robot)
+        states.clear()
+        slow = [subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, str(procs.port), rig, "1.0"], cwd=ROOT,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+        try:
+            for s in slow:  # each one gets frames before it turns slow
+                assert select.select([s.stdout], [], [], 60)[0] and s.stdout.readline().startswith("got"), s.poll()
+            slow[1].send_signal(signal.SIGSTOP)
+            sent_during = len(frames)
+            with_slow = servo("with slow subscribers")
+            sent_during = len(frames) - sent_during
+            crashed = [n for n in procs.dead() if n != "controller"]  # it ended its run (--once)
+            assert slow[0].poll() is None and not crashed, {n: procs.tail(n) for n in crashed}
+        finally:
+            for s in slow:
+                s.send_signal(signal.SIGCONT)
+                s.kill()
+        got = max([1] + [int(w) for w in slow[0].communicate(timeout=10)[0].split() if w.isdigit()])
+        slow[1].communicate(timeout=10)
+        robot_rejects = sum(c.count for c in health["robot.arm6"].rejected if c.key == K.robot_command(rig, "arm6"))
+        print(f"\nchaos slow subscribers on the frame key (one sleeping 1 s per frame: it got {got} frames while "
+              f"the camera sent {sent_during}; one SIGSTOPped), a learned servo on a realtime robot:\n  "
+              f"{say(alone)}\n  {say(with_slow)}\n  robot refused {robot_rejects} commands")
+        for f in (alone, with_slow):
+            assert not f["lost"] and not f["foreign"] and not f["holds"], say(f)
+        assert robot_rejects == 0
+        assert got < sent_during / 3  # it was slow
+        # Nothing waited for them (bounds generous for a loaded machine; a camera blocking on them falls
+        # to the slow one's pace, about 1 fps, and the controller's capture waits with it).
+        assert with_slow["fps"] > 0.5 * alone["fps"], (say(alone), say(with_slow))
+        assert with_slow["lat99"] < max(3 * alone["lat99"], 0.3), (say(alone), say(with_slow))
+        assert with_slow["capture"].p99_ms < max(3 * alone["capture"].p99_ms, 500), (say(alone), say(with_slow))
+        assert with_slow["reward"].p99_ms < max(3 * alone["reward"].p99_ms, 250), (say(alone), say(with_slow))
