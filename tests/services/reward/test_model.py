@@ -4,6 +4,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from services.reward.model import (
     ModelFileError,
@@ -55,10 +56,41 @@ def test_state_input_scores_frame_pairs_antisymmetrically():
         m.pair(a[:, :1], b[:, :1])
 
 
-def test_change_input_pair_is_the_network_on_the_modular_difference():
-    m = TaskFunction(3, 3, 32).eval()
-    a, b = changes(seed=1), changes(seed=2)
-    torch.testing.assert_close(m.pair(a, b), m(b - a))
+@pytest.mark.parametrize("antisymmetric", [True, False])
+def test_change_input_sees_only_what_changed(antisymmetric):
+    """The ds network scores (b - a) mod 256: whatever both frames share is invisible, so the same
+    change over another scene (both frames shifted by one image, mod 256) scores the same, and no
+    change scores T(0) whatever the scene (0 for the antisymmetric network)."""
+    torch.manual_seed(4)
+    m = TaskFunction(3, 3, 32, antisymmetric=antisymmetric).eval()
+    a, b, scene = changes(seed=1), changes(seed=2), changes(seed=3)
+    shifted = [((x.to(torch.int16) + scene) % 256).to(torch.uint8) for x in (a, b)]  # wraps past 255 often
+    with torch.no_grad():
+        r = m.pair(a, b)
+        torch.testing.assert_close(m.pair(*shifted), r, atol=1e-6, rtol=0)
+        still = m.pair(a, a), m.pair(scene, scene)
+    torch.testing.assert_close(still[0], still[1], atol=1e-6, rtol=0)
+    assert r.abs().max() > 1e-3  # a real change scores something, so the equalities above say something
+    if antisymmetric:
+        assert torch.equal(still[0], torch.zeros(6, 3))
+
+
+def test_state_input_reward_is_tanh_of_the_potential_difference():
+    """T(a, b) = tanh(g(b) - g(a)) with g the network on one frame (its output bias cancels), so the
+    rewards of a chain of moves add up in atanh to the reward of going straight: no loop pays."""
+    torch.manual_seed(5)
+    m = TaskFunction(3, 3, 32, input="state").eval()
+    nn.init.normal_(m.fc2.bias, std=1.0)  # a bias the difference must cancel
+    a, b, c = changes(seed=1), changes(seed=2), changes(seed=3)
+
+    def g(x):  # the network on one frame, from its layers, bias included
+        return m.fc2(torch.relu(m.fc1(m.features(x.float().div(255.0)))))
+
+    with torch.no_grad():
+        torch.testing.assert_close(m.pair(a, b), torch.tanh(g(b) - g(a)), atol=1e-6, rtol=0)
+        assert (g(b) - g(a)).abs().max() > 1e-3  # frames the network tells apart
+        ab, bc, ac = (torch.atanh(m.pair(x, y).double()) for x, y in ((a, b), (b, c), (a, c)))
+    torch.testing.assert_close(ab + bc, ac, atol=1e-6, rtol=0)
 
 
 def test_negate_change_matches_reverse_subtraction():
