@@ -165,7 +165,10 @@ class Bus:
 
     # -- publish / subscribe -------------------------------------------------------------
     def publisher(self, key: str, *, express: bool = False) -> Publisher:
-        zpub = self.session.declare_publisher(key, express=express)
+        # Drop, never block, on congestion (zenoh's default for puts, named here because it is a safety
+        # property): a subscriber that reads slowly or not at all loses its own messages, while the
+        # publisher and every other subscriber go on (docs/safety.md, the slow-subscriber chaos test).
+        zpub = self.session.declare_publisher(key, express=express, congestion_control=zenoh.CongestionControl.DROP)
         self._decls.append(zpub)
         return Publisher(zpub, key)
 
