@@ -62,13 +62,17 @@ def test_video_source_plays_a_file(procs, tmp_path):
         out.write(img)
     out.release()
     got: list[Frame] = []
+
+    def widths() -> set[int]:  # the red bar's width in each frame that arrived: which of the file's frames
+        return {int((f.image()[24, :, 0] > 128).sum()) for f in list(got)}
+
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda f, k: got.append(f))
-        import time
-
-        time.sleep(0.5)
-        procs.start("camera", "run", "camera", "--source", f"video:{path}", "--fps", "60")
-        assert wait_for(lambda: len(got) >= 10, 30), procs.log("camera")
+        # looped, so frames sent before this subscription reached the camera come round again: wait
+        # until every frame of the file has arrived, whenever the subscription reached the camera
+        procs.start("camera", "run", "camera", "--source", f"video:{path}", "--fps", "60", "--loop")
+        assert wait_for(lambda: len(widths()) >= 12, 30), (sorted(widths()), procs.log("camera"))
+    assert widths() == {4 * i + 4 for i in range(12)}
     img = got[-1].image()
     assert img.shape == (48, 64, 3) and img[24, 2, 0] > 200 and img[24, 2, 2] < 60  # RGB on the wire
 
