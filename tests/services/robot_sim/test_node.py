@@ -79,8 +79,8 @@ def test_info_and_clamped_command_reports_what_was_applied(lockstep_robot):
 def test_bad_commands_are_rejected_and_the_robot_does_not_move(lockstep_robot):
     bus, w = lockstep_robot
     start = np.array(w.last().q)
-    time.sleep(1.0)
-    assert np.allclose(w.last().q, start, atol=1e-9)  # no motion before the first valid command
+    time.sleep(1.0)  # an observation window: no motion before the first valid command
+    assert np.allclose(w.last().q, start, atol=1e-9)
     pub = bus.publisher(K.robot_command(bus.rig, "arm6"))
     pub.put(JointCommand(session="test", robot="arm6", q=[0.1, 0.2]))  # wrong joint count
     nan = {"_v": 1, "_t": "JointCommand", "seq": 99, "stamp_ns": time.time_ns(), "robot": "arm6", "q": [float("nan")] * 6}
@@ -89,7 +89,7 @@ def test_bad_commands_are_rejected_and_the_robot_does_not_move(lockstep_robot):
     stale.seq, stale.stamp_ns = 100, time.time_ns() - int(10e9)
     pub.put_bytes(encode(stale))  # 10 s old
     assert wait_for(lambda: w.last().rejected >= 2, 5)
-    time.sleep(0.7)
+    time.sleep(0.7)  # an observation window: none of them is applied late
     st = w.last()
     assert st.applied_seq == -1 and np.allclose(st.q, start, atol=1e-9)
 
@@ -99,15 +99,16 @@ def test_watchdog_holds_when_commands_stop_mid_motion(procs):
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         w = Watcher(bus, "arm6")
         assert wait_for(lambda: w.states, 30), procs.log("robot")
-        time.sleep(0.5)
+        pub = bus.publisher(K.robot_command(bus.rig, "arm6"))
+        assert wait_for(lambda: pub._pub.matching_status.matching, 30), procs.log("robot")  # the robot listens
         start = np.array(w.last().q)
         q = start.copy()
         q[0] += 0.3  # takes the servos ~1 s: the watchdog fires first
-        bus.publisher(K.robot_command(bus.rig, "arm6")).put(JointCommand(session="test", robot="arm6", q=q.tolist()))
+        pub.put(JointCommand(session="test", robot="arm6", q=q.tolist()))
         assert wait_for(lambda: w.last().holding, 3), procs.log("robot")
         held = np.array(w.last().q)
         assert 0.0 < held[0] - start[0] < 0.3  # stopped part way
-        time.sleep(0.5)
+        time.sleep(0.5)  # an observation window: nothing to wait for while it holds
         assert abs(w.last().q[0] - held[0]) < 0.02  # and stays
         assert "holding position" in procs.log("robot")
 
@@ -121,7 +122,7 @@ def test_unstamped_future_and_misaddressed_commands_do_not_move_the_robot(lockst
     pub.put_bytes(forged(start + 0.05, seq=2, stamp_ns=now + 3600 * 10**9))  # an hour ahead
     pub.put_bytes(forged(start + 0.05, seq=3, stamp_ns=now, robot="gantry3"))  # names another robot
     assert wait_for(lambda: w.last().rejected >= 3, 5), w.last()
-    time.sleep(0.5)
+    time.sleep(0.5)  # an observation window: none of them is applied late
     st = w.last()
     assert st.rejected == 3 and st.applied_seq == -1 and np.allclose(st.q, start, atol=1e-9)
     sent = pub.put(JointCommand(session="test", robot="arm6", q=(start + 0.05).tolist()))
