@@ -378,3 +378,54 @@ def test_a_slow_subscriber_on_the_frame_key_slows_nothing_else(procs, model_file
         assert with_slow["lat99"] < max(3 * alone["lat99"], 0.3), (say(alone), say(with_slow))
         assert with_slow["capture"].p99_ms < max(3 * alone["capture"].p99_ms, 500), (say(alone), say(with_slow))
         assert with_slow["reward"].p99_ms < max(3 * alone["reward"].p99_ms, 250), (say(alone), say(with_slow))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stack", ["local", "split"])
+def test_the_shipped_stacks_with_a_model_reach_done_with_no_hand_sent_goal(stack, tmp_path, free_port, model_file):
+    """Issue: `eyehand up local --set model=M` and `eyehand up split --host all` started servoing before the
+    reward service answered, failed their first pair query and stayed failed until a goal was sent by hand.
+    The shipped stack files as they are, on a private port and rig: the controller waits for its peers,
+    servos realtime moves without a watchdog hold, and ends `done`; nobody sends it a goal."""
+    import subprocess
+
+    from tools.processes import ROOT, child_env, cli_argv
+
+    rig = f"up{stack}"
+    sets = ["--set", f"model={model_file}", "--set", f"rig={rig}"]
+    if stack == "local":  # the default profile, on a port of its own
+        profile = tmp_path / "private.json5"
+        profile.write_text((ROOT / "deploy" / "zenoh" / "default.json5").read_text().replace("7447", str(free_port)))
+        sets += ["--set", f"profile={profile}"]
+        settings = BusSettings.loopback(free_port, rig=rig)
+        args = ["up", "local", *sets]
+    else:
+        sets += ["--set", f"port={free_port}", "--set", "listen=127.0.0.1", "--set", "device=cpu"]
+        settings = BusSettings(profile="client", connect=[f"tcp/127.0.0.1:{free_port}"], rig=rig)
+        args = ["up", "split", "--host", "all", *sets]
+    log_path = tmp_path / "up.log"
+    with open(log_path, "w") as out:
+        up = subprocess.Popen(cli_argv(*args), stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, env=child_env())
+    t0 = time.monotonic()
+    try:
+        with Bus(settings) as bus:
+            status: list[tuple[float, ControllerStatus]] = []
+            bus.subscribe(K.controller_status(rig), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
+            done = lambda: next((s for _, s in status if s.phase == "done"), None)  # noqa: E731
+            failed = lambda: any(s.phase == "error" for _, s in status) or up.poll() is not None  # noqa: E731
+            assert wait_for(lambda: done() is not None or failed(), 300, step=0.5), log_path.read_text()[-4000:]
+            assert done() is not None, log_path.read_text()[-4000:]
+            t_done = time.monotonic() - t0
+    finally:
+        up.terminate()
+        up.wait(60)
+    text = log_path.read_text()
+    phases = [s.phase for _, s in status]
+    summary = done().summary
+    t_servo = next((t for t, s in status if s.phase in ("estimating", "servoing")), t0) - t0
+    print(f"\nchaos `eyehand {' '.join(args[:4 if stack == 'split' else 2])}` with a model: phases "
+          f"{' -> '.join(dict.fromkeys(phases))}; servoing {t_servo:.0f} s after the start, done after {t_done:.0f} s "
+          f"({summary.stop_reason}, {summary.moves} realtime moves); watchdog holds "
+          f"{text.count('holding position')}; no goal sent")
+    assert "error" not in phases and "holding position" not in text, text[-4000:]
+    assert summary.moves > 0
