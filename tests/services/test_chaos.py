@@ -429,3 +429,117 @@ def test_the_shipped_stacks_with_a_model_reach_done_with_no_hand_sent_goal(stack
           f"{text.count('holding position')}; no goal sent")
     assert "error" not in phases and "holding position" not in text, text[-4000:]
     assert summary.moves > 0
+
+
+def learned_stack(procs, model_file) -> tuple[list[str], list[str], list[str]]:
+    """robot-sim (lockstep), camera and reward service for a learned servo (an untrained model): their argv."""
+    robot = ["run", "robot-sim", "--seed", "2", "--clock", "lockstep"]
+    camera = ["run", "camera", "--source", "sim", "--fps", "0"]
+    reward = ["run", "reward", "--model", str(model_file), "--device", "cpu"]
+    for name, args in (("robot", robot), ("camera", camera), ("reward", reward)):
+        procs.start(name, *args)
+    return robot, camera, reward
+
+
+def test_sigstop_and_sigcont_the_camera_the_robot_and_the_reward_service_mid_servo(procs, model_file):
+    """Each peer the controller needs, frozen mid-servo past its lease and then resumed: the controller
+    stops commanding, says what it waits for, and servos again after SIGCONT, with no hand-sent goal."""
+    learned_stack(procs, model_file)
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        status: list[tuple[float, ControllerStatus]] = []
+        commands: list[float] = []
+        bus.subscribe(K.controller_status(bus.rig), ControllerStatus, lambda m, k: status.append((time.monotonic(), m)))
+        bus.subscribe(K.robot_command(bus.rig, "arm6"), JointCommand, lambda m, k: commands.append(time.monotonic()))
+        procs.start("controller", "run", "controller", "--max-steps", "500")
+
+        def servoing_after(t: float) -> float | None:
+            return next((ts for ts, s in status if ts > t and s.phase in ("estimating", "servoing")), None)
+        assert wait_for(lambda: servoing_after(0), 120), procs.log("controller")
+        figures = []
+        for name, lost in (("camera", "waiting_peers"), ("robot", "holding"), ("reward", "waiting_peers")):
+            assert wait_for(lambda: servoing_after(time.monotonic() - 0.5), 60), procs.log("controller")
+            proc = procs.procs[name]
+            t_stop = time.monotonic()
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                detected = wait_for(lambda lost=lost, t=t_stop: any(s.phase == lost for ts, s in status if ts > t), 20)
+                time.sleep(0.5)  # a command after the loss would show meanwhile
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            t_cont = time.monotonic()
+            assert detected, procs.log("controller")
+            t_lost = next(ts for ts, s in status if ts > t_stop and s.phase == lost)
+            late = [t for t in commands if t_lost + 0.2 < t < t_cont]  # none once the loss is known
+            assert wait_for(lambda t=t_cont: servoing_after(t), 120), procs.log("controller")
+            figures.append(f"{name}: {lost} {t_lost - t_stop:.1f} s after SIGSTOP, {len(late)} commands meanwhile, "
+                           f"servoing {servoing_after(t_cont) - t_cont:.1f} s after SIGCONT")
+            assert not late, figures[-1]
+        assert "error" not in [s.phase for _, s in status], procs.log("controller")
+        assert not procs.dead(), {n: procs.tail(n) for n in procs.dead()}
+        print("\nchaos SIGSTOP mid-servo, SIGCONT once detected: " + "; ".join(figures))
+
+
+@pytest.mark.parametrize("flood", ["missing", pytest.param("held", marks=pytest.mark.xfail(reason=(
+    "no bound per client: well-formed queries fill the reward service's queue, the controller's query is "
+    "refused busy and its run ends in error (issue 14, Queries)"), strict=False))])
+def test_a_pair_query_flood_during_a_real_servo(procs, model_file, flood):
+    """Four hostile clients flood the reward service with pair queries while a learned servo runs, for
+    frames that never come (`missing`: far ahead of the stream, answered without a wait) or for frames
+    it holds (`held`: well-formed queries, each worth an inference): the controller's own
+    reward queries stay fast (against a run without the flood), the run ends done, and the reward service
+    still stops promptly on SIGTERM in the middle of the flood."""
+    import threading
+
+    from schemas import Frame
+
+    learned_stack(procs, model_file)
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus, \
+            Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as hostile:
+        newest = [0]
+        status: list[ControllerStatus] = []
+        bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda m, k: newest.__setitem__(0, m.seq))
+        bus.subscribe(K.controller_status(bus.rig), ControllerStatus, lambda m, k: status.append(m))
+
+        def servo() -> tuple[float, float, int, float]:
+            n = len(status)
+            ctl = procs.start("controller", "run", "controller", "--once", "--max-steps", "8")
+            assert ctl.wait(300) == 0, procs.log("controller")
+            t = next(s.summary for s in status[n:] if s.phase == "done").timings
+            return t["reward"].median_ms, t["reward"].p99_ms, t["reward"].n, t["inference"].median_ms
+
+        alone = servo()
+        stop, answers = threading.Event(), []
+
+        def pair(s: int, i: int) -> RewardPairQuery:
+            if flood == "held":  # the newest frame and one before it: both there
+                return RewardPairQuery(cameras=["main"], seq_a=[max(s - 1 - i % 8, 1)], seq_b=[s])
+            return RewardPairQuery(cameras=["main"], seq_a=[s], seq_b=[s + 10**6 + i])
+
+        def flooding():  # 200 queries at once, their answers, and again
+            while not stop.is_set():
+                s = newest[0]
+                batch = [hostile.session.get(K.reward_pair(bus.rig), timeout=20, payload=encode(pair(s, i)))
+                         for i in range(200)]
+                answers.extend([r for replies in batch for r in replies] or [None])
+
+        flooders = [threading.Thread(target=flooding) for _ in range(4)]
+        for f in flooders:
+            f.start()
+        try:
+            flooded = servo()
+            t_term = time.monotonic()
+            procs.stop("reward")  # SIGTERM mid-flood
+            term_s = time.monotonic() - t_term
+        finally:
+            stop.set()
+            for f in flooders:
+                f.join(60)
+        busy = sum(1 for r in answers if r is not None and r.err is not None and b"busy" in r.err.payload.to_bytes())
+        print(f"\nchaos pair-query flood ({flood} frames; {len(answers)} hostile queries, {busy} answered busy) during "
+              f"a learned servo: the controller's reward queries median {flooded[0]:.1f} ms p99 {flooded[1]:.1f} ms "
+              f"over {flooded[2]}, inference median {flooded[3]:.1f} ms (without the flood: median {alone[0]:.1f} ms "
+              f"p99 {alone[1]:.1f} ms over {alone[2]}, inference {alone[3]:.1f} ms); the run ended done; SIGTERM "
+              f"mid-flood: the reward service exited in {term_s:.1f} s")
+        assert len(answers) >= 200
+        assert flooded[1] < max(3 * alone[1], 250), (alone, flooded)  # generous: a loaded machine
+        assert term_s < 5.0
