@@ -135,8 +135,17 @@ def test_hostile_payloads_on_every_key_crash_nothing_and_move_nothing(procs, mod
         pair = bus.query(K.reward_pair(rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2]), RewardPairReply,
                          timeout=5)
         assert pair.error or pair.ok  # an answer, not a timeout
+        # a command valid but for its schema version `true` (== 1 in Python), freshly stamped: refused
+        forged = msgpack.unpackb(encode(JointCommand(session="test", robot="arm6", q=(start + 0.02).tolist())))
+        forged.update(_v=True, seq=999, stamp_ns=time.time_ns())
+        schema_refused = lambda: sum(c.count for c in health["robot.arm6"].rejected  # noqa: E731
+                                     if c.key == cmd_key and c.reason == "schema")
+        before = schema_refused()
+        hostile.publisher(cmd_key).put_bytes(msgpack.packb(forged))
+        assert wait_for(lambda: schema_refused() > before, 10), health["robot.arm6"]
         ok = bus.publisher(cmd_key).put(JointCommand(session="test", robot="arm6", q=(start + 0.01).tolist()))
         assert wait_for(lambda: states[-1].applied_seq == ok.seq and states[-1].settled, 10)
+        assert 999 not in {st.applied_seq for st in states} and np.allclose(states[-1].q, start + 0.01, atol=1e-3)
 
 
 def test_a_frozen_then_resumed_and_a_restarted_controller(procs):
