@@ -102,9 +102,11 @@ def test_hostile_payloads_on_every_key_crash_nothing_and_move_nothing(procs, mod
             pub.undeclare()
         replies = 0
         for key, seed in queries.items():
-            pending = [hostile.session.get(key, payload=p, timeout=10) for p in hostile_payloads(seed, N // 4, rng)]
-            replies += sum(1 for got in pending for _ in got)
-            sent += len(pending)
+            payloads = list(hostile_payloads(seed, N, rng))
+            for i in range(0, N, 500):  # 500 in flight at a time
+                pending = [hostile.session.get(key, payload=p, timeout=10) for p in payloads[i:i + 500]]
+                replies += sum(1 for got in pending for _ in got)
+                sent += len(pending)
         fuzz_s = time.perf_counter() - t0
         assert not procs.dead(), {n: procs.tail(n) for n in procs.dead()}
 
