@@ -31,7 +31,7 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--refine", choices=["auto", "on", "off"], default="auto",
                    help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
                         "(auto: on for the learned task function, whose rewards saturate; see reports/)")
-    g.add_argument("--reprobe-after", type=int, default=2,
+    g.add_argument("--reprobe-after", type=int, default=UVSSettings.model_fields["reprobe_after"].default,
                    help="refine: bad steps in a row (Broyden in between) before J is re-probed at the halved scale")
     g.add_argument("--converge-progress", type=float, default=0.05,
                    help="learned, models without a goal level: converged when no check probe away from the best pose "

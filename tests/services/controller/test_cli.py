@@ -61,3 +61,9 @@ def test_engineered_settings_without_colours_are_refused():
 def test_goal_gap_can_be_switched_off():
     assert uvs_settings_from_args(parse()).use_goal_gap is True
     assert uvs_settings_from_args(parse("--goal-gap", "off")).use_goal_gap is False
+
+
+def test_reprobe_after_defaults_to_the_servos_own_default():
+    from services.controller.uvs import UVSSettings
+
+    assert uvs_settings_from_args(parse()).reprobe_after == UVSSettings().reprobe_after
