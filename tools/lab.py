@@ -115,8 +115,9 @@ def summarise(per_draw: list[dict]) -> dict:
 def table(results: list[dict]) -> str:
     """Markdown: a row per recipe and draw (success counts, median end, field figures), then each recipe's
     mean and worst draw."""
-    lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | field max | above goal | toward |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | converged (false) | field max | "
+             "above goal | toward |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for res in results:
         label = res["tag"] + (f" `{res['servo_args']}`" if res.get("servo_args") else "")
         for d in res["draws"]:
@@ -125,12 +126,15 @@ def table(results: list[dict]) -> str:
             cnt = [f"{c[k]}/{n}" for k in ("px20", "cm1", "cm2")] if c else ["-"] * 3
             med = (f"{np.median([x['cm'] for x in t]):.1f} cm", f"{np.median([x['moves'] for x in t]):.0f}") if t else ("-", "-")
             toward = "-" if f["toward_share"] is None else f"{f['toward_share']:.2f}"
-            lines.append(f"| {label} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | "
+            conv = [x for x in t if x.get("stop") == "converged"]
+            false = sum(not judge(x["px"], x["cm"] / 100)["success_3d_2cm"] for x in conv)
+            conv_cell = f"{len(conv)} ({false})" if t else "-"
+            lines.append(f"| {label} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | {conv_cell} | "
                          f"{f['max_offset_cm']:.1f} cm | {f['above_goal_share'] * 100:.1f}% | {toward} |")
         s = res["summary"]
         if len(res["draws"]) > 1 and "cm2" in s:
             lines.append(f"| {label} | mean (worst) | {s['px20']['mean']:.1f} ({s['px20']['worst']}) | "
-                         f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | "
+                         f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | | "
                          f"{s['field_max_cm']['mean']:.1f} ({s['field_max_cm']['worst']:.1f}) cm | | |")
     return "\n".join(lines)
 
