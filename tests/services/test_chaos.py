@@ -1,6 +1,8 @@
 """Chaos: hostile payloads on every key the services read; a controller frozen, resumed, killed and
-restarted mid-servo; the camera, the robot and the split stack's router killed and restarted; slow
-subscribers on the frame key. Real processes on a private loopback bus; each test prints its figures.
+restarted mid-servo; the camera, the robot and the split stack's router killed and restarted; the
+camera, the robot and the reward service frozen and resumed; slow subscribers on the frame key; a
+flood of pair queries during a real servo; the shipped stacks reaching done on their own. Real
+processes on a private loopback bus; each test prints its figures.
 
 `pytest -m chaos` runs them; CHAOS_PAYLOADS sets the payloads per key (default 200; the issue's
 full figure is 10000).
