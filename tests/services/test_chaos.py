@@ -120,6 +120,8 @@ def test_hostile_payloads_on_every_key_crash_nothing_and_move_nothing(procs, mod
             seen.append(health["robot.arm6"].received.get(cmd_key, 0))
             return seen[-1] >= N or (len(seen) > 6 and seen[-1] == seen[-7])
         assert wait_for(commands_counted, 60, step=0.5), health["robot.arm6"]
+        fuzzed_ns = time.time_ns()  # the other services' counts below: from a health message sent after this
+        assert wait_for(lambda: all(health[n].stamp_ns > fuzzed_ns for n in services), 10), health
         st, h = states[-1], health["robot.arm6"]
         applied = st.applied_seq != -1 or not np.allclose(st.q, start, atol=1e-9)
         refused = sum(c.count for c in h.rejected if c.key == cmd_key)
