@@ -73,14 +73,38 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
     return models
 
 
+def check_options(train_args: list[str], servo_args: list[str], max_steps: int) -> str | None:
+    """What is wrong with the train and servo options, in words, or None."""
+    from tools.train.cli import add_arguments as train_arguments
+    from tools.train.cli import settings_from_args
+
+    parser = argparse.ArgumentParser(prog="eyehand lab --train-args", exit_on_error=False)
+    train_arguments(parser)
+    try:
+        ns, unknown = parser.parse_known_args(["--out", "x", *train_args])
+        if unknown:
+            return f"--train-args: unrecognized {' '.join(unknown)}"
+        settings_from_args(ns)
+    except (argparse.ArgumentError, ValueError) as e:
+        return f"--train-args: {e}"
+    try:
+        servo_settings(max_steps, servo_args)
+    except (argparse.ArgumentError, ValueError) as e:
+        return f"--servo-args: {e}"
+    return None
+
+
 def servo_settings(max_steps: int, servo_args: list[str] = ()):
     """The controller's own defaults (as `eyehand run controller` would servo), the step cap and
     `servo_args` (its servo options) set."""
     from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
 
-    parser = argparse.ArgumentParser(prog="eyehand lab --servo-args")
+    parser = argparse.ArgumentParser(prog="eyehand lab --servo-args", exit_on_error=False)
     add_uvs_arguments(parser)
-    return uvs_settings_from_args(parser.parse_args(["--max-steps", str(max_steps), *servo_args]))
+    ns, unknown = parser.parse_known_args(["--max-steps", str(max_steps), *servo_args])
+    if unknown:
+        raise ValueError(f"unrecognized {' '.join(unknown)}")
+    return uvs_settings_from_args(ns)
 
 
 def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = ()) -> list[dict]:
@@ -150,6 +174,10 @@ def run(args: argparse.Namespace) -> int:
     code = code_version()  # at the start: the code this run is, even if it outlives a commit
     cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
     extra = shlex.split(args.train_args)
+    problem = check_options(extra, shlex.split(args.servo_args), args.max_steps)
+    if problem:  # before any training: a bad option would otherwise surface after minutes of work
+        print(f"eyehand lab: {problem}", file=sys.stderr)
+        return 2
     out = args.out / args.tag
     out.mkdir(parents=True, exist_ok=True)
     per_draw = []

@@ -32,5 +32,14 @@ def test_servo_args_reach_the_servo_on_top_of_the_controllers_defaults():
     s = servo_settings(40, ["--goal-tolerance", "0.35", "--reprobe-after", "3"])
     assert (s.max_steps, s.goal_tolerance, s.reprobe_after) == (40, 0.35, 3)
     assert s.refine == defaults.refine and s.probe == defaults.probe
-    with pytest.raises(SystemExit):
+    with pytest.raises(ValueError, match="no-such-flag"):
         servo_settings(40, ["--no-such-flag"])
+
+
+def test_bad_train_or_servo_options_are_named_before_any_training():
+    from tools.lab import check_options
+
+    assert check_options(["--time-budget", "0"], ["--goal-tolerance", "0.3"], 60) is None
+    assert "goal_reach" in check_options(["--goal-reach", "0.6"], [], 60)
+    assert check_options([], ["--goal-tolerance", "2"], 60).startswith("--servo-args")
+    assert check_options(["--no-such"], [], 60).startswith("--train-args")
