@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
 from collections import defaultdict
@@ -23,6 +22,7 @@ from schemas.codec import now_ns
 from schemas.messages import KeyCount
 from services.bus.config import BusSettings
 from services.bus.errors import QueryRefused, QueryTimeout, RemoteError
+from services.bus.fair import FairQueue, Full, client_of
 
 log = logging.getLogger("eyehand.bus")
 HEALTH_PERIOD_S = 1.0
@@ -132,7 +132,10 @@ class Bus:
         self.rejects = RejectLog()
         self._decls: list[Any] = []
         self._tokens: list[Any] = []
-        self._pools: list[tuple[queue.Queue, int]] = []
+        self._pools: list[FairQueue] = []
+        self._source: zenoh.EntityGlobalId | None = None  # this session's id on its queries (see query)
+        self._source_sn = 0
+        self._source_lock = threading.Lock()
         self._queues: dict[str, Callable[[], int]] = {}  # name -> its depth now (health)
         self._closing = threading.Event()
         self._closed = False
@@ -155,12 +158,13 @@ class Bus:
                 decl.undeclare()
             except Exception as exc:  # already gone with a dying session: nothing left to undo
                 log.debug("undeclare failed: %s", exc)
-        for pending, workers in self._pools:
-            for _ in range(workers):
+        for pending in self._pools:  # the workers stop; the queries still waiting are told why
+            for query, _request in pending.close():
                 try:
-                    pending.put_nowait(None)  # each worker stops after the queries before it
-                except queue.Full:
-                    break  # a full backlog of a dying process: the daemon threads end with it
+                    query.reply_err(b"the service is stopping")
+                    query.drop()
+                except Exception as exc:  # the session is going anyway
+                    log.debug("query not refused at close: %s", exc)
         self.session.close()
 
     # -- publish / subscribe -------------------------------------------------------------
@@ -212,13 +216,17 @@ class Bus:
     # -- query / queryable ---------------------------------------------------------------
     def queryable(self, key: str, request_cls: type[Message] | None, handler: Callable[[Any], Message], *,
                   workers: int = 0, backlog: int = 64, triage: Callable[[Any], Message | str | None] | None = None,
-                  slow_workers: int = 1, slow_backlog: int = 16) -> Any:
+                  slow_workers: int = 1, slow_backlog: int = 16, per_client: float = 0.25) -> Any:
         """Answer queries on `key` with `handler(request) -> Message`; errors become error replies.
 
         `workers=0` answers on Zenoh's thread: only for handlers that return at once. A handler that
         may wait or compute gets `workers` threads of its own and a queue of `backlog` queries; a
         query beyond that is refused at once (busy), so slow or hostile clients never stall Zenoh's
-        threads (the other subscriptions of this process) nor wait in an unbounded line.
+        threads (the other subscriptions of this process) nor wait in an unbounded line. The queue is
+        shared fairly by the querying sessions (services/bus/fair.py): each holds at most
+        `per_client` of its places, the workers serve the sessions in turn, and a session with
+        fewer places waiting than another still gets in when the queue is full, so a flood from
+        some clients neither fills another's place nor delays its queries.
         `triage(request)` (on Zenoh's thread, quick) may answer a request at once (a Message: e.g.
         one that asks for nothing there is), or send it to the slow lane (SLOW: one that will wait),
         which has `slow_workers` threads and `slow_backlog` places of its own: requests that wait
@@ -251,9 +259,10 @@ class Bus:
                 respond(query, lambda: handler(request_of(query)))
         else:
             name = key.rsplit("/", 1)[-1]
-            lanes = {None: self._query_lane(f"queries.{name}", workers, backlog, handler, respond)}
+            lanes = {None: self._query_lane(f"queries.{name}", workers, backlog, per_client, handler, respond)}
             if triage is not None:
-                lanes[SLOW] = self._query_lane(f"queries.{name}.slow", slow_workers, slow_backlog, handler, respond)
+                lanes[SLOW] = self._query_lane(f"queries.{name}.slow", slow_workers, slow_backlog, per_client,
+                                               handler, respond)
 
             def on_query(query: zenoh.Query) -> None:
                 try:
@@ -267,17 +276,22 @@ class Bus:
                     return
                 pending = lanes[quick]
                 try:
-                    pending.put_nowait((query, request))
-                except queue.Full:
-                    message = f"busy: {pending.maxsize} queries already waiting on {key}"
-                    respond(query, lambda: _raise(QueryRefused(message, "busy")))
+                    evicted = pending.put(client_of(query), (query, request))
+                except Full as exc:
+                    evicted = (query, request)
+                    why = str(exc)
+                else:
+                    why = "another client's query took its place"
+                if evicted is not None:
+                    message = f"busy: {why} on {key}; ask again"
+                    respond(evicted[0], lambda: _raise(QueryRefused(message, "busy")))
         q = self.session.declare_queryable(key, on_query)
         self._decls.append(q)
         return q
 
-    def _query_lane(self, name: str, workers: int, backlog: int, handler: Callable[[Any], Message],
-                    respond: Callable[[zenoh.Query, Callable[[], Message]], None]) -> queue.Queue:
-        pending: queue.Queue[tuple[zenoh.Query, Any] | None] = queue.Queue(maxsize=backlog)
+    def _query_lane(self, name: str, workers: int, backlog: int, per_client: float, handler: Callable[[Any], Message],
+                    respond: Callable[[zenoh.Query, Callable[[], Message]], None]) -> FairQueue:
+        pending: FairQueue[tuple[zenoh.Query, Any]] = FairQueue(backlog, max(1, int(backlog * per_client)))
 
         def work() -> None:
             while (item := pending.get()) is not None:
@@ -285,19 +299,29 @@ class Bus:
 
         for i in range(workers):
             threading.Thread(target=work, name=f"{name}-{i}", daemon=True).start()
-        self._pools.append((pending, workers))
+        self._pools.append(pending)
         self._queues[name] = pending.qsize
         return pending
 
     def query(self, key: str, request: Message | None, reply_cls: type[M], *, timeout: float = 2.0) -> M:
         """Send one query and return the first reply, decoded; raise QueryTimeout or RemoteError."""
         payload = encode(request) if request is not None else None
-        replies = self.session.get(key, payload=payload, timeout=timeout)
+        replies = self.session.get(key, payload=payload, timeout=timeout, source_info=self._next_source(key))
         for reply in replies:
             if reply.ok is not None:
                 return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
             raise RemoteError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
         raise QueryTimeout(f"no reply on {key} within {timeout:.1f} s (is the service running?)")
+
+    def _next_source(self, key: str) -> zenoh.SourceInfo:
+        """This session's id, numbered per query: a queryable tells its clients apart by it (fair.py)."""
+        with self._source_lock:
+            if self._source is None:  # an entity id of this session: that of a querier on a key it asks
+                querier = self.session.declare_querier(key)
+                self._decls.append(querier)
+                self._source = querier.id
+            self._source_sn += 1
+            return zenoh.SourceInfo(self._source, self._source_sn)
 
     # -- health --------------------------------------------------------------------------
     def add_queue(self, name: str, depth: Callable[[], int]) -> None:
