@@ -8,6 +8,7 @@ engineered task function), liveliness and goals.
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 import threading
 import time
@@ -47,6 +48,8 @@ from services.runtime import wait_until
 
 log = logging.getLogger("eyehand.controller")
 REPEAT_S = 0.25
+RECAPTURES = 3  # a frame the reward service never received is captured again at most this often per query
+MISSING = re.compile(r"frame (\d+) unknown")  # the reward service's reply for a frame it does not hold
 
 
 class BusRig:
@@ -170,20 +173,39 @@ class BusRig:
                        max(end - time.monotonic(), 0.1), "a frame the reward service holds")
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
-        q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
+        """R(a -> b) from the reward service. Within the reward timeout it asks again when no reply
+        comes (routes still forming) or the reply is `busy` (a full queue), and captures `b` again
+        when the service never received its frame (dropped on the way: `b` shows the robot as it
+        still stands; `b` is updated in place, so the servo goes on with the frame scored)."""
         end = time.monotonic() + self.s.reward_timeout_s
+        busy = recaptured = 0
         while True:
+            q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
             try:
                 reply = self.bus.query(K.reward_pair(self.bus.rig), q, RewardPairReply, timeout=max(end - time.monotonic(), 0.1))
-                break
             except QueryTimeout as exc:
                 # No reply at once: the routes to a service that has just (re)appeared may still be
                 # forming. Ask again while it is alive and time is left.
                 if self.missing_peers() or time.monotonic() >= end:
                     raise ServoError(f"reward service: {exc}") from exc
                 time.sleep(0.05)
+                continue
             except RemoteError as exc:
-                raise ServoError(f"reward service: {exc}") from exc
+                if "busy" not in str(exc) or self.missing_peers() or time.monotonic() >= end:
+                    raise ServoError(f"reward service: {exc}" + (f" (after {busy} busy replies)" if busy else "")) from exc
+                busy += 1
+                if busy == 1:
+                    log.warning("reward service busy, asking again within the reward timeout: %s", exc)
+                time.sleep(min(0.01 * busy, 0.1))
+                continue
+            if reply.ok or recaptured >= RECAPTURES or time.monotonic() >= end or not self._lost_in_b(reply.error, a, b):
+                break
+            recaptured += 1
+            log.warning("reward service never received a frame of R(%s -> %s) (%s): capturing again (%d of %d)",
+                        a.seqs, b.seqs, reply.error, recaptured, RECAPTURES)
+            self._recapture(b, end)
+        if busy:
+            log.info("reward service answered after %d busy replies", busy)
         if not reply.ok:
             raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
         if reply.to_goal and len(reply.to_goal) != len(reply.r):
@@ -191,6 +213,21 @@ class BusRig:
         self.last_infer_ms = reply.infer_ms
         self.last_to_goal = np.array(reply.to_goal) if reply.to_goal else None
         return np.array(reply.r)
+
+    @staticmethod
+    def _lost_in_b(error: str, a: Capture, b: Capture) -> bool:
+        """The reply names a frame of `b` the service does not hold, and not one of `a` (which no
+        capture can bring back: the robot has moved since)."""
+        seqs = {int(m) for m in MISSING.findall(error)}
+        return bool(seqs) and seqs <= set(b.seqs) and (a is b or not seqs & set(a.seqs))
+
+    def _recapture(self, b: Capture, end: float) -> None:
+        """Capture `b` again from frames newer than its own (the robot has not moved since)."""
+        old = list(b.seqs)
+        self._wait(lambda: all(self.frames[cam].seq > seq for cam, seq in zip(self.s.cameras, old, strict=True)),
+                   max(end - time.monotonic(), 0.1), f"frames newer than {old} (the reward service missed one)")
+        c = self.capture(b.images is not None)
+        b.seqs, b.images = c.seqs, c.images
 
     def truth(self) -> Truth | None:
         w = self.world  # ground truth, for reporting only (a real rig has none); never used for control
