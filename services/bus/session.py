@@ -158,13 +158,12 @@ class Bus:
                 decl.undeclare()
             except Exception as exc:  # already gone with a dying session: nothing left to undo
                 log.debug("undeclare failed: %s", exc)
-        for pending in self._pools:  # the workers stop; the queries still waiting are told why
+        for pending in self._pools:  # the workers stop; the queries still waiting end with no reply
             for query, _request in pending.close():
                 try:
-                    query.reply_err(b"the service is stopping")
                     query.drop()
                 except Exception as exc:  # the session is going anyway
-                    log.debug("query not refused at close: %s", exc)
+                    log.debug("query not ended at close: %s", exc)
         self.session.close()
 
     # -- publish / subscribe -------------------------------------------------------------

@@ -494,13 +494,12 @@ def test_sigstop_and_sigcont_the_camera_the_robot_and_the_reward_service_mid_ser
         print("\nchaos SIGSTOP mid-servo, SIGCONT once detected: " + "; ".join(figures))
 
 
-@pytest.mark.parametrize("flood", ["missing", pytest.param("held", marks=pytest.mark.xfail(reason=(
-    "no bound per client: well-formed queries fill the reward service's queue, the controller's query is "
-    "refused busy and its run ends in error (issue 14, Queries)"), strict=False))])
+@pytest.mark.parametrize("flood", ["missing", "held"])
 def test_a_pair_query_flood_during_a_real_servo(procs, model_file, flood):
     """Four hostile clients flood the reward service with pair queries while a learned servo runs, for
     frames that never come (`missing`: far ahead of the stream, answered without a wait) or for frames
-    it holds (`held`: well-formed queries, each worth an inference): the controller's own
+    it holds (`held`: well-formed queries, each worth an inference, from one session that names no
+    source: they share one bounded line of the queue, the excess refused busy): the controller's own
     reward queries stay fast (against a run without the flood), the run ends done, and the reward service
     still stops promptly on SIGTERM in the middle of the flood."""
     import threading
@@ -551,10 +550,14 @@ def test_a_pair_query_flood_during_a_real_servo(procs, model_file, flood):
                 f.join(60)
         busy = sum(1 for r in answers if r is not None and r.err is not None and b"busy" in r.err.payload.to_bytes())
         print(f"\nchaos pair-query flood ({flood} frames; {len(answers)} hostile queries, {busy} answered busy) during "
-              f"a learned servo: the controller's reward queries median {flooded[0]:.1f} ms p99 {flooded[1]:.1f} ms "
-              f"over {flooded[2]}, inference median {flooded[3]:.1f} ms (without the flood: median {alone[0]:.1f} ms "
+              f"a learned servo: the controller's reward queries p50 {flooded[0]:.1f} ms p99 {flooded[1]:.1f} ms "
+              f"over {flooded[2]}, inference median {flooded[3]:.1f} ms (without the flood: p50 {alone[0]:.1f} ms "
               f"p99 {alone[1]:.1f} ms over {alone[2]}, inference {alone[3]:.1f} ms); the run ended done; SIGTERM "
               f"mid-flood: the reward service exited in {term_s:.1f} s")
         assert len(answers) >= 200
-        assert flooded[1] < max(3 * alone[1], 250), (alone, flooded)  # generous: a loaded machine
+        if flood == "held":  # one session's flood beyond its share of the queue is refused at once
+            assert busy > 0, len(answers)
+        # Generous: 2 shared cores under load from other work; the faults this guards against cost
+        # seconds a query (a full line of slow queries) or end the run (busy).
+        assert flooded[1] < max(3 * alone[1], 1000), (alone, flooded)
         assert term_s < 5.0
