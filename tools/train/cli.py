@@ -114,10 +114,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--erase", type=int, default=None, metavar="N",
                    help="augmentation: N boxes per sample, the same in both frames; under focus gray occluders on "
                         "the object, else random single-colour boxes (default: 2 for object-centred bare-hand "
-                        "demos, else 0)")
+                        "demos, 4 for carrier-hidden ones, else 0)")
     t.add_argument("--erase-size", type=float, default=None, metavar="SHARE",
-                   help="largest --erase box side as a share of the input side (default: a tenth for gray "
-                        "occluders, a quarter for coloured boxes; a hidden robot arm covers far more)")
+                   help="largest --erase box side as a share of the input side (default: 0.35 for carrier-hidden "
+                        "demos, whose robot arm covers far more than a finger; else a tenth for gray occluders, "
+                        "a quarter for coloured boxes)")
     t.add_argument("--erase-independent", action=argparse.BooleanOptionalAction, default=True,
                    help="draw the --erase boxes for each frame of a pair on its own, so the task function learns to "
                         "ignore what covers the object (default on; --no-erase-independent: alike in both frames)")

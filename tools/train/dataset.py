@@ -318,18 +318,32 @@ def resolve_focus(paths: list[Path], focus: str | None, notes: list[str]) -> tup
     return tuple(colours)
 
 
-def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list[str]) -> int:
-    """Occluder count: as given; None (the default) -> 2 for object-centred bare-hand demos (every
-    sidecar says carrier 'hand'), else 0. Measured in the loop: occluders on the object taught the
-    hand models to ignore the fingers over it (3/10 -> 6/10 within 2 cm) but cost the gripper-tool
-    models precision (8/10 -> 5/10); whole frames were not measured with them."""
+def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list[str], hidden: bool = False) -> int:
+    """Occluder count: as given; None (the default) -> for bare-hand demos (every sidecar says carrier
+    'hand') 4 when they hide their carrier (the robot's gray arm covers much more than a hand), 2 when
+    object-centred; else 0. In the loop, occluders taught the hand models to ignore what covers the
+    object but cost the gripper-tool models precision (reports/taskfn11, reports/carriers)."""
     if erase is not None:
         return erase
-    if focus and paths and all(sidecar_of(p).get("carrier") == "hand" for p in paths):
-        notes.append("erase: 2 occluders per sample (object-centred or carrier-hidden bare-hand demos; "
-                     "--erase 0: none)")
-        return 2
+    if (focus or hidden) and paths and all(sidecar_of(p).get("carrier") == "hand" for p in paths):
+        n = 4 if hidden else 2
+        notes.append(f"erase: {n} occluders per sample ({'carrier-hidden' if hidden else 'object-centred'} "
+                     "bare-hand demos; --erase 0: none)")
+        return n
     return 0
+
+
+HIDDEN_ERASE_SIZE = 0.35
+"""Largest occluder side (share of the input side) for carrier-hidden demos: what the robot's gray
+arm covers in a camera (reports/taskfn11: plug_in)."""
+
+
+def resolve_erase_size(size: float | None, hidden: bool, notes: list[str]) -> float | None:
+    """As given; None -> HIDDEN_ERASE_SIZE for carrier-hidden demos, else None (the augmentation's own)."""
+    if size is None and hidden:
+        notes.append(f"erase size: occluders up to {HIDDEN_ERASE_SIZE} of the side (carrier-hidden demos)")
+        return HIDDEN_ERASE_SIZE
+    return size
 
 
 def resolve_carrier_hidden(paths: list[Path]) -> bool:

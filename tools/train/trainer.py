@@ -42,6 +42,7 @@ from tools.train.dataset import (
     resolve_carrier_hidden,
     resolve_crop,
     resolve_erase,
+    resolve_erase_size,
     resolve_focus,
     resolve_task,
 )
@@ -102,11 +103,12 @@ class TrainSettings(BaseModel):
     erase: int | None = Field(None, ge=0, le=8)
     """Augmentation: this many boxes per sample, the same in both frames (0: off); under focus, gray
     occluders on the object or target, else random single-colour boxes. None: 2 for object-centred
-    bare-hand demos, else 0 (dataset.resolve_erase)."""
+    bare-hand demos, 4 for carrier-hidden ones, else 0 (dataset.resolve_erase)."""
     erase_independent: bool = True
     """Occluders drawn for each frame of a pair on its own (see _with_erasing), else alike in both."""
     erase_size: float | None = Field(None, gt=0, le=1)
-    """Largest occluder side as a share of the input side. None: a tenth for gray occluders (a finger
+    """Largest occluder side as a share of the input side. None: 0.35 for carrier-hidden demos
+    (dataset.resolve_erase_size), else a tenth for gray occluders (a finger
     over the object), a quarter for coloured boxes (see _with_erasing)."""
     goal_peak: float = Field(1.0, ge=0)
     """Weight of the goal-peak negatives (tools.train.goal_peak; object-centred RGB input only; 0: off):
@@ -604,7 +606,11 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     if s.erase is None and s.resume:  # continue with the occluders the model was trained with
         s = s.model_copy(update={"erase": meta.get("training", {}).get("erase")})
     occlude = bool(pre.focus) or pre.carrier_hidden  # what covers the object reads as the focus fill
-    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, occlude, notes)})
+    if s.erase_size is None and s.resume:
+        s = s.model_copy(update={"erase_size": meta.get("training", {}).get("erase_size")})
+    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes,
+                                                    hidden=pre.carrier_hidden),
+                             "erase_size": resolve_erase_size(s.erase_size, pre.carrier_hidden, notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
     if s.goal_peak > 0 and s.objective == "ranking":

@@ -129,6 +129,7 @@ def test_default_focus_and_erase_follow_the_demos(square_demos, tmp_path):
                                                       "carrier": "hand"}))
     assert resolve_focus([a, b], None, notes) == ((0.85, 0.12, 0.1), (0.12, 0.32, 0.85))
     assert resolve_erase([a, b], None, True, notes) == 2
+    assert resolve_erase([a, b], None, False, notes, hidden=True) == 4  # the robot's gray arm covers more
     assert resolve_erase([a, b], None, False, notes) == 0  # whole frames: occluders not measured there
     assert resolve_erase([a, b], 0, True, notes) == 0  # given wins
     b.with_suffix(".json").write_text(json.dumps({"object_rgb": [0.85, 0.12, 0.1], "target_rgb": [0.12, 0.32, 0.85],
