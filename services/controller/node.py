@@ -1,5 +1,8 @@
 """The controller on the bus: UVS over Zenoh, with hot swap of the robot.
 
+(A little over 400 lines: the bus rig's waits, retries and peer tracking share one lock and one
+view of the robot; the servo logic itself lives in servo.py and uvs.py.)
+
 The servo runs in the main thread (services/controller/servo.py, the exact step protocol).
 Zenoh callbacks only record what arrives: joint states, frame seqs (and images for the
 engineered task function), liveliness and goals.

@@ -1,4 +1,6 @@
-"""Chaos: hostile payloads on every key the services read; a controller frozen, resumed, killed and
+"""(Long: one module for the whole chaos suite, `pytest -m chaos`, sharing its process fixtures.)
+
+Chaos: hostile payloads on every key the services read; a controller frozen, resumed, killed and
 restarted mid-servo; the camera, the robot and the split stack's router killed and restarted; the
 camera, the robot and the reward service frozen and resumed; slow subscribers on the frame key; a
 flood of pair queries during a real servo; the shipped stacks reaching done on their own. Real
