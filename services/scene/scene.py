@@ -146,21 +146,22 @@ class Scene:
 
 
 def _carrier_geoms(model: mujoco.MjModel) -> np.ndarray:
-    """Geoms of the bodies under the robot's root or the demo's `carrier` body, minus the object's
-    subtree (the object hangs from the robot's grasp site or the carrier)."""
-    def under(body: int, root: int) -> bool:
+    """Geoms of the robot's bodies or the demo's `carrier` body and below, minus the object's subtree
+    (the object hangs from the robot's grasp site or the carrier, so walking up from a geom meets
+    the object before the carrier)."""
+    obj = model.body("object").id
+
+    def carried_by_carrier(body: int) -> bool:
         while body > 0:
-            if body == root:
+            name = model.body(body).name
+            if body == obj:
+                return False
+            if name == "carrier" or name.startswith(ROBOT_PREFIX):
                 return True
             body = int(model.body_parentid[body])
         return False
 
-    obj = model.body("object").id
-    roots = [b for b in range(model.nbody) if model.body(b).name == "carrier"
-             or (model.body(b).name.startswith(ROBOT_PREFIX) and not model.body(int(model.body_parentid[b])).name.startswith(ROBOT_PREFIX))]
-    ids = [g for g in range(model.ngeom) if not under(int(model.geom_bodyid[g]), obj)
-           and any(under(int(model.geom_bodyid[g]), r) for r in roots)]
-    return np.array(ids, dtype=np.int32)
+    return np.array([g for g in range(model.ngeom) if carried_by_carrier(int(model.geom_bodyid[g]))], dtype=np.int32)
 
 
 def task_errors(task: TaskDef, obj_pos, obj_mat, goal_pos, goal_mat, camera: str = "main") -> Errors:

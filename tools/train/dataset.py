@@ -280,7 +280,8 @@ def _sidecar_colours(paths: list[Path]) -> set[tuple[tuple[float, float, float],
     return found
 
 
-def resolve_focus(paths: list[Path], focus: str | None, notes: list[str]) -> tuple[tuple[float, float, float], ...]:
+def resolve_focus(paths: list[Path], focus: str | None, notes: list[str],
+                  hidden: bool = False) -> tuple[tuple[float, float, float], ...]:
     """Focus colours: 'off' -> none; 'auto' -> the object and target colours the demo sidecars name
     (they must agree; colours too pale to pick out by hue are left out, with a note); else a
     comma-separated list of #rrggbb. None (the default) -> as 'auto' when every sidecar names the
@@ -288,7 +289,7 @@ def resolve_focus(paths: list[Path], focus: str | None, notes: list[str]) -> tup
     have no sidecar, and a target left out of view would leave the task function blind to it."""
     if focus == "off":
         return ()
-    if focus is None and resolve_carrier_hidden(paths):
+    if focus is None and hidden:
         notes.append("focus: off (the demos hide their carrier, so whole frames show only the scene and the "
                      "object; --focus auto: object-centred as well)")
         return ()
@@ -357,9 +358,11 @@ def resolve_carrier_hidden(paths: list[Path]) -> bool:
 
 
 def object_colour(paths: list[Path]) -> tuple[float, float, float] | None:
-    """The object's colour the demo sidecars agree on (object_rgb), or None."""
+    """The object's colour the demo sidecars agree on (object_rgb), when it can be picked out by hue;
+    else None."""
     found = {tuple(float(c) for c in sidecar_of(p)["object_rgb"]) for p in paths if "object_rgb" in sidecar_of(p)}
-    return found.pop() if len(found) == 1 else None
+    rgb = found.pop() if len(found) == 1 else None
+    return rgb if rgb is not None and saturation(rgb) >= MIN_FOCUS_SATURATION else None
 
 
 def load_demo(

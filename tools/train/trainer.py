@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from tqdm import tqdm
 
 from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
-from services.reward.preprocess import FOCUS_FILL, MIN_FOCUS_SATURATION, PreprocessSettings, saturation
+from services.reward.preprocess import FOCUS_FILL, PreprocessSettings
 from tools.train import goal_peak
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
@@ -349,6 +349,7 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
     quarter (coloured boxes): a hidden robot arm covers far more than a finger."""
     plan = rng.random((n, boxes, 7))
     plan_b = rng.random((n, boxes, 7)) if independent else plan
+    share = size_share or (0.1 if occlude else 0.25)
 
     def paint(x: torch.Tensor, p: np.ndarray, kept_of: torch.Tensor) -> None:
         size = x.shape[-1]
@@ -359,12 +360,12 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
                 if occlude:
                     if not len(kept):
                         break
-                    w, h = 1 + int(w * size * (size_share or 0.1)), 1 + int(h * size * (size_share or 0.1))
+                    w, h = 1 + int(w * size * share), 1 + int(h * size * share)
                     cy, cx = kept[int(r * len(kept))].tolist()
                     x0, y0 = max(0, cx - w // 2), max(0, cy - h // 2)
                     colour = fill
                 else:
-                    w, h = 1 + int(w * size * (size_share or 0.25)), 1 + int(h * size * (size_share or 0.25))
+                    w, h = 1 + int(w * size * share), 1 + int(h * size * share)
                     x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
                     colour = torch.tensor([r, g, bl][: x.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
                     colour = colour[:, None, None]
@@ -447,10 +448,6 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     to_goal = _score(model, shift((near, goal)), device)
     inward = _score(model, shift((far, near)), device)
     return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
-
-
-def _pickable(rgb) -> bool:
-    return rgb is not None and saturation(rgb) >= MIN_FOCUS_SATURATION
 
 
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
@@ -580,9 +577,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         task = meta.get("task") or s.task or "stack_blocks"
     else:
         crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
-        focus = resolve_focus(paths + eval_paths, s.focus, notes)
-        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus,
-                                 carrier_hidden=resolve_carrier_hidden(paths + eval_paths))
+        hidden = resolve_carrier_hidden(paths + eval_paths)
+        focus = resolve_focus(paths + eval_paths, s.focus, notes, hidden)
+        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus, carrier_hidden=hidden)
         demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
         if eval_paths:
             train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)
@@ -616,7 +613,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     if s.goal_peak > 0 and s.objective == "ranking":
         if pre.focus and pre.colour == "rgb":
             pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.object_masks, pre.focus)
-        elif pre.carrier_hidden and pre.colour == "rgb" and _pickable(obj_rgb := object_colour(paths + eval_paths)):
+        elif pre.carrier_hidden and pre.colour == "rgb" and (obj_rgb := object_colour(paths + eval_paths)):
             pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.colour_masks, obj_rgb)
             notes.append("goal peak: the object's pixels by its colour (carrier-hidden whole frames)")
         else:

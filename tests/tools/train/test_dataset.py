@@ -176,10 +176,12 @@ def test_carrier_hidden_demos_turn_focus_off_and_a_mix_is_refused(square_demos, 
         dst.with_suffix(".json").write_text(json.dumps(side))
     notes = []
     assert resolve_carrier_hidden([a, b]) is True
-    assert resolve_focus([a, b], None, notes) == () and "hide their carrier" in notes[-1]
+    assert resolve_focus([a, b], None, notes, resolve_carrier_hidden([a, b])) == () and "hide their carrier" in notes[-1]
     assert resolve_focus([a, b], "auto", notes) != ()  # asked for: object-centred as well
     assert object_colour([a, b]) == (0.95, 0.72, 0.08)
     b.with_suffix(".json").write_text(json.dumps({**side, "carrier_hidden": False}))
     with pytest.raises(DemoError, match="hide their carrier and some do not"):
         resolve_carrier_hidden([a, b])
     assert resolve_carrier_hidden([b]) is False
+    b.with_suffix(".json").write_text(json.dumps({**side, "object_rgb": [0.9, 0.9, 0.88]}))
+    assert object_colour([b]) is None  # too pale to pick out by hue: no goal peak by colour
