@@ -51,8 +51,9 @@ from services.runtime import wait_until
 
 log = logging.getLogger("eyehand.controller")
 REPEAT_S = 0.25
-RECAPTURES = 3  # a frame the reward service never received is captured again at most this often per query
+RECAPTURES = 3  # a frame the reward service dropped is captured again at most this often per query
 MISSING = re.compile(r"frame (\d+) unknown")  # the reward service's reply for a frame it does not hold
+HOLDS = re.compile(r"buffer holds (\d+)\.\.(\d+)|no frames received yet")  # and what it holds
 
 
 class BusRig:
@@ -178,10 +179,14 @@ class BusRig:
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         """R(a -> b) from the reward service. Within the reward timeout it asks again when no reply
         comes (routes still forming) or the reply is `busy` (a full queue), and captures `b` again
-        when the service never received its frame (dropped on the way: `b` shows the robot as it
-        still stands; `b` is updated in place, so the servo goes on with the frame scored)."""
+        when the service never received its frame (`b` shows the robot as it still stands; `b` is
+        updated in place, so the servo goes on with the frame scored): a frame dropped on the way
+        (the service holds newer ones) at most RECAPTURES times; while the service holds only older
+        frames (its frames stall: a frozen peer on the bus was seen to stall a link for seconds)
+        for up to the frame timeout, as a capture waits for a camera."""
         end = time.monotonic() + self.s.reward_timeout_s
-        busy = recaptured = 0
+        stall_end = time.monotonic() + self.s.frame_timeout_s
+        busy = recaptured = behind = 0
         while True:
             q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
             try:
@@ -201,12 +206,28 @@ class BusRig:
                     log.warning("reward service busy, asking again within the reward timeout: %s", exc)
                 time.sleep(min(0.01 * busy, 0.1))
                 continue
-            if reply.ok or recaptured >= RECAPTURES or time.monotonic() >= end or not self._lost_in_b(reply.error, a, b):
+            if reply.ok or not self._lost_in_b(reply.error, a, b):
                 break
-            recaptured += 1
-            log.warning("reward service never received a frame of R(%s -> %s) (%s): capturing again (%d of %d)",
-                        a.seqs, b.seqs, reply.error, recaptured, RECAPTURES)
-            self._recapture(b, end)
+            now = time.monotonic()
+            late = self._service_behind(reply.error)
+            if late:
+                if now >= stall_end:
+                    break
+                behind += 1
+                if behind == 1:
+                    log.warning("reward service holds no frame as new as R(%s -> %s) (%s): waiting up to %.0f s for "
+                                "its frames", a.seqs, b.seqs, reply.error, stall_end - now)
+                end = min(stall_end, now + self.s.reward_timeout_s)  # a full reward timeout once its frames come
+            else:
+                if recaptured >= RECAPTURES or now >= end:
+                    break
+                recaptured += 1
+                log.warning("reward service never received a frame of R(%s -> %s) (%s): capturing again (%d of %d)",
+                            a.seqs, b.seqs, reply.error, recaptured, RECAPTURES)
+            self._recapture(b, stall_end if late else end)
+        if behind:
+            log.info("reward service %s after %d captures it did not hold yet", "answered" if reply.ok else "still behind",
+                     behind)
         if busy:
             log.info("reward service answered after %d busy replies", busy)
         if not reply.ok:
@@ -223,6 +244,16 @@ class BusRig:
         capture can bring back: the robot has moved since)."""
         seqs = {int(m) for m in MISSING.findall(error)}
         return bool(seqs) and seqs <= set(b.seqs) and (a is b or not seqs & set(a.seqs))
+
+    @staticmethod
+    def _service_behind(error: str) -> bool:
+        """The frames the reply names as missing are all newer than any the service holds (or it
+        holds none): its frames are late, not lost."""
+        held = HOLDS.search(error)
+        if held is None:
+            return False
+        newest = int(held.group(2)) if held.group(2) else -1
+        return all(int(m) > newest for m in MISSING.findall(error))
 
     def _recapture(self, b: Capture, end: float) -> None:
         """Capture `b` again from frames newer than its own (the robot has not moved since)."""

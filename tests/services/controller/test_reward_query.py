@@ -1,5 +1,6 @@
 """The controller's pair query asks again on `busy` and captures again a frame the reward service
-never received, within its reward timeout (a fake bus: the replies are scripted)."""
+never received: a dropped one within its reward timeout, while the service's frames stall within
+its frame timeout (a fake bus: the replies are scripted)."""
 
 import threading
 
@@ -34,9 +35,9 @@ def frame(seq: int) -> Frame:
     return decode(encode_frame("main", img, seq=seq, world_seq=1), Frame)
 
 
-def rig_with(replies, timeout_s=5.0) -> tuple[BusRig, ScriptedBus]:
+def rig_with(replies, timeout_s=5.0, frame_timeout_s=30.0) -> tuple[BusRig, ScriptedBus]:
     rig = BusRig.__new__(BusRig)
-    rig.s = ControllerSettings(reward_timeout_s=timeout_s)
+    rig.s = ControllerSettings(reward_timeout_s=timeout_s, frame_timeout_s=frame_timeout_s)
     rig.cond = threading.Condition()
     rig.alive = threading.Event()
     rig.alive.set()
@@ -96,6 +97,36 @@ def test_a_lost_frame_of_a_cannot_be_captured_again_and_recaptures_are_bounded()
 
     always = [RewardPairReply(ok=False, error=f"camera main: frame {s} unknown", model="m") for s in range(10, 20)]
     rig, bus = rig_with(always)
+    with pytest.raises(ServoError, match="unknown"):
+        rig.reward(Capture([4]), Capture([10]))
+    assert len(bus.asked) == RECAPTURES + 1
+
+
+def behind(seq: int, newest: int = 9) -> RewardPairReply:
+    return RewardPairReply(ok=False, error=f"camera main: frame {seq} unknown, buffer holds 1..{newest}", model="m")
+
+
+def test_a_service_whose_frames_stall_is_waited_for_past_the_recaptures_of_a_dropped_frame():
+    """Frames newer than all the service holds are late, not lost (a frozen peer once stalled the
+    camera's link to the reward service for seconds): the servo goes on once they come."""
+    stalled = [behind(s) for s in range(10, 10 + 3 * RECAPTURES)]
+    rig, bus = rig_with([*stalled, OK])
+    b = Capture([10])
+    assert rig.reward(Capture([4]), b).tolist() == [0.5]
+    assert len(bus.asked) == len(stalled) + 1 and b.seqs == [10 + len(stalled)]
+
+    rig, bus = rig_with([RewardPairReply(ok=False, error="camera main: frame 10 unknown, no frames received yet",
+                                         model="m"), OK])
+    first = Capture([10])
+    assert rig.reward(first, first).tolist() == [0.5]
+
+
+def test_a_stall_past_the_frame_timeout_is_an_error_and_a_dropped_frame_is_not_a_stall():
+    rig, bus = rig_with([behind(s) for s in range(10, 100_000)], frame_timeout_s=0.3)
+    with pytest.raises(ServoError, match="frame .* unknown, buffer holds 1..9"):
+        rig.reward(Capture([4]), Capture([10]))
+    # the service holds newer frames than the one it lacks: dropped, captured again RECAPTURES times
+    rig, bus = rig_with([behind(s, newest=s + 5) for s in range(10, 100)])
     with pytest.raises(ServoError, match="unknown"):
         rig.reward(Capture([4]), Capture([10]))
     assert len(bus.asked) == RECAPTURES + 1
