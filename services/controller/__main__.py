@@ -26,7 +26,7 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-steps", type=int, default=60, help="servo steps before stopping")
     g.add_argument("--patience", type=int, default=15, help="steps without improvement before stopping")
     g.add_argument("--max-reestimates", type=int, default=3, help="cap on convergence checks and J0 re-probes")
-    g.add_argument("--tolerance", type=float, default=2.0,
+    g.add_argument("--tolerance", type=float, default=UVSSettings.model_fields["tolerance"].default,
                    help="engineered: converged when every camera's point error is at most this (px)")
     g.add_argument("--refine", choices=["auto", "on", "off"], default="auto",
                    help="learned: after a bad step re-probe J (one-sided) at the halved trust-region scale "
@@ -43,6 +43,12 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="learned, models with a goal level: converged when every camera's goal gap "
                         "tanh(goal level - potential here) is at most this; a check that finds no better "
                         "probe while the gap is larger stops local_optimum")
+    g.add_argument("--escapes", type=int, default=UVSSettings.model_fields["escapes"].default,
+                   help="learned, models with a goal level: at a local optimum look --escape-reach out along each "
+                        "joint and back this many times, and go on from the end of smallest goal gap if it beats "
+                        "the optimum's (0: stop local_optimum at once)")
+    g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
+                   help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -53,7 +59,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
-                       use_goal_gap=args.goal_gap == "auto")
+                       use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach)
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

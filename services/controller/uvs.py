@@ -107,7 +107,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -183,8 +183,10 @@ class UVSSettings(BaseModel):
     """Servo steps without score improvement before stopping with no_progress."""
     min_improvement: float = Field(0.0, ge=0)
     """A score must beat the best by more than this to count as improvement."""
-    tolerance: float = Field(2.0, ge=0)
-    """Error target: converged when every view's point error is at most this (feature units: px)."""
+    tolerance: float = Field(5.0, ge=0)
+    """Error target: converged when every view's point error is at most this (feature units: px). Blob
+    features taught from a goal image agree with the goal to a few pixels (a held object hides part of
+    the target), so a tolerance under that floor is never met and the servo ends no_progress there."""
     converge_progress: float = Field(0.0, ge=-1.0, le=1.0)
     """Reward target: converged when no check probe away from the best pose scored a mean reward above this."""
     use_goal_gap: bool = True
@@ -201,6 +203,15 @@ class UVSSettings(BaseModel):
     """Reward target: after a bad step J is re-probed (one-sided) at the halved scale, so it is measured
     at the scale of the next step: meant for a task function that saturates (+-1 for moves of the
     probe size), whose J from full-size probes only holds signs (measured: 9/10 vs 2/10 within 20 px)."""
+    escapes: int = Field(0, ge=0, le=10)
+    """Reward target with goal gaps: at a local optimum (no check probe improves while the gap says there
+    is more to gain) look further out this many times before stopping: an excursion of ``escape_reach``
+    out and back along each joint both ways, then on from the excursion's end of smallest goal gap
+    (fresh J0 probes there) when it beats this pose's gap by ``escape_margin``."""
+    escape_reach: float = Field(0.1, gt=0, le=1.0)
+    """How far an escape excursion goes from the local optimum (joint units; moves of at most max_step)."""
+    escape_margin: float = Field(0.05, ge=0, le=2.0)
+    """An excursion's end must beat the local optimum's mean goal gap by this to be taken."""
     reprobe_after: int = Field(1, ge=1, le=100)
     """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
@@ -281,13 +292,15 @@ class _Plan:
     """Moves to execute before the servo decides anything, and what to do with their observations."""
 
     moves: deque[tuple[np.ndarray, MoveKind]]
-    purpose: Literal["j0", "check", "warm", "undo", "return"]
+    purpose: Literal["j0", "check", "warm", "escape", "undo", "return"]
     done: Callable[[list[np.ndarray], list[np.ndarray]], None]
     applied: list[np.ndarray]
     obs: list[np.ndarray]
     anchor_score: float | None = None
     """Reward target: the accumulated reward where the plan ends (a pose seen before), or None."""
     started: float | None = None
+    gaps: list[float | None] = field(default_factory=list)
+    """Reward target: the mean goal gap after each of its moves, where the caller gave one."""
 
 
 class UVS:
@@ -323,6 +336,9 @@ class UVS:
         """Probe moves executed (J0 estimates, warm-start check, convergence checks)."""
         self.reestimates = 0
         """Checks and J0 re-probes after the first estimate."""
+        self.escapes_used = 0
+        """Escapes from local optima taken (``escapes``)."""
+        self._last_plan_gaps: list[float | None] = []
         self.j0_time_s = 0.0
         """Time (by the injected clock) spent probing, first probe to decision, all probe sets."""
         self.j0_source: Literal["probes", "warm"] = "probes"
@@ -450,6 +466,7 @@ class UVS:
             plan.moves.popleft()
             plan.applied.append(dq)
             plan.obs.append(r)
+            plan.gaps.append(None if self._gap is None else float(self._gap.mean()))
             if plan.purpose in ("undo", "return"):
                 self._broyden(dq, r)
             if not plan.moves:
@@ -459,6 +476,7 @@ class UVS:
                     # Back at a pose seen before: its score is what it was, not the sum of the
                     # detour's rewards (a learned R is not exactly additive, so that sum drifts).
                     self.accumulated_reward = plan.anchor_score
+                self._last_plan_gaps = plan.gaps
                 plan.done(plan.applied, plan.obs)
             return
         self._observe_step(dq, r, e_before)
@@ -526,10 +544,10 @@ class UVS:
                   anchor_score: float | None = None) -> None:
         self._plan = _Plan(moves=deque(moves), purpose=purpose, done=done, applied=[], obs=[],
                            anchor_score=anchor_score)
-        self.phase = "estimating" if purpose in ("j0", "check", "warm") else "servoing"
+        self.phase = "estimating" if purpose in ("j0", "check", "warm", "escape") else "servoing"
 
     def _end_probe_time(self, plan: _Plan) -> None:
-        if plan.purpose in ("j0", "check", "warm") and plan.started is not None:
+        if plan.purpose in ("j0", "check", "warm", "escape") and plan.started is not None:
             self.j0_time_s += self._clock() - plan.started
 
     def _basis(self, scheme: str) -> np.ndarray:
@@ -758,11 +776,52 @@ class UVS:
         self.J = fit_jacobian(np.array(applied), np.array(obs))
 
     def _optimum(self) -> None:
-        """No probe improves on this pose: the goal, unless the goal gap says there is more to gain."""
+        """No probe improves on this pose: the goal, unless the goal gap says there is more to gain
+        (then an escape while any is left, else a local optimum)."""
         if self._gap is not None and float(self._gap.max()) > self.settings.goal_tolerance:
-            self._stop_after_return("local_optimum")
+            if self.escapes_used < self.settings.escapes:
+                self.escapes_used += 1
+                self._start_escape()
+            else:
+                self._stop_after_return("local_optimum")
         else:
             self._finish("converged")
+
+    def _start_escape(self) -> None:
+        """Out and back along each joint both ways, ``escape_reach`` far (probe moves, in legs of at
+        most max_step): the goal gap at each excursion's end says where the optimum is not local."""
+        s = self.settings
+        legs = math.ceil(s.escape_reach / s.max_step - 1e-9)
+        leg = s.escape_reach / legs
+        moves: list[tuple[np.ndarray, MoveKind]] = []
+        for axis in np.eye(self.n_joints):
+            for sign in (1.0, -1.0):
+                moves += [(sign * leg * axis, "probe")] * legs + [(-sign * leg * axis, "probe")] * legs
+        assert self._gap is not None
+        origin_gap = float(self._gap.mean())
+        self._set_plan(moves, "escape", lambda a, o: self._escape_done(a, legs, origin_gap),
+                       anchor_score=self.accumulated_reward)
+
+    def _escape_done(self, applied: list[np.ndarray], legs: int, origin_gap: float) -> None:
+        """Go on from the excursion end of smallest gap if it beats the origin's, else stop there."""
+        plan_gaps = self._last_plan_gaps
+        ends = [(k * 2 * legs + legs - 1) for k in range(2 * self.n_joints)]
+        scored = [(plan_gaps[i], i) for i in ends if plan_gaps[i] is not None]
+        if not scored or min(scored)[0] > origin_gap - self.settings.escape_margin:
+            self._stop_after_return("local_optimum")
+            return
+        gap, i = min(scored)
+        start = i - legs + 1
+        there = np.sum(applied[start:i + 1], axis=0)  # as applied (the robot may have clamped)
+        moves = [(there / legs, "step")] * legs
+
+        def arrived(a: list[np.ndarray], o: list[np.ndarray]) -> None:
+            # The new start: best by the gap (the servo's evidence), with a J measured here.
+            self._best_offset, self._best_score = self.offset.copy(), self._score()
+            self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
+            self._since_best = self._bad_run = 0
+            self._start_j0(self.settings.j0_scheme)
+        self._set_plan(moves, "return", arrived)
 
     def _broyden(self, dq: np.ndarray, r: np.ndarray) -> None:
         self.J = broyden_update(self.J, dq, r, self.settings.broyden_alpha)

@@ -662,6 +662,26 @@ def test_an_optimum_whose_goal_gap_is_large_is_a_local_optimum_not_converged():
     assert np.linalg.norm(fk(trace.q[-1]) - X_FALSE) < 0.01  # it stays at the best place it found
 
 
+def test_an_escape_from_a_local_optimum_goes_on_from_beyond_it_or_stops_where_it_was():
+    """With one escape allowed, the servo that would stop local_optimum on the false peak looks
+    0.1 rad out along each joint, goes on from the end of smallest gap (toward the true peak) and
+    converges at the goal. An escape too short to see past the false peak changes nothing but
+    the moves: back to the false peak, local_optimum."""
+    plant = lambda a, b: np.full(3, np.tanh(5.0 * (two_peaks(b) - two_peaks(a))))  # noqa: E731
+    gap = lambda q: np.full(3, np.tanh(5.0 * (two_peaks(Q_GOAL) - two_peaks(q))))  # noqa: E731
+    s = UVSSettings(j0_scheme="central", probe=0.01, max_step=0.02, escapes=1, escape_reach=0.1)
+    uvs = UVS(s, n_joints=3, d=3)
+    trace = closed_loop(uvs, Q_FALSE.copy(), plant, to_goal=gap)
+    assert uvs.stop_reason == "converged" and uvs.escapes_used == 1
+    assert np.linalg.norm(fk(trace.q[-1]) - X_GOAL) < 0.01
+    assert_bounded(trace, s.max_step)
+    short = UVS(s.model_copy(update={"escape_reach": 0.03}), n_joints=3, d=3)
+    trace = closed_loop(short, Q_FALSE.copy(), plant, to_goal=gap)
+    assert short.stop_reason == "local_optimum" and short.escapes_used == 1
+    assert np.linalg.norm(fk(trace.q[-1]) - X_FALSE) < 0.01
+    assert_bounded(trace, s.max_step)
+
+
 def test_goal_gaps_are_checked_like_observations():
     uvs = UVS(UVSSettings(), n_joints=3, d=3)
     with pytest.raises(InvalidObservation, match="goal gap"):
