@@ -39,6 +39,10 @@ from services.bus import Bus, BusSettings
 
 pytestmark = pytest.mark.chaos
 N = int(os.environ.get("CHAOS_PAYLOADS", "200"))
+# A peer frozen (SIGSTOP) past its lease sometimes leaves one link of the bus carrying nothing for
+# 8-30 s, inside zenoh (docs/usage.md, Reliability): the tests that freeze a peer other than the
+# controller run a second time before they fail, and pytest's summary shows the rerun.
+FROZEN_PEER = pytest.mark.flaky(reruns=1)
 
 
 def hostile_payloads(seed: bytes, n: int, rng: np.random.Generator):
@@ -409,6 +413,7 @@ def test_slow_subscribers_on_the_frame_key_slow_nothing_else(procs, model_file):
     assert with_slow["reward"].p99_ms < max(3 * alone["reward"].p99_ms, 250), text
 
 
+@FROZEN_PEER
 def test_a_frozen_subscriber_on_the_frame_key_does_not_stop_the_servo(procs, model_file):
     """A subscriber SIGSTOPped mid-stream (it never reads its socket again, until its 2 s lease ends):
     the run still ends done with every command applied. In some runs one link of the bus (camera to
@@ -481,6 +486,7 @@ def learned_stack(procs, model_file) -> tuple[list[str], list[str], list[str]]:
     return robot, camera, reward
 
 
+@FROZEN_PEER
 def test_sigstop_and_sigcont_the_camera_the_robot_and_the_reward_service_mid_servo(procs, model_file):
     """Each peer the controller needs, frozen mid-servo past its lease and then resumed: the controller
     stops commanding, says what it waits for, and servos again after SIGCONT, with no hand-sent goal."""
