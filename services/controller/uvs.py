@@ -203,7 +203,7 @@ class UVSSettings(BaseModel):
     """Reward target: after a bad step J is re-probed (one-sided) at the halved scale, so it is measured
     at the scale of the next step: meant for a task function that saturates (+-1 for moves of the
     probe size), whose J from full-size probes only holds signs (measured: 9/10 vs 2/10 within 20 px)."""
-    escapes: int = Field(0, ge=0, le=10)
+    escapes: int = Field(1, ge=0, le=10)
     """Reward target with goal gaps: at a local optimum (no check probe improves while the gap says there
     is more to gain) look further out this many times before stopping: an excursion of ``escape_reach``
     out and back along each joint both ways, then on from the excursion's end of smallest goal gap

@@ -652,7 +652,7 @@ def test_an_optimum_whose_goal_gap_is_large_is_a_local_optimum_not_converged():
     q0 = Q_FALSE.copy()
     plant = lambda a, b: np.full(3, np.tanh(5.0 * (two_peaks(b) - two_peaks(a))))  # noqa: E731
     gap = lambda q: np.full(3, np.tanh(5.0 * (two_peaks(Q_GOAL) - two_peaks(q))))  # noqa: E731
-    s = UVSSettings(j0_scheme="central", probe=0.01, max_step=0.02)
+    s = UVSSettings(j0_scheme="central", probe=0.01, max_step=0.02, escapes=0)  # no escape: see below
     plain = UVS(s, n_joints=3, d=3)
     closed_loop(plain, q0, plant)
     assert plain.stop_reason == "converged"  # the false claim the gap prevents
