@@ -17,14 +17,20 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def goal_video(tmp_path_factory):
-    """Teaching by showing, as a user would: one demonstration; its last frame shows the goal."""
+def goal_videos(tmp_path_factory) -> dict[str, str]:
+    """Teaching by showing, as a user would: one demonstration seen by main and left; its last
+    frame in each shows the goal. Camera -> video."""
     out = tmp_path_factory.mktemp("goal")
     done = subprocess.run([sys.executable, "-m", "tools.demos", "generate", "--task", "stack_blocks", "--count", "1",
-                           "--out", str(out), "--carrier", "gripper-tool", "--cameras", "main", "--codec", "lossless"],
+                           "--out", str(out), "--carrier", "gripper-tool", "--cameras", "main,left", "--codec", "lossless"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    return str(out / "demo_000.avi")
+    return {"main": str(out / "demo_000.avi"), "left": str(out / "demo_000_left.avi")}
+
+
+@pytest.fixture(scope="module")
+def goal_video(goal_videos) -> str:
+    return goal_videos["main"]
 
 
 def wait_up(bus: Bus, procs, robot: str = "arm6", cameras: tuple[str, ...] = ("main",)) -> None:
@@ -75,14 +81,19 @@ def test_engineered_loop_shrinks_the_error(procs, goal_video):
     assert "estimating" in log.phases() and "servoing" in log.phases()
 
 
-def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_video):
+@pytest.mark.parametrize("cameras", [("main",), ("main", "left")])
+def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_videos, cameras):
+    """arm6 killed mid-servo, gantry3 (another geometry: a Cartesian gantry) started in its place:
+    the controller holds, re-estimates J0 for the new robot with every camera, and ends at the goal."""
     procs.start("arm6", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "4", "--clock", "lockstep")
-    procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
+    for cam in cameras:
+        procs.start(f"camera-{cam}", "run", "camera", "--source", "sim", "--camera", cam, "--fps", "0")
+    goals = [arg for cam in cameras for arg in ("--goal-image", goal_videos[cam])]
     with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
         log = StatusLog(bus)
-        wait_up(bus, procs)
+        wait_up(bus, procs, cameras=cameras)
         procs.start("controller", "run", "controller", "--task-function", "engineered", "--max-steps", "40",
-                    "--goal-image", goal_video)
+                    *[a for cam in cameras for a in ("--camera", cam)], *goals)
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
         procs.kill("arm6")
         t_kill = time.monotonic()
