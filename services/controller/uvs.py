@@ -131,6 +131,7 @@ _ZERO_J = 1e-12
 # A goal gap R(here -> goal) above this sits on tanh's flat end, where it no longer orders poses (a
 # few cm out float32 rounds it to 1): there the accumulated reward decides which pose is best.
 _GAP_SATURATED = 0.99
+_PROBING = ("j0", "check", "warm", "escape")  # plan purposes that measure (phase estimating, probe time)
 # Error target: when even the least-squares step of J would cut the error by less than this share,
 # J cannot reach the goal from here (it is wrong, or this is a local minimum of ||e||): re-probe
 # instead of creeping.
@@ -338,7 +339,6 @@ class UVS:
         """Checks and J0 re-probes after the first estimate."""
         self.escapes_used = 0
         """Escapes from local optima taken (``escapes``)."""
-        self._last_plan_gaps: list[float | None] = []
         self.j0_time_s = 0.0
         """Time (by the injected clock) spent probing, first probe to decision, all probe sets."""
         self.j0_source: Literal["probes", "warm"] = "probes"
@@ -476,7 +476,6 @@ class UVS:
                     # Back at a pose seen before: its score is what it was, not the sum of the
                     # detour's rewards (a learned R is not exactly additive, so that sum drifts).
                     self.accumulated_reward = plan.anchor_score
-                self._last_plan_gaps = plan.gaps
                 plan.done(plan.applied, plan.obs)
             return
         self._observe_step(dq, r, e_before)
@@ -544,10 +543,10 @@ class UVS:
                   anchor_score: float | None = None) -> None:
         self._plan = _Plan(moves=deque(moves), purpose=purpose, done=done, applied=[], obs=[],
                            anchor_score=anchor_score)
-        self.phase = "estimating" if purpose in ("j0", "check", "warm", "escape") else "servoing"
+        self.phase = "estimating" if purpose in _PROBING else "servoing"
 
     def _end_probe_time(self, plan: _Plan) -> None:
-        if plan.purpose in ("j0", "check", "warm", "escape") and plan.started is not None:
+        if plan.purpose in _PROBING and plan.started is not None:
             self.j0_time_s += self._clock() - plan.started
 
     def _basis(self, scheme: str) -> np.ndarray:
@@ -645,12 +644,15 @@ class UVS:
 
     def _update_best(self) -> None:
         if self._is_better():
-            self._best_score = self._score()
-            self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
-            self._best_offset = self.offset.copy()
-            self._since_best = 0
+            self._take_as_best()
         else:
             self._since_best += 1
+
+    def _take_as_best(self) -> None:
+        self._best_score = self._score()
+        self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
+        self._best_offset = self.offset.copy()
+        self._since_best = 0
 
     def _is_better(self) -> bool:
         """The current pose beats the best: by the goal gap where it orders poses, else by the score."""
@@ -799,29 +801,26 @@ class UVS:
                 moves += [(sign * leg * axis, "probe")] * legs + [(-sign * leg * axis, "probe")] * legs
         assert self._gap is not None
         origin_gap = float(self._gap.mean())
-        self._set_plan(moves, "escape", lambda a, o: self._escape_done(a, legs, origin_gap),
-                       anchor_score=self.accumulated_reward)
+        self._set_plan(moves, "escape", lambda a, o: None, anchor_score=self.accumulated_reward)
+        plan = self._plan  # its gaps, recorded move by move, decide where to go on
+        plan.done = lambda a, o: self._escape_done(plan, legs, origin_gap)
 
-    def _escape_done(self, applied: list[np.ndarray], legs: int, origin_gap: float) -> None:
+    def _escape_done(self, plan: _Plan, legs: int, origin_gap: float) -> None:
         """Go on from the excursion end of smallest gap if it beats the origin's, else stop there."""
-        plan_gaps = self._last_plan_gaps
         ends = [(k * 2 * legs + legs - 1) for k in range(2 * self.n_joints)]
-        scored = [(plan_gaps[i], i) for i in ends if plan_gaps[i] is not None]
-        if not scored or min(scored)[0] > origin_gap - self.settings.escape_margin:
+        scored = [(plan.gaps[i], i) for i in ends if plan.gaps[i] is not None]
+        best_gap, i = min(scored) if scored else (math.inf, -1)
+        if best_gap > origin_gap - self.settings.escape_margin:
             self._stop_after_return("local_optimum")
             return
-        gap, i = min(scored)
-        start = i - legs + 1
-        there = np.sum(applied[start:i + 1], axis=0)  # as applied (the robot may have clamped)
-        moves = [(there / legs, "step")] * legs
+        there = np.sum(plan.applied[i - legs + 1:i + 1], axis=0)  # as applied (the robot may have clamped)
 
         def arrived(a: list[np.ndarray], o: list[np.ndarray]) -> None:
             # The new start: best by the gap (the servo's evidence), with a J measured here.
-            self._best_offset, self._best_score = self.offset.copy(), self._score()
-            self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
-            self._since_best = self._bad_run = 0
+            self._take_as_best()
+            self._bad_run = 0
             self._start_j0(self.settings.j0_scheme)
-        self._set_plan(moves, "return", arrived)
+        self._set_plan([(there / legs, "step")] * legs, "return", arrived)
 
     def _broyden(self, dq: np.ndarray, r: np.ndarray) -> None:
         self.J = broyden_update(self.J, dq, r, self.settings.broyden_alpha)
