@@ -93,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")
+    o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",
+                   help="goal-peak pairs: the far move is at least R times the near one (drawn from [R, 2]; "
+                        "default 2: exactly twice); under 2 the ranking also orders nearby places far from the goal")
     o.add_argument("--tau", type=float, default=0.2, help="temperature of the logistic ranking loss (default 0.2)")
     o.add_argument("--sigma0-sq", type=float, default=0.16,
                    help="paper objective's sigma0^2 (default 0.16: bound 2(1+1/sigma0^2) = 14.5)")
@@ -151,6 +154,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
+        goal_ratio=args.goal_ratio,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

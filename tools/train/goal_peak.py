@@ -105,19 +105,25 @@ def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
     return out
 
 
-def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Generator):
+def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Generator, min_ratio: float = 2.0):
     """(near, far) moves: offsets (n, 2) in pixels and scales (n,). A random direction and size change;
-    near moves up to half the reach and scales by up to sqrt(max_scale), far twice as far and squared,
-    so along every way out of the goal the far copy lies beyond the near one."""
+    the far move reaches up to `reach_px` and scales by up to `max_scale`, the near one is the same
+    move shortened by a ratio: 2 (half as far, the square root of the scale), or with min_ratio < 2 a
+    ratio drawn from [min_ratio, 2], so the ranking also tells apart places close to each other far
+    from the goal, where the servo starts. Along every way out of the goal the far copy lies beyond
+    the near one."""
     angle = rng.uniform(0, 2 * np.pi, n)
     r = rng.uniform(0.0, max(reach_px / 2, 1.0), n)
     log_k = rng.uniform(-0.5, 0.5, n) * np.log(max_scale)
     unit = np.stack([np.sin(angle), np.cos(angle)], 1)
     tiny = (r < 1.0) & (np.abs(log_k) < 0.03)  # a move of under a pixel is scored against itself: make it 1 px
     r[tiny] = 1.0
-    near = np.rint(unit * r[:, None])
-    far = np.rint(unit * 2 * r[:, None])
-    return (near, np.exp(log_k)), (far, np.exp(2 * log_k))
+    far_r, far_log_k = 2 * r, 2 * log_k
+    # drawn only below the default, so a default run keeps the random stream of earlier models
+    ratio = rng.uniform(min_ratio, 2.0, n) if min_ratio < 2.0 else np.full(n, 2.0)
+    near = np.rint(unit * (far_r / ratio)[:, None])
+    far = np.rint(unit * far_r[:, None])
+    return (near, np.exp(far_log_k / ratio)), (far, np.exp(far_log_k))
 
 
 @torch.inference_mode()

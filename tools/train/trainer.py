@@ -119,6 +119,9 @@ class TrainSettings(BaseModel):
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
+    goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
+    """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
+    twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""
     shift: int = 4
     """Augmentation: shift each state change by up to this many input pixels (same shift for a
     sample's ds+ and its progress steps; the goal stays almost in place, so keep it small)."""
@@ -439,7 +442,8 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     pick = rng.integers(0, len(pool.goal_idx), n)
     goal = pool.frames[torch.as_tensor(pool.goal_idx[pick])]
     masks = pool.goal_masks[torch.as_tensor(pick)]
-    near_m, far_m = goal_peak.sample_moves(n, s.goal_reach * goal.shape[-1], s.goal_scale, rng)
+    near_m, far_m = goal_peak.sample_moves(n, s.goal_reach * goal.shape[-1], s.goal_scale, rng,
+                                            s.goal_ratio)
     near, far = goal_peak.displace(goal, masks, *near_m), goal_peak.displace(goal, masks, *far_m)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
@@ -559,7 +563,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
                  "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
-                 "goal_reach": prev.get("goal_reach"), "goal_scale": prev.get("goal_scale")}
+                 "goal_reach": prev.get("goal_reach"), "goal_scale": prev.get("goal_scale"),
+                 "goal_ratio": prev.get("goal_ratio")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -712,6 +717,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_frames": s.goal_frames,
             "goal_reach": s.goal_reach,
             "goal_scale": s.goal_scale,
+            "goal_ratio": s.goal_ratio,
         },
         "training": {
             "epochs": epochs_done,

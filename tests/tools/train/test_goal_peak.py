@@ -51,6 +51,24 @@ def test_far_moves_are_twice_the_near_ones_and_never_nothing():
     assert np.allclose(np.log(kf), 2 * np.log(kn)) and np.abs(np.log(kf)).max() <= np.log(1.3) + 1e-9
 
 
+def test_a_lower_ratio_brings_near_moves_up_to_the_far_ones_and_the_default_stream_is_kept():
+    (near, kn), (far, kf) = sample_moves(2000, 40.0, 1.4, np.random.default_rng(1), min_ratio=1.2)
+    rn, rf = np.linalg.norm(near, axis=1), np.linalg.norm(far, axis=1)
+    big = rf >= 20  # rounding to whole pixels blurs the ratio of short moves
+    ratio = rf[big] / rn[big]
+    assert ratio.min() >= 1.2 - 0.1 and ratio.max() <= 2.0 + 0.1 and np.median(ratio) < 1.75
+    assert rf.max() <= 40.6 and np.all(rn <= rf + 1e-9)
+    assert np.all(np.abs(np.log(kn)) <= np.abs(np.log(kf)) + 1e-9)  # the near copy is scaled less
+    # the default (exactly twice) draws what the sampler drew before the ratio existed
+    (near, kn), (far, kf) = sample_moves(50, 12.0, 1.3, np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    angle, r, log_k = rng.uniform(0, 2 * np.pi, 50), rng.uniform(0.0, 6.0, 50), rng.uniform(-0.5, 0.5, 50) * np.log(1.3)
+    r[(r < 1.0) & (np.abs(log_k) < 0.03)] = 1.0
+    unit = np.stack([np.sin(angle), np.cos(angle)], 1)
+    assert np.array_equal(near, np.rint(unit * r[:, None])) and np.array_equal(far, np.rint(unit * 2 * r[:, None]))
+    assert np.allclose(kn, np.exp(log_k)) and np.allclose(kf, np.exp(2 * log_k))
+
+
 def test_colour_masks_find_the_object_in_a_whole_frame():
     from tools.train.goal_peak import colour_masks
 
