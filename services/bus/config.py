@@ -24,6 +24,8 @@ class BusSettings(BaseModel):
     listen: list[str] = Field(default_factory=list, description="endpoints to listen on (replace the profile's)")
     mode: str | None = Field(None, description="peer, client or router (overrides the profile)")
     rig: str = Field("default", description="rig namespace: keys live under eyehand/<rig>/")
+    shm: bool = Field(True, description="shared memory with peers on this host: frames written into it, read in place "
+                                        "(peers on other hosts get bytes over the network either way)")
 
     @field_validator("connect", "listen")
     @classmethod
@@ -71,6 +73,8 @@ class BusSettings(BaseModel):
             out += ["--listen", ep]
         if self.mode:
             out += ["--mode", self.mode]
+        if not self.shm:
+            out.append("--no-shm")
         return out
 
 
@@ -91,6 +95,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                    help="private loopback bus on port P (like the default profile's 7447): listen on P and a random "
                         "port, connect to P. Note --listen replaces the listeners: a peer with none cannot be reached directly")
     g.add_argument("--rig", default="default", help="rig namespace (default: %(default)s)")
+    g.add_argument("--no-shm", dest="shm", action="store_false",
+                   help="no shared memory: frames to and from peers on this host go as bytes over the loopback link")
 
 
 def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
@@ -99,5 +105,6 @@ def bus_settings_from_args(args: argparse.Namespace) -> BusSettings:
             raise ValueError(f"--port {args.port} is out of range 1..65535")
         ep = f"tcp/127.0.0.1:{args.port}"
         return BusSettings(profile=args.zenoh_profile, connect=[ep, *args.connect], listen=[ep, "tcp/127.0.0.1:0", *args.listen],
-                           mode=args.mode, rig=args.rig)
-    return BusSettings(profile=args.zenoh_profile, connect=args.connect, listen=args.listen, mode=args.mode, rig=args.rig)
+                           mode=args.mode, rig=args.rig, shm=args.shm)
+    return BusSettings(profile=args.zenoh_profile, connect=args.connect, listen=args.listen, mode=args.mode, rig=args.rig,
+                       shm=args.shm)

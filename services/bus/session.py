@@ -23,6 +23,7 @@ from schemas.messages import KeyCount
 from services.bus.config import BusSettings
 from services.bus.errors import QueryRefused, QueryTimeout, RemoteError
 from services.bus.fair import FairQueue, Full, client_of
+from services.bus.shm import POOL_BYTES, ShmPool
 
 log = logging.getLogger("eyehand.bus")
 HEALTH_PERIOD_S = 1.0
@@ -38,6 +39,8 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    # Off, no link of this session uses shared memory: what it sends and what it gets goes as bytes.
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(settings.shm))
     return conf
 
 
@@ -86,10 +89,12 @@ def _raise(exc: Exception):
 
 
 class Publisher:
-    """Publishes messages on one key, numbering them (seq) and stamping them."""
+    """Publishes messages on one key, numbering them (seq) and stamping them. Frames go from
+    shared memory when the bus has a pool (services/bus/shm.py), else as bytes."""
 
-    def __init__(self, zpub: zenoh.Publisher, key: str):
+    def __init__(self, zpub: zenoh.Publisher, key: str, shm: ShmPool | None = None):
         self._pub = zpub
+        self._shm = shm
         self.key = key
         self.seq = 0
         self._lock = threading.Lock()
@@ -108,8 +113,10 @@ class Publisher:
     def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0,
                   carrier_hidden: bool = False) -> int:
         seq = self._next()
-        self._pub.put(encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns,
-                                   carrier_hidden=carrier_hidden))
+        payload = encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns,
+                               carrier_hidden=carrier_hidden)
+        if self._shm is None or not self._shm.put(self._pub, payload):
+            self._pub.put(payload)
         return seq
 
     def repeat(self, msg: Message) -> Message:
@@ -125,8 +132,10 @@ class Publisher:
 class Bus:
     """One Zenoh session of one process, with typed helpers. Use as a context manager."""
 
-    def __init__(self, settings: BusSettings | None = None, *, service: str = "tool"):
+    def __init__(self, settings: BusSettings | None = None, *, service: str = "tool", shm_pool_bytes: int = POOL_BYTES):
         self.settings = settings or BusSettings()
+        # This process's frames in shared memory (settings.shm); `shm.frames` and `shm.fallbacks` count them.
+        self.shm = ShmPool(shm_pool_bytes) if self.settings.shm else None
         self.rig = self.settings.rig
         self.service = service
         self.rejects = RejectLog()
@@ -165,6 +174,8 @@ class Bus:
                 except Exception as exc:  # the session is going anyway
                     log.debug("query not ended at close: %s", exc)
         self.session.close()
+        if self.shm is not None:
+            self.shm.close()
 
     # -- publish / subscribe -------------------------------------------------------------
     def publisher(self, key: str, *, express: bool = False) -> Publisher:
@@ -173,7 +184,7 @@ class Bus:
         # publisher and every other subscriber go on (docs/safety.md, the slow-subscriber chaos test).
         zpub = self.session.declare_publisher(key, express=express, congestion_control=zenoh.CongestionControl.DROP)
         self._decls.append(zpub)
-        return Publisher(zpub, key)
+        return Publisher(zpub, key, self.shm)
 
     def subscribe(self, key_expr: str, cls: type[M], callback: Callable[[M, str], None]) -> Any:
         """Call `callback(msg, key)` for every valid message; count and log the rest."""

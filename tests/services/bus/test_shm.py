@@ -1,0 +1,78 @@
+"""Frames in shared memory between two real OS processes on loopback, and the bytes path without it."""
+
+import argparse
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas import Frame
+from services.bus import Bus, BusSettings, add_bus_arguments, bus_settings_from_args
+from services.bus.session import zenoh_config
+
+PEER = Path(__file__).with_name("frame_peer.py")
+COUNT = 10  # frame_peer's frames: frame i is 480 x 640 x 3 pixels, each i
+
+KEY = "eyehand/t/camera/main/frame"
+
+
+def receive(port: int, *, peer_shm: bool, our_shm: bool, pool_bytes: int = 32 << 20) -> tuple[dict | None, list[bool]]:
+    """Frames from the peer process, checked pixel by pixel: its counters, and whether each arrived in shared memory."""
+    frames: list[Frame] = []
+    in_shm: list[bool] = []
+    done = threading.Event()
+    with Bus(BusSettings.loopback(port, rig="t", shm=our_shm), service="test") as bus:
+        bus.subscribe(KEY, Frame, lambda f, _k: (frames.append(f), len(frames) == COUNT and done.set()))
+        bus.session.declare_subscriber(KEY, lambda s: in_shm.append(s.payload.as_shm() is not None))
+        peer = subprocess.Popen([sys.executable, str(PEER), str(port), "on" if peer_shm else "off", str(pool_bytes)],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            assert peer.stdout.readline().strip() == "ready"
+            peer.stdin.write("go\n")
+            peer.stdin.flush()
+            counts = json.loads(peer.stdout.readline())
+            assert done.wait(10), f"{len(frames)} of {COUNT} frames arrived"
+        finally:
+            peer.kill()
+            peer.wait(10)
+    for i, f in enumerate(frames):
+        assert f.image().shape == (480, 640, 3) and np.all(f.image() == i), f"frame {i} arrived changed"
+    return counts, in_shm
+
+
+def test_frames_travel_in_shared_memory_between_processes(free_port):
+    counts, in_shm = receive(free_port, peer_shm=True, our_shm=True)
+    assert counts == {"frames": COUNT, "fallbacks": 0}
+    assert in_shm == [True] * COUNT
+
+
+def test_a_peer_without_shared_memory_gets_the_same_frames_as_bytes(free_port):
+    """Like a subscriber on another host: the publisher writes into shared memory, zenoh sends bytes."""
+    counts, in_shm = receive(free_port, peer_shm=True, our_shm=False)
+    assert counts == {"frames": COUNT, "fallbacks": 0}
+    assert in_shm == [False] * COUNT
+
+
+def test_with_shared_memory_off_frames_go_as_bytes(free_port):
+    counts, in_shm = receive(free_port, peer_shm=False, our_shm=True)
+    assert counts is None  # no pool at all
+    assert in_shm == [False] * COUNT
+
+
+def test_a_full_pool_sends_bytes_instead(free_port):
+    counts, _in_shm = receive(free_port, peer_shm=True, our_shm=True, pool_bytes=4096)
+    assert counts == {"frames": 0, "fallbacks": COUNT}
+
+
+@pytest.mark.parametrize("argv, shm", [([], True), (["--no-shm"], False), (["--port", "7000", "--no-shm"], False)])
+def test_no_shm_flag_reaches_the_settings_the_children_and_zenoh(argv, shm):
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    settings = bus_settings_from_args(parser.parse_args(argv))
+    assert settings.shm is shm
+    assert bus_settings_from_args(parser.parse_args(settings.cli_args())).shm is shm
+    assert json.loads(zenoh_config(settings).get_json("transport/shared_memory"))["enabled"] is shm
