@@ -1,4 +1,4 @@
-"""`eyehand run reward --model M [--camera main] [--device auto] [--rigs R1,R2,...]`: the task function as a service."""
+"""`eyehand run reward --model M [--camera main] [--device auto] [--rigs R1,R2,...] [--batch-window MS]`: the task function as a service."""
 
 from __future__ import annotations
 
@@ -24,12 +24,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="serve a fleet: these rigs' namespaces at once, each with its own frame rings, models shared "
                         "(replaces --rig for the service's keys)")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default: %(default)s, fastest for one frame at a time on a busy CPU; 0: one per core)")
+                   help="torch CPU threads (default: %(default)s; 0: one per core)")
+    p.add_argument("--batch-window", type=float, default=RewardSettings.model_fields["batch_window_ms"].default, metavar="MS",
+                   help="frames of all cameras and rigs arriving within this window go through the network as one "
+                        "batch (default: %(default)s ms; 0: one frame at a time)")
+    p.add_argument("--batch-max", type=int, default=RewardSettings.model_fields["batch_max"].default,
+                   help="most frames or pairs in one batch (default: %(default)s)")
     add_bus_arguments(p)
     args = p.parse_args(argv)
     try:
         settings = RewardSettings(cameras=args.camera or ["main"], models=parse_model_args(args.model),
-                                  device=args.device, buffer=args.buffer, rigs=parse_rigs(args.rigs), threads=args.threads)
+                                  device=args.device, buffer=args.buffer, rigs=parse_rigs(args.rigs), threads=args.threads,
+                                  batch_window_ms=args.batch_window, batch_max=args.batch_max)
     except ValueError as exc:
         p.error(str(exc))
     from services.reward.node import serve

@@ -33,6 +33,11 @@ class RewardSettings(BaseModel):
     # measured on 2 shared cores (load 14-17), a 128 px forward took 3.7-5.8 ms with 1 thread
     # and 240-390 ms with 2.
     threads: int = Field(1, ge=0, le=256)
+    # Frames of all cameras and rigs that arrive within this many ms of the oldest one waiting go
+    # through the network as one batch (services/reward/batch.py); 0: one frame at a time, on the
+    # thread that received it.
+    batch_window_ms: float = Field(5.0, ge=0, le=1000)
+    batch_max: int = Field(64, ge=1, le=4096, description="most jobs in one batch")
 
     @field_validator("device")
     @classmethod

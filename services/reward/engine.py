@@ -1,44 +1,116 @@
-"""The reward service's logic without the bus: frames in, R(a -> b) out."""
+"""The reward service's logic without the bus: frames in, R(a -> b) out.
+
+Each frame is decoded and prepared (cropped, resized) once on arrival and held prepared in its
+camera's ring. A state-input model's potential p(frame) is computed once per frame too, in a
+batch with the other frames that arrived (services/reward/batch.py), so R(a -> b) = tanh(p(b) -
+p(a)) costs no network pass at query time. A change-input model scores the pair (b - a) itself:
+the streamed vectors and the pair queries go through the batcher as pairs, queries first.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass
 
 import numpy as np
 
 from schemas import RewardPairQuery, RewardPairReply
 from services.bus import SLOW
+from services.reward.batch import Batcher
 from services.reward.model import TaskFunctionRunner
 from services.reward.ring import FrameLookupError, FrameRing
 
+# A job for the network: (runner, a, None) is the potential of prepared frame a (state input);
+# (runner, a, b) the reward of the pair a -> b (change input).
+Job = tuple[TaskFunctionRunner, np.ndarray, "np.ndarray | None"]
+# How long a query waits for a result from the batcher before it gives up (the batcher is stuck).
+RESULT_TIMEOUT_S = 10.0
+
+
+def run_jobs(jobs: Sequence[Job]) -> list[np.ndarray]:
+    """One forward pass per model and job kind over all the jobs given; results in the jobs' order."""
+    groups: dict[tuple[int, bool], list[int]] = {}
+    for i, (runner, _, b) in enumerate(jobs):
+        groups.setdefault((id(runner), b is None), []).append(i)
+    out: list[np.ndarray] = [None] * len(jobs)  # type: ignore[list-item]
+    for (_, potential), idx in groups.items():
+        runner = jobs[idx[0]][0]
+        a = np.stack([jobs[i][1] for i in idx])
+        res = runner.potentials_prepped(a) if potential else runner.rewards_prepped(a, np.stack([jobs[i][2] for i in idx]))
+        for i, r in zip(idx, res, strict=True):
+            out[i] = r
+    return out
+
+
+@dataclass
+class HeldFrame:
+    """A frame as the ring holds it: prepared once, and (state input) its potential once."""
+
+    prepped: np.ndarray
+    potential: Future | None = None
+
 
 class RewardEngine:
-    """One task-function runner and one frame ring per camera; vectors of cameras are stacked."""
+    """One task-function runner and one frame ring per camera; vectors of cameras are stacked.
+    `batcher` runs the network's jobs (share one between the engines of a fleet so that all rigs'
+    frames go through in one pass); without one every job runs alone on the caller's thread."""
 
-    def __init__(self, runners: dict[str, TaskFunctionRunner], capacity: int = 64, wait_s: float = 0.5):
+    def __init__(self, runners: dict[str, TaskFunctionRunner], capacity: int = 64, wait_s: float = 0.5,
+                 batcher: Batcher | None = None):
         if not runners:
             raise ValueError("the reward engine needs at least one camera with a model")
         self.runners = runners
         self.rings = {cam: FrameRing(cam, capacity) for cam in runners}
         self.wait_s = wait_s
+        self.batcher = batcher or Batcher(run_jobs, 0.0)
         self.model_name = ",".join(f"{cam}:{r.metadata.get('task', '?')}" for cam, r in runners.items())
 
     @property
     def cameras(self) -> list[str]:
         return list(self.runners)
 
-    def add_frame(self, camera: str, seq: int, image: np.ndarray, carrier_hidden: bool = False) -> None:
+    def add_frame(self, camera: str, seq: int, image: np.ndarray, carrier_hidden: bool = False) -> HeldFrame | None:
         if camera not in self.runners:
-            return
+            return None
         if image.shape[2] != 3:
             raise ValueError(f"camera {camera}: frame has {image.shape[2]} channels, the task function needs RGB")
-        wants = self.runners[camera].settings.carrier_hidden
+        runner = self.runners[camera]
+        wants = runner.settings.carrier_hidden
         if carrier_hidden != wants:
             raise ValueError(f"camera {camera}: the model was trained on frames whose carrier is "
                              f"{'hidden' if wants else 'visible'}, this frame's is "
                              f"{'hidden' if carrier_hidden else 'visible'}: start the camera "
                              f"{'with' if wants else 'without'} --hide-carrier")
-        self.rings[camera].add(seq, self.runners[camera].prep(image))
+        held = HeldFrame(runner.prep(image))
+        if runner.model.input == "state":
+            held.potential = self.batcher.submit((runner, held.prepped, None))
+        self.rings[camera].add(seq, held)
+        return held
+
+    def stream(self, camera: str, seq: int, gap: int, emit: Callable[[np.ndarray], None]) -> None:
+        """`emit(R(seq - gap -> seq))` once it is computed (on the batcher's thread), if both frames are held."""
+        ring, runner = self._ring(camera), self.runners[camera]
+        try:
+            a, b = ring.get(seq - gap), ring.get(seq)
+        except FrameLookupError:
+            return
+        if b.potential is None:  # change input: the pair goes through the network
+
+            def scored(f: Future) -> None:
+                if f.exception() is None:
+                    emit(f.result())
+
+            self.batcher.submit((runner, a.prepped, b.prepped)).add_done_callback(scored)
+            return
+
+        def done(_f: Future) -> None:  # a's potential came first: the batcher keeps arrival order
+            if a.potential.done() and a.potential.exception() is None and b.potential.exception() is None:
+                emit(np.tanh(b.potential.result() - a.potential.result()))
+
+        b.potential.add_done_callback(done)
 
     def reward(self, cameras: list[str], seq_a: list[int], seq_b: list[int]) -> np.ndarray:
         return self.reward_and_goal(cameras, seq_a, seq_b)[0]
@@ -46,14 +118,25 @@ class RewardEngine:
     def reward_and_goal(self, cameras: list[str], seq_a: list[int],
                         seq_b: list[int]) -> tuple[np.ndarray, np.ndarray | None]:
         """R(a -> b) and R(b -> goal), stacked over cameras; the second is None unless every camera's
-        model has a goal level."""
-        parts, gaps = [], []
+        model has a goal level. All cameras' pairs are handed to the batcher before any is waited for."""
+        pending = []
         for cam, a, b in zip(cameras, seq_a, seq_b, strict=True):
             ring = self._ring(cam)
-            pa, pb = self._frame(ring, a), self._frame(ring, b)
-            r, gap = self.runners[cam].reward_and_goal_prepped(pa, pb)
-            parts.append(r)
-            gaps.append(gap)
+            fa, fb = self._frame(ring, a), self._frame(ring, b)
+            if fb.potential is None:
+                pending.append((None, self.batcher.submit((self.runners[cam], fa.prepped, fb.prepped), urgent=True), None))
+            else:
+                pending.append((self.runners[cam], fa.potential, fb.potential))
+        parts, gaps = [], []
+        for runner, fa, fb in pending:
+            if runner is None:
+                parts.append(fa.result(RESULT_TIMEOUT_S))
+                gaps.append(None)
+                continue
+            pa, pb = fa.result(RESULT_TIMEOUT_S), fb.result(RESULT_TIMEOUT_S)
+            parts.append(np.tanh(pb - pa))
+            level = runner.goal_level
+            gaps.append(None if level is None else np.tanh(level - pb))
         return np.concatenate(parts), (None if any(g is None for g in gaps) else np.concatenate(gaps))
 
     def _ring(self, cam: str) -> FrameRing:
@@ -78,7 +161,7 @@ class RewardEngine:
             return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
         return SLOW if waits else None
 
-    def _frame(self, ring: FrameRing, seq: int) -> np.ndarray:
+    def _frame(self, ring: FrameRing, seq: int) -> HeldFrame:
         return ring.get(seq, self.wait_s)  # waits only for a frame on its way (see FrameRing.in_flight)
 
     def answer(self, query: RewardPairQuery) -> RewardPairReply:
@@ -88,6 +171,8 @@ class RewardEngine:
             r, gap = self.reward_and_goal(query.cameras, query.seq_a, query.seq_b)
         except FrameLookupError as exc:
             return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
+        except FutureTimeout:
+            return RewardPairReply(ok=False, error=f"inference took over {RESULT_TIMEOUT_S:g} s", model=self.model_name)
         if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):
             return RewardPairReply(ok=False, error="task function returned a non-finite reward", model=self.model_name)
         return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],

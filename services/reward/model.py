@@ -412,12 +412,15 @@ class TaskFunctionRunner:
         return r[0].float().cpu().numpy(), g[0].float().cpu().numpy()
 
     @torch.inference_mode()
+    def potentials_prepped(self, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        """State input: the potential W2 h(b) of prepared frames (N, C, H, W) -> (N, d) float32. Once
+        per frame is enough: R(a -> b) = tanh(p(b) - p(a)) and R(b -> goal) = tanh(goal_level - p(b))."""
+        out = [self.model.potential(torch.from_numpy(np.ascontiguousarray(pb[i : i + batch])).to(self.device))
+               .float().cpu().numpy() for i in range(0, len(pb), batch)]
+        return np.concatenate(out) if out else np.zeros((0, self.d), np.float32)
+
     def to_goal_prepped(self, pb: np.ndarray, batch: int = 256) -> np.ndarray:
         """R(b -> goal) for prepared frames (N, C, H, W) -> (N, d) float32; needs a goal level."""
         if self._goal_level is None:
             raise ModelFileError("this task function has no goal_level (retrain it with eyehand train)")
-        level = torch.from_numpy(self._goal_level).to(self.device)
-        out = [torch.tanh(level - self.model.potential(torch.from_numpy(np.ascontiguousarray(pb[i : i + batch]))
-                                                       .to(self.device))).float().cpu().numpy()
-               for i in range(0, len(pb), batch)]
-        return np.concatenate(out) if out else np.zeros((0, self.d), np.float32)
+        return np.tanh(self._goal_level - self.potentials_prepped(pb, batch))

@@ -12,8 +12,9 @@ import threading
 from schemas import Frame, RewardPairQuery, RewardVector
 from schemas import keys as K
 from services.bus import Bus, BusSettings
+from services.reward.batch import Batcher
 from services.reward.config import RewardSettings
-from services.reward.engine import RewardEngine
+from services.reward.engine import RewardEngine, run_jobs
 from services.reward.model import TaskFunctionRunner
 
 log = logging.getLogger("eyehand.reward")
@@ -26,9 +27,16 @@ def load_runners(settings: RewardSettings) -> dict[str, TaskFunctionRunner]:
     return runners
 
 
-def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None) -> RewardEngine:
-    """One rig's engine; pass `runners` to share models already loaded (a fleet)."""
-    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s)
+def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None,
+                 batcher: Batcher | None = None) -> RewardEngine:
+    """One rig's engine; pass `runners` to share models already loaded and `batcher` to share the
+    batches (a fleet)."""
+    return RewardEngine(runners or load_runners(settings), capacity=settings.buffer, wait_s=settings.wait_s,
+                        batcher=batcher)
+
+
+def make_batcher(settings: RewardSettings) -> Batcher:
+    return Batcher(run_jobs, settings.batch_window_ms / 1e3, settings.batch_max, name="reward-batch")
 
 
 def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings) -> None:
@@ -44,12 +52,9 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings)
             bus.rejects.reject(key, str(exc), reason="unusable_frame")
             return
         if frame.camera == first and frame.seq > stream_gap:
-            try:
-                r = engine.reward([first], [frame.seq - stream_gap], [frame.seq])
-            except LookupError:
-                return
-            stream.put(RewardVector(cameras=[first], seq_a=[frame.seq - stream_gap], seq_b=[frame.seq],
-                                    r=[float(x) for x in r], model=engine.model_name))
+            a, b = frame.seq - stream_gap, frame.seq
+            engine.stream(first, b, stream_gap, lambda r: stream.put(
+                RewardVector(cameras=[first], seq_a=[a], seq_b=[b], r=[float(x) for x in r], model=engine.model_name)))
 
     for cam in engine.cameras:
         bus.subscribe(K.camera_frame(rig, cam), Frame, on_frame)
@@ -66,7 +71,8 @@ def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.E
         torch.set_num_threads(settings.threads)
     runners = load_runners(settings)
     rigs = settings.rigs or [bus_settings.rig]
-    engines = {rig: build_engine(settings, runners) for rig in rigs}
+    batcher = make_batcher(settings)  # one for all rigs: their frames go through the network together
+    engines = {rig: build_engine(settings, runners, batcher) for rig in rigs}
     with Bus(bus_settings, service="reward") as bus:
         tokens = []
         try:
@@ -77,10 +83,11 @@ def serve(settings: RewardSettings, bus_settings: BusSettings, stop: threading.E
                 else:  # Bus.declare_alive announces only under the bus's own rig
                     tokens.append(bus.session.liveliness().declare_token(K.alive(rig, "reward", ident)))
             bus.publish_health(ident)
-            log.info("reward service up on %s %s, cameras %s", "rig" if len(rigs) == 1 else "rigs", ", ".join(rigs),
-                     ", ".join(runners))
+            log.info("reward service up on %s %s, cameras %s, batch window %g ms", "rig" if len(rigs) == 1 else "rigs",
+                     ", ".join(rigs), ", ".join(runners), settings.batch_window_ms)
             stop.wait()
         finally:
             for token in tokens:
                 token.undeclare()
+            batcher.close()
     log.info("reward service stopped")

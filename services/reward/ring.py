@@ -1,11 +1,10 @@
-"""A bounded buffer of recent preprocessed frames per camera, looked up by frame seq."""
+"""A bounded buffer of recent frames per camera, held as prepared (services/reward/engine.py HeldFrame), looked up by frame seq."""
 
 from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-
-import numpy as np
+from typing import Any
 
 
 class FrameLookupError(LookupError):
@@ -25,15 +24,15 @@ class FrameRing:
             raise ValueError(f"ring capacity {capacity} is out of range: use 2..10000 frames")
         self.camera = camera
         self.capacity = capacity
-        self._frames: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._frames: OrderedDict[int, Any] = OrderedDict()
         self._cond = threading.Condition()
 
-    def add(self, seq: int, prepped: np.ndarray) -> None:
+    def add(self, seq: int, held: Any) -> None:
         with self._cond:
             if self._frames and seq <= next(reversed(self._frames)):
                 # A restarted camera counts from 1 again: older seqs describe another stream.
                 self._frames.clear()
-            self._frames[seq] = prepped
+            self._frames[seq] = held
             while len(self._frames) > self.capacity:
                 self._frames.popitem(last=False)
             self._cond.notify_all()
@@ -50,7 +49,7 @@ class FrameRing:
             newest = next(reversed(self._frames))
             return newest < seq <= newest + IN_FLIGHT
 
-    def get(self, seq: int, wait_s: float = 0.0) -> np.ndarray:
+    def get(self, seq: int, wait_s: float = 0.0) -> Any:
         """The frame `seq`; waits up to `wait_s` for one still in flight (see IN_FLIGHT), never for others."""
         with self._cond:
             if wait_s > 0 and self.in_flight(seq):

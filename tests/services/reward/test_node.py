@@ -120,3 +120,60 @@ def test_a_flood_of_queries_for_frames_that_never_come_does_not_delay_real_ones(
               f"p50 {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms, max {max(took) * 1e3:.1f} ms")
         assert p99 < 0.5 and p50 < 0.05, took  # was ~0.5 s per hostile query just ahead, one at a time: real ones timed out
         assert bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok  # still serving
+
+
+@pytest.mark.parametrize("input", ["change", "state"])
+def test_two_rigs_batched_get_the_rewards_of_one_frame_at_a_time(procs, model_file, tmp_path, input):
+    """One process serves two rigs with batching on: both rigs' frames go through the network in
+    batches, and every pair reply and streamed vector equals the model run on one pair at a time."""
+    import threading
+
+    import torch
+
+    from services.reward.model import TaskFunction, save_model
+
+    if input == "state":
+        torch.manual_seed(1)
+        model_file = save_model(tmp_path / "state.safetensors", TaskFunction(d=3, in_channels=3, size=32, input="state"),
+                                {"task": "stack_blocks", "input": {"size": 32, "colour": "rgb", "crop": None, "gap": 2},
+                                 "goal_level": [0.2, -0.3, 0.1]})
+    rigs = ("r1", "r2")
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu", "--rigs", ",".join(rigs),
+                "--batch-window", "20")
+    imgs = {rig: frames(6, seed) for seed, rig in enumerate(rigs, start=3)}
+    with Bus(BusSettings.loopback(procs.port, rig="observer")) as bus:
+        streamed: dict[tuple[str, int], list[float]] = {}
+        lock = threading.Lock()
+
+        def keep(rig, m):
+            with lock:
+                streamed[rig, m.seq_b[0]] = m.r
+
+        for rig in rigs:
+            bus.subscribe(K.reward_vector(rig), RewardVector, lambda m, k, rig=rig: keep(rig, m))
+            assert wait_for(lambda rig=rig: bus.alive_now(K.alive_of(rig, "reward")), 30), procs.log("reward")
+        pubs = {rig: bus.publisher(K.camera_frame(rig, "main")) for rig in rigs}
+
+        def held(rig, seq):
+            one = RewardPairQuery(cameras=["main"], seq_a=[seq], seq_b=[seq])
+            return bus.query(K.reward_pair(rig), one, RewardPairReply, timeout=5).ok
+
+        for i in range(6):  # the rigs' frames back to back: within one batch window
+            seqs = {rig: pubs[rig].put_frame("main", imgs[rig][i]) for rig in rigs}
+            for rig, seq in seqs.items():
+                assert wait_for(lambda rig=rig, seq=seq: held(rig, seq), 10), f"{rig} frame {seq} never held"
+        local = TaskFunctionRunner.from_file(model_file, device="cpu")
+        for rig in rigs:
+            reply = bus.query(K.reward_pair(rig), RewardPairQuery(cameras=["main", "main"], seq_a=[1, 2], seq_b=[5, 6]),
+                              RewardPairReply, timeout=5)
+            assert reply.ok, reply.error
+            expected = np.concatenate([local.reward(imgs[rig][0], imgs[rig][4]), local.reward(imgs[rig][1], imgs[rig][5])])
+            np.testing.assert_allclose(reply.r, expected, atol=1e-5)
+            if input == "state":
+                gap = local.to_goal_prepped(np.stack([local.prep(imgs[rig][4]), local.prep(imgs[rig][5])])).ravel()
+                np.testing.assert_allclose(reply.to_goal, gap, atol=1e-5)
+        assert wait_for(lambda: len(streamed) >= 8, 10), streamed
+        for rig in rigs:
+            for seq in range(3, 7):
+                np.testing.assert_allclose(streamed[rig, seq], local.reward(imgs[rig][seq - 3], imgs[rig][seq - 1]), atol=1e-5)
+        assert not np.allclose(streamed["r1", 3], streamed["r2", 3])  # each rig scored from its own frames
