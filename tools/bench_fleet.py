@@ -6,6 +6,9 @@ controller, queries `reward/pair` for the newest frame of each rig a few times a
 are added step by step until the service falls behind: frames it never processed (no monitoring
 vector came back), a frame-to-vector lag or pair-query latency over the limit, or failed queries.
 Every figure is measured on the machine it runs on, publisher and service sharing its cores.
+
+One run measures the service with batched inference (the service's default window) and with
+batching off (`--batch-window 0`) side by side, on the CPU and, where one is present, on CUDA.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -61,6 +65,8 @@ class StepResult:
     query_ms_p50: float = float("nan")
     query_ms_p95: float = float("nan")
     failure_examples: list[str] = field(default_factory=list)
+    service_cpu_ms: float = float("nan")  # the service's CPU time (user + system) per frame sent
+
 
     @property
     def processed(self) -> float:
@@ -135,9 +141,12 @@ class Fleet:
             last = now
             time.sleep(quiet_s)
 
-    def step(self, n: int, fps: float, seconds: float, query_hz: float, drain_s: float = 1.0) -> StepResult:
+    def step(self, n: int, fps: float, seconds: float, query_hz: float, drain_s: float = 1.0,
+             cpu_s: Callable[[], float] = lambda: float("nan")) -> StepResult:
+        """`cpu_s()`: the service's CPU seconds so far, for its cost per frame."""
         rigs = self.rigs[:n]
         self.quiesce()
+        cpu0 = cpu_s()
         with self.lock:
             for rig in rigs:
                 self.sent[rig].clear()
@@ -196,6 +205,8 @@ class Fleet:
         stop.set()
         if qthread:
             qthread.join(5)
+        self.quiesce()  # a backlog worked off after the drain is this step's cost too
+        res.service_cpu_ms = (cpu_s() - cpu0) * 1e3 / sent if sent else float("nan")
         with self.lock:
             lags = [x for rig in rigs for x in self.lags[rig]]
         res.frames_sent = sent
@@ -208,20 +219,60 @@ class Fleet:
         return res
 
 
-def tiny_model(path: Path, size: int) -> Path:
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tiny_model(path: Path, size: int, input: str = "state") -> Path:
     """An untrained task function shaped like a trained one (3 conv + 2 fc, d=3): same cost."""
     from services.reward.model import TaskFunction, save_model
 
-    save_model(path, TaskFunction(d=3, in_channels=3, size=size),
+    save_model(path, TaskFunction(d=3, in_channels=3, size=size, input=input),
                {"task": "bench", "input": {"size": size, "colour": "rgb", "crop": None, "gap": 2}})
     return path
 
 
-def start_service(model: Path, rigs: list[str], port: int, device: str, log_path: Path, threads: int = 0) -> subprocess.Popen:
+def start_service(model: Path, rigs: list[str], port: int, device: str, log_path: Path, threads: int = 0,
+                  batch_window: float | None = None) -> subprocess.Popen:
     log = open(log_path, "w")
     cmd = [sys.executable, "-m", "tools.cli", "run", "reward", "--model", str(model), "--device", device,
            "--rigs", ",".join(rigs), "--port", str(port), "--rig", "bench-host", "--threads", str(threads)]
+    if batch_window is not None:
+        cmd += ["--batch-window", f"{batch_window:g}"]
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def default_window() -> float:
+    from services.reward.config import RewardSettings
+
+    return RewardSettings.model_fields["batch_window_ms"].default
+
+
+def parse_windows(text: str) -> list[float]:
+    """`5,0` -> [5.0, 0.0]; `default` stands for the service's default window."""
+    out = []
+    for part in (p.strip() for p in text.split(",")):
+        try:
+            out.append(default_window() if part == "default" else float(part))
+        except ValueError:
+            raise BenchError(f"--batch-window {text!r} is invalid: give windows in ms, e.g. default,0") from None
+    if not out or any(not 0 <= w <= 1000 for w in out):
+        raise BenchError(f"--batch-window {text!r} is invalid: each window 0..1000 ms")
+    return out
+
+
+def parse_devices(text: str) -> list[str]:
+    """`auto`: the CPU, and CUDA too where a GPU is present; else a comma list (cpu, cuda, cuda:N)."""
+    if text != "auto":
+        return [d.strip() for d in text.split(",") if d.strip()]
+    import torch
+
+    return ["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -230,9 +281,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=int, default=580, help="frame side in pixels (default: %(default)s)")
     parser.add_argument("--model", type=Path, default=None,
                         help="task-function file to serve (default: an untrained one of --model-size px, same cost)")
-    parser.add_argument("--model-size", type=int, default=128, help="input side of the default model (default: %(default)s)")
-    parser.add_argument("--device", default="cpu", help="reward service device: cpu, cuda, auto (default: %(default)s)")
+    parser.add_argument("--model-size", type=int, default=160,
+                        help="input side of the default model (default: %(default)s, eyehand train's default)")
+    parser.add_argument("--model-input", choices=("state", "change"), default="state",
+                        help="input of the default model (default: %(default)s, eyehand train's default)")
+    parser.add_argument("--device", default="auto",
+                        help="reward service devices, comma-separated: cpu, cuda, cuda:N; auto: cpu, and cuda where a "
+                             "GPU is present (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="reward service torch threads, 0: one per core (default: %(default)s)")
+    parser.add_argument("--batch-window", default="default,0", metavar="MS[,MS...]",
+                        help="reward service batch windows to measure side by side on each device; default: the "
+                             "service's own; 0: batching off (default: %(default)s)")
     parser.add_argument("--max-rigs", type=int, default=32, help="stop adding rigs here (default: %(default)s)")
     parser.add_argument("--seconds", type=float, default=3.0, help="measured seconds per step (default: %(default)s)")
     parser.add_argument("--query-hz", type=float, default=5.0, help="pair queries per second per rig (default: %(default)s)")
@@ -254,74 +313,102 @@ def _check(args: argparse.Namespace) -> None:
         raise BenchError(f"model file {args.model} does not exist")
 
 
+def run_pass(args: argparse.Namespace, model: Path, device: str, window: float, log_path: Path, lim: Limits) -> dict:
+    """Start a reward service with this device and batch window, add rigs until it falls behind."""
+    port = args.port or free_loopback_port()
+    rigs = [f"{RIG_PREFIX}{i}" for i in range(args.max_rigs)]
+    results: list[dict] = []
+    best, verdict = 0, "reached --max-rigs"
+    service = start_service(model, rigs, port, device, log_path, args.threads, window)
+    try:
+        with Bus(BusSettings.loopback(port, rig="bench"), service="bench") as bus:
+            deadline = time.monotonic() + 90
+            while not bus.alive_now(K.alive_of(rigs[-1], "reward"), timeout=0.5):
+                if service.poll() is not None or time.monotonic() > deadline:
+                    raise BenchError(f"reward service did not come up:\n{log_path.read_text()[-3000:]}")
+            fleet = Fleet(bus, args.max_rigs, args.size)
+            fleet.step(1, args.fps, 1.0, args.query_hz, drain_s=0.3)  # warm-up: first inference, JIT paths
+            counts = rig_counts(args.max_rigs)
+            print(f"{device}, batch window {window:g} ms:", flush=True)
+            print(f"{'rigs':>4} {'sent fps/rig':>12} {'processed':>9} {'lag p50/p95 ms':>15} {'query p50/p95 ms':>17} "
+                  f"{'queries failed':>14} {'cpu ms/frame':>12}  verdict", flush=True)
+            retried = False
+            bar = tqdm(total=len(counts), desc=f"bench fleet {device} {window:g} ms", unit="step", file=sys.stderr)
+            i = 0
+            while i < len(counts):
+                n = counts[i]
+                r = fleet.step(n, args.fps, args.seconds, args.query_hz, cpu_s=lambda: process_cpu_s(service.pid))
+                ok, why = judge(r, lim)
+                results.append({**asdict(r), "processed": r.processed, "sustained": ok, "why": why})
+                print(f"{n:>4} {r.send_fps:>12.1f} {100 * r.processed:>8.1f}% {r.lag_ms_p50:>7.1f}/{r.lag_ms_p95:<7.1f} "
+                      f"{r.query_ms_p50:>8.1f}/{r.query_ms_p95:<8.1f} {r.query_failures:>6}/{r.queries:<7} {r.service_cpu_ms:>12.2f}  "
+                      f"{'ok' if ok else 'publisher-limited' if ok is None else 'behind'}{': ' + why if why else ''}",
+                      flush=True)
+                if ok:
+                    best, retried, i = n, False, i + 1
+                    bar.update(1)
+                    continue
+                if not retried:  # a shared machine hiccups: one more try before the verdict
+                    retried = True
+                    continue
+                verdict = f"{n} rigs: {why}"
+                break
+            bar.close()
+    finally:
+        service.terminate()
+        try:
+            service.wait(10)
+        except subprocess.TimeoutExpired:
+            service.kill()
+    costs = [r["service_cpu_ms"] for r in results if r["sustained"] and r["rigs"] >= 2 and np.isfinite(r["service_cpu_ms"])]
+    cpu_ms = float(np.median(costs)) if costs else float("nan")
+    return {"device": device, "batch_window_ms": window, "sustained_rigs": best, "verdict": verdict,
+            "service_cpu_ms_per_frame": cpu_ms, "steps": results}
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         _check(args)
+        windows, devices = parse_windows(args.batch_window), parse_devices(args.device)
     except BenchError as exc:
         print(f"eyehand bench fleet: {exc}", file=sys.stderr)
         return 2
     lim = Limits(max_drop=args.max_drop, max_lag_ms=args.max_lag_ms, max_query_ms=args.max_query_ms)
-    port = args.port or free_loopback_port()
-    rigs = [f"{RIG_PREFIX}{i}" for i in range(args.max_rigs)]
-    results: list[dict] = []
+    passes: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="eyehand-bench-fleet-") as tmp:
-        model = args.model or tiny_model(Path(tmp) / "bench.safetensors", args.model_size)
-        log_path = Path(tmp) / "reward.log"
-        service = start_service(model, rigs, port, args.device, log_path, args.threads)
+        model = args.model or tiny_model(Path(tmp) / "bench.safetensors", args.model_size, args.model_input)
         try:
-            with Bus(BusSettings.loopback(port, rig="bench"), service="bench") as bus:
-                deadline = time.monotonic() + 90
-                while not bus.alive_now(K.alive_of(rigs[-1], "reward"), timeout=0.5):
-                    if service.poll() is not None or time.monotonic() > deadline:
-                        raise BenchError(f"reward service did not come up:\n{log_path.read_text()[-3000:]}")
-                fleet = Fleet(bus, args.max_rigs, args.size)
-                fleet.step(1, args.fps, 1.0, args.query_hz, drain_s=0.3)  # warm-up: first inference, JIT paths
-                best, verdict = 0, "reached --max-rigs"
-                counts = rig_counts(args.max_rigs)
-                print(f"{'rigs':>4} {'sent fps/rig':>12} {'processed':>9} {'lag p50/p95 ms':>15} {'query p50/p95 ms':>17} "
-                      f"{'queries failed':>14}  verdict", flush=True)
-                retried = False
-                bar = tqdm(total=len(counts), desc="bench fleet", unit="step", file=sys.stderr)
-                i = 0
-                while i < len(counts):
-                    n = counts[i]
-                    r = fleet.step(n, args.fps, args.seconds, args.query_hz)
-                    ok, why = judge(r, lim)
-                    results.append({**asdict(r), "processed": r.processed, "sustained": ok, "why": why})
-                    print(f"{n:>4} {r.send_fps:>12.1f} {100 * r.processed:>8.1f}% {r.lag_ms_p50:>7.1f}/{r.lag_ms_p95:<7.1f} "
-                          f"{r.query_ms_p50:>8.1f}/{r.query_ms_p95:<8.1f} {r.query_failures:>6}/{r.queries:<7}  "
-                          f"{'ok' if ok else 'publisher-limited' if ok is None else 'behind'}{': ' + why if why else ''}",
-                          flush=True)
-                    if ok:
-                        best, retried, i = n, False, i + 1
-                        bar.update(1)
-                        continue
-                    if not retried:  # a shared machine hiccups: one more try before the verdict
-                        retried = True
-                        continue
-                    verdict = f"{n} rigs: {why}"
-                    break
-                bar.close()
+            for device in devices:
+                for window in windows:
+                    passes.append(run_pass(args, model, device, window, Path(tmp) / f"reward-{len(passes)}.log", lim))
         except BenchError as exc:
             print(f"eyehand bench fleet: {exc}", file=sys.stderr)
             return 1
-        finally:
-            service.terminate()
-            try:
-                service.wait(10)
-            except subprocess.TimeoutExpired:
-                service.kill()
-    src = f"model {args.model}" if args.model else f"untrained {args.model_size} px task function (d=3)"
+    src = f"model {args.model}" if args.model else f"untrained {args.model_size} px {args.model_input}-input task function (d=3)"
     load = os.getloadavg()[0]
     cores = os.cpu_count() or 1
     if load > 0.5 * cores:  # other work on the same cores makes the figure a lower bound
         print(f"note: load average was {load:.1f} on {cores} cores when the bench ended: other processes shared the CPU")
-    threads = f", {args.threads} torch thread{'s' if args.threads != 1 else ''}" if args.threads else ", torch threads: one per core"
-    print(f"one reward service ({args.device}{threads}, {src}) sustains {best} rig{'s' if best != 1 else ''} at {args.fps:g} fps "
-          f"of {args.size}x{args.size} frames on this machine (limit: {verdict})")
+    threads = f"{args.threads} torch thread{'s' if args.threads != 1 else ''}" if args.threads else "torch threads: one per core"
+    for p in passes:
+        best = p["sustained_rigs"]
+        print(f"one reward service ({p['device']}, {threads}, batch window {p['batch_window_ms']:g} ms, {src}) sustains "
+              f"{best} rig{'s' if best != 1 else ''} at {args.fps:g} fps of {args.size}x{args.size} frames on this machine "
+              f"(limit: {p['verdict']})")
+        if np.isfinite(p["service_cpu_ms_per_frame"]):  # what the service alone would sustain with every core to itself
+            print(f"  the service spent {p['service_cpu_ms_per_frame']:.2f} ms of CPU per frame (median of the sustained steps "
+                  f"from 2 rigs): {cores} cores to itself would carry about "
+                  f"{cores * 1e3 / p['service_cpu_ms_per_frame'] / args.fps:.0f} rigs")
+    for device in devices:
+        on = [p for p in passes if p["device"] == device and p["batch_window_ms"] > 0]
+        off = [p for p in passes if p["device"] == device and p["batch_window_ms"] == 0]
+        if on and off and off[0]["sustained_rigs"]:
+            ratio = on[0]["sustained_rigs"] / off[0]["sustained_rigs"]
+            print(f"{device}: batching ({on[0]['batch_window_ms']:g} ms) sustains {ratio:.2f}x the rigs of batching off")
     if args.json:
-        args.json.write_text(json.dumps({"sustained_rigs": best, "verdict": verdict, "fps": args.fps, "size": args.size,
-                                         "device": args.device, "threads": args.threads, "loadavg_1min": load, "cores": cores, "limits": asdict(lim), "steps": results}, indent=2))
+        args.json.write_text(json.dumps({"fps": args.fps, "size": args.size, "model": src, "threads": args.threads,
+                                         "loadavg_1min": load, "cores": cores, "limits": asdict(lim), "passes": passes},
+                                        indent=2))
     return 0
 
 

@@ -117,19 +117,57 @@ def test_bench_verdicts_and_steps():
     assert ok is None and "publisher reached only 20.0 of 30 fps" in why
 
 
-@pytest.mark.slow
-def test_bench_fleet_cli_prints_the_figure(eyehand_cmd, tmp_path):
+def _bench(eyehand_cmd, tmp_path, *extra):
     import json
     import subprocess
 
     out = subprocess.run([*eyehand_cmd, "bench", "fleet", "--max-rigs", "2", "--seconds", "1", "--size", "96",
-                          "--model-size", "32", "--json", str(tmp_path / "fleet.json")],
-                         capture_output=True, text=True, timeout=120)
+                          "--model-size", "32", "--json", str(tmp_path / "fleet.json"), *extra],
+                         capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "one reward service (cpu, 1 torch thread, untrained 32 px task function (d=3)) sustains" in out.stdout
-    data = json.loads((tmp_path / "fleet.json").read_text())
-    assert data["steps"] and data["steps"][0]["rigs"] == 1 and data["steps"][0]["frames_sent"] > 20
-    assert data["steps"][0]["processed"] > 0.5  # even a loaded machine processes most of one small rig
+    return out.stdout, json.loads((tmp_path / "fleet.json").read_text())
+
+
+@pytest.mark.slow
+def test_bench_fleet_cli_prints_the_figure_batched_and_not(eyehand_cmd, tmp_path):
+    from tools.bench_fleet import default_window
+
+    stdout, data = _bench(eyehand_cmd, tmp_path, "--device", "cpu")
+    w = default_window()
+    for window in (w, 0):
+        assert (f"one reward service (cpu, 1 torch thread, batch window {window:g} ms, untrained 32 px state-input "
+                f"task function (d=3)) sustains") in stdout
+    assert [(p["device"], p["batch_window_ms"]) for p in data["passes"]] == [("cpu", w), ("cpu", 0)]
+    for p in data["passes"]:
+        assert p["steps"] and p["steps"][0]["rigs"] == 1 and p["steps"][0]["frames_sent"] > 20
+        assert p["steps"][0]["processed"] > 0.5  # even a loaded machine processes most of one small rig
+
+
+@pytest.mark.slow
+def test_bench_fleet_on_cuda(eyehand_cmd, tmp_path):
+    import torch
+
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA")
+    stdout, data = _bench(eyehand_cmd, tmp_path, "--device", "cuda")
+    assert "one reward service (cuda, 1 torch thread, batch window" in stdout
+    assert [p["device"] for p in data["passes"]] == ["cuda", "cuda"]
+    assert all(p["steps"][0]["processed"] > 0.5 for p in data["passes"])
+
+
+def test_bench_fleet_defaults_to_trains_model():
+    import argparse
+
+    from tools.bench_fleet import add_arguments, parse_devices, parse_windows
+    from tools.train.cli import add_arguments as train_arguments
+    from tools.train.trainer import TrainSettings
+
+    bench, train = argparse.ArgumentParser(), argparse.ArgumentParser()
+    add_arguments(bench)
+    train_arguments(train)
+    assert bench.get_default("model_size") == train.get_default("size")
+    assert bench.get_default("model_input") == TrainSettings.model_construct().input_kind
+    assert parse_windows("0, 7.5") == [0.0, 7.5] and parse_devices("cpu,cuda:1") == ["cpu", "cuda:1"]
 
 
 def test_bench_fleet_rejects_bad_settings(eyehand_cmd):
@@ -137,3 +175,5 @@ def test_bench_fleet_rejects_bad_settings(eyehand_cmd):
 
     out = subprocess.run([*eyehand_cmd, "bench", "fleet", "--fps", "0"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--fps 0 is out of range 1..240" in out.stderr
+    out = subprocess.run([*eyehand_cmd, "bench", "fleet", "--batch-window", "5,x"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--batch-window '5,x' is invalid" in out.stderr
