@@ -30,8 +30,7 @@ class ShmPool:
         self._provider: zenoh.shm.ShmProvider | None = None
         self._broken = False
         self._lock = threading.Lock()
-        # Never block a camera: collect the buffers the subscribers let go, and if that is not
-        # enough the frame goes as bytes.
+        # Never block a camera: if no buffer is free after collecting, the frame goes as bytes.
         self._policy = zenoh.shm.GarbageCollect()
 
     def _get_provider(self) -> zenoh.shm.ShmProvider | None:
@@ -50,6 +49,9 @@ class ShmPool:
         buf = None
         if provider is not None:
             try:
+                # Collect first, so the buffer just let go is taken again while it is still in cache: a
+                # pool gone round before it collects hands out cold memory, slower to write and to read.
+                provider.garbage_collect()
                 buf = provider.alloc(len(payload), self._policy)
             except zenoh.ZError:  # out of memory: every buffer still held by some subscriber
                 pass

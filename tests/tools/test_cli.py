@@ -171,12 +171,13 @@ def test_bench_bus_prints_ratios_against_bare_zenoh(eyehand_cmd, free_port, tmp_
     out = run_cli(eyehand_cmd, "bench", "bus", "--size", "30000", "--round-trips", "20", "--flood", "50",
                   "--port", str(free_port), "--json", str(tmp_path / "b.json"), timeout=180)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "vs fresh" in out.stdout and "rtt median ms" in out.stdout
+    assert "vs fresh" in out.stdout and "vs shm" in out.stdout and "rtt median ms" in out.stdout
     import json
 
     figures = json.loads((tmp_path / "b.json").read_text())
-    assert {"bare-fresh", "bare-cached", "ours", "ratios"} <= set(figures)
-    assert figures["ours"]["delivered"] > 0 and figures["ratios"]["rtt_median_ms"]["vs_cached"] > 0
+    assert {"bare-fresh", "bare-cached", "bare-shm", "ours", "ratios"} <= set(figures)
+    assert figures["ours"]["delivered"] > 0 and figures["bare-shm"]["delivered"] > 0
+    assert figures["ratios"]["rtt_median_ms"]["vs_cached"] > 0 and figures["ratios"]["throughput_fps"]["vs_shm"] > 0
 
 
 def test_bench_train_times_a_default_run_on_generated_hand_demos(eyehand_cmd):
