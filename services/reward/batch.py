@@ -26,8 +26,8 @@ class Batcher(Generic[T, R]):
     within `window_s` of the oldest one waiting, at most `max_batch` at a time: urgent items first,
     then the others in arrival order. A worker that comes back from a long batch finds its oldest
     item already past the window and runs at once, so batches grow with the load and an item waits
-    at most the window plus the batch in progress. An urgent item (a pair query) never waits
-    behind more than one batch of others, however many are queued.
+    at most the window plus the batch in progress. An urgent item (a pair query, or an item a
+    query `hurry`s) never waits behind more than one batch of others, however many are queued.
 
     `window_s` 0: no batching and no thread: `submit` runs the item alone on the caller's thread."""
 
@@ -62,6 +62,16 @@ class Batcher(Generic[T, R]):
             (self._urgent if urgent else self._queue).append((time.monotonic(), item, fut))
             self._cond.notify()
         return fut
+
+    def hurry(self, fut: Future) -> None:
+        """Make the queued item of `fut` urgent (a query needs it now); no-op once it has been taken."""
+        with self._cond:
+            for i, entry in enumerate(self._queue):
+                if entry[2] is fut:
+                    del self._queue[i]
+                    self._urgent.append(entry)
+                    self._cond.notify()
+                    return
 
     def take(self) -> list[tuple[T, Future]] | None:
         """The next batch, once it is due; None when closed and drained."""

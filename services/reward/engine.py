@@ -106,11 +106,17 @@ class RewardEngine:
             self.batcher.submit((runner, a.prepped, b.prepped)).add_done_callback(scored)
             return
 
-        def done(_f: Future) -> None:  # a's potential came first: the batcher keeps arrival order
-            if a.potential.done() and a.potential.exception() is None and b.potential.exception() is None:
+        def both(_f: Future) -> None:
+            if a.potential.exception() is None and b.potential.exception() is None:
                 emit(np.tanh(b.potential.result() - a.potential.result()))
 
-        b.potential.add_done_callback(done)
+        def after_b(f: Future) -> None:  # a's potential usually came first (arrival order), unless a query hurried b's
+            if a.potential.done():
+                both(f)
+            else:
+                a.potential.add_done_callback(both)
+
+        b.potential.add_done_callback(after_b)
 
     def reward(self, cameras: list[str], seq_a: list[int], seq_b: list[int]) -> np.ndarray:
         return self.reward_and_goal(cameras, seq_a, seq_b)[0]
@@ -125,7 +131,9 @@ class RewardEngine:
             fa, fb = self._frame(ring, a), self._frame(ring, b)
             if fb.potential is None:
                 pending.append((None, self.batcher.submit((self.runners[cam], fa.prepped, fb.prepped), urgent=True), None))
-            else:
+            else:  # frames still queued for their potential skip the line: a query waits one batch at most
+                self.batcher.hurry(fa.potential)
+                self.batcher.hurry(fb.potential)
                 pending.append((self.runners[cam], fa.potential, fb.potential))
         parts, gaps = [], []
         for runner, fa, fb in pending:

@@ -174,3 +174,60 @@ def test_batched_engines_of_two_rigs_answer_as_one_frame_at_a_time(input):
             [b], [p] = streamed["batched", rig, seq], streamed["plain", rig, seq]
             np.testing.assert_allclose(b, p, atol=1e-5)
     assert not np.allclose(streamed["batched", "r1", 3], streamed["batched", "r2", 3])  # each rig its own frames
+
+
+def test_a_hurried_item_leaves_the_queue_for_the_next_batch():
+    rec = Recorder()
+    b = Batcher(rec, window_s=0.01, max_batch=4)
+    try:
+        rec.gate.clear()
+        running = b.submit(100)
+        assert rec.entered.wait(5)
+        backlog = [b.submit(i) for i in range(10)]
+        b.hurry(backlog[8])  # a query needs frame 8 now
+        b.hurry(running)  # already taken: nothing to do
+        rec.gate.set()
+        assert [f.result(5) for f in backlog] == [i * i for i in range(10)] and running.result(5) == 10_000
+    finally:
+        b.close()
+    assert rec.batches[1] == [8, 0, 1, 2]
+    assert [x for batch in rec.batches[2:] for x in batch] == [3, 4, 5, 6, 7, 9]
+
+
+def test_a_query_hurries_its_frames_and_the_stream_still_gets_every_vector():
+    runner = _runner(1, "state", goal=True)
+    rng = np.random.default_rng(1)
+    imgs = [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(4)]
+    gate, order = threading.Event(), []
+
+    def gated(jobs):  # holds the first batch back while the queue fills; records which frame ran when
+        gate.wait(5)
+        order.extend(next(s for s, img in enumerate(imgs, start=1) if np.array_equal(runner.prep(img), job[1]))
+                     for job in jobs)
+        return run_jobs(jobs)
+
+    batcher = Batcher(gated, window_s=0.01, max_batch=1)
+    engine, plain = RewardEngine({"main": runner}, batcher=batcher), RewardEngine({"main": runner})
+    got: dict[int, np.ndarray] = {}
+    replies = []
+    try:
+        for seq, img in enumerate(imgs, start=1):
+            engine.add_frame("main", seq, img)
+            plain.add_frame("main", seq, img)
+        engine.stream("main", 4, 2, lambda r: got.setdefault(4, r))  # needs frames 2 and 4
+        query = threading.Thread(target=lambda: replies.append(
+            engine.answer(RewardPairQuery(cameras=["main"], seq_a=[4], seq_b=[4]))))
+        query.start()
+        time.sleep(0.2)  # the query has hurried frame 4 and waits
+        gate.set()
+        query.join(5)
+        deadline = time.monotonic() + 5
+        while 4 not in got and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        batcher.close()
+    assert replies and replies[0].ok, replies
+    assert order == [1, 4, 2, 3]  # frame 4 went right after the batch in progress
+    want = {}
+    plain.stream("main", 4, 2, lambda r: want.setdefault(4, r))
+    np.testing.assert_allclose(got[4], want[4], atol=1e-5)  # frame 4 was scored before frame 2: still streamed
