@@ -6,18 +6,23 @@ one with shared memory off, gets the same bytes over the network, serialised by 
 publisher never needs to know where its subscribers are.
 
 A full pool (subscribers still holding their buffers: frozen, slow) or a host without POSIX shared
-memory never stops a frame: `alloc` returns None and the publisher sends plain bytes instead.
+memory never stops a frame: the publisher waits at most WAIT_S for a buffer to come free (the pace
+of subscribers that are just behind), then sends plain bytes instead; after such a wait in vain (a
+stuck subscriber) it no longer waits until a buffer comes free again.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import zenoh
 
 log = logging.getLogger("eyehand.bus")
 POOL_BYTES = 32 * 1024 * 1024  # about 30 frames of 1 MB in flight at once
+WAIT_S = 0.002  # at most this long for a buffer, a small part of a camera period
+RETRY_S = 50e-6
 
 
 class ShmPool:
@@ -29,9 +34,9 @@ class ShmPool:
         self.fallbacks = 0  # frames sent as bytes: no pool, or no room in it
         self._provider: zenoh.shm.ShmProvider | None = None
         self._broken = False
+        self._starved = False  # waited WAIT_S in vain: do not wait again until a buffer comes free
         self._lock = threading.Lock()
-        # Never block a camera: if no buffer is free after collecting, the frame goes as bytes.
-        self._policy = zenoh.shm.GarbageCollect()
+        self._policy = zenoh.shm.GarbageCollect()  # never zenoh's BlockOn: no wait without an end
 
     def _get_provider(self) -> zenoh.shm.ShmProvider | None:
         with self._lock:
@@ -43,18 +48,27 @@ class ShmPool:
                     log.warning("no shared memory for frames (%s): they go as bytes", exc)
             return self._provider
 
+    def _alloc(self, provider: zenoh.shm.ShmProvider, size: int) -> zenoh.shm.ZShmMut | None:
+        try:
+            # Collect first, so the buffer just let go is taken again while it is still in cache: a
+            # pool gone round before it collects hands out cold memory, slower to write and to read.
+            provider.garbage_collect()
+            return provider.alloc(size, self._policy)
+        except zenoh.ZError:  # out of memory: every buffer still held by some subscriber
+            return None
+
     def put(self, zpub: zenoh.Publisher, payload: bytes) -> bool:
         """Publish `payload` from a shared-memory buffer; False (nothing sent) when there is none."""
         provider = self._get_provider()
         buf = None
-        if provider is not None:
-            try:
-                # Collect first, so the buffer just let go is taken again while it is still in cache: a
-                # pool gone round before it collects hands out cold memory, slower to write and to read.
-                provider.garbage_collect()
-                buf = provider.alloc(len(payload), self._policy)
-            except zenoh.ZError:  # out of memory: every buffer still held by some subscriber
-                pass
+        if provider is not None and len(payload) <= self.size:
+            buf = self._alloc(provider, len(payload))
+            if buf is None and not self._starved:
+                deadline = time.monotonic() + WAIT_S
+                while buf is None and time.monotonic() < deadline:
+                    time.sleep(RETRY_S)
+                    buf = self._alloc(provider, len(payload))
+            self._starved = buf is None
         with self._lock:
             if buf is None:
                 self.fallbacks += 1

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -76,3 +77,26 @@ def test_no_shm_flag_reaches_the_settings_the_children_and_zenoh(argv, shm):
     assert settings.shm is shm
     assert bus_settings_from_args(parser.parse_args(settings.cli_args())).shm is shm
     assert json.loads(zenoh_config(settings).get_json("transport/shared_memory"))["enabled"] is shm
+
+
+def test_a_pool_held_by_a_stuck_subscriber_waits_once_then_sends_bytes(free_port):
+    """Buffers come back when the subscribers let them go; one still held blocks no camera beyond WAIT_S."""
+    from services.bus.shm import WAIT_S
+
+    held: list = []  # a subscriber that keeps every sample: its buffers never come back
+    img = np.zeros((480, 640, 3), np.uint8)  # 0.9 MB: two fit the pool
+    with Bus(BusSettings.loopback(free_port, rig="t"), service="test", shm_pool_bytes=2 << 20) as bus:
+        bus.session.declare_subscriber(KEY, lambda s: held.append(s.payload))
+        pub = bus.publisher(KEY)
+        pub.put_frame("main", img)
+        pub.put_frame("main", img)
+        assert (bus.shm.frames, bus.shm.fallbacks) == (2, 0)
+        t0 = time.monotonic()
+        pub.put_frame("main", img)  # no room: waits for a buffer, in vain
+        assert time.monotonic() - t0 >= WAIT_S
+        pub.put_frame("main", img)  # still none: bytes at once
+        assert (bus.shm.frames, bus.shm.fallbacks) == (2, 2)
+        held.clear()  # the subscriber lets go
+        pub.put_frame("main", img)
+        assert (bus.shm.frames, bus.shm.fallbacks) == (3, 2)
+        assert len([p for p in held if p.as_shm() is not None]) == 1
