@@ -93,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")
+    o.add_argument("--goal-gone", type=float, default=0.0, metavar="WEIGHT",
+                   help="goal-peak: the goal frames with the object taken out must score below every displaced copy, "
+                        "so an object outside a camera's input is not taken for the goal (default 0: off)")
     o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",
                    help="goal-peak pairs: the far move is at least R times the near one (drawn from [R, 2]; "
                         "default 2: exactly twice); under 2 the ranking also orders nearby places far from the goal")
@@ -154,7 +157,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
-        goal_ratio=args.goal_ratio,
+        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

@@ -119,6 +119,10 @@ class TrainSettings(BaseModel):
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
+    goal_gone: float = Field(0.0, ge=0)
+    """Weight of goal frames with the object taken out (its pixels the focus fill) ranked below every
+    displaced copy (0: off): an object outside a camera's input is not the goal. Without it the
+    robot drove the object out of a view's crop, whose potential there came near the goal's."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
     """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
     twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""
@@ -451,7 +455,11 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
                               size_share=s.erase_size)
     to_goal = _score(model, shift((near, goal)), device)
     inward = _score(model, shift((far, near)), device)
-    return (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
+    loss = (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
+    if s.goal_gone > 0:
+        gone = torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=goal.dtype), goal)
+        loss = loss + s.goal_gone * obj.ranking_loss(_score(model, shift((gone, far)), device), s.tau).mean()
+    return loss
 
 
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
@@ -564,7 +572,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
                  "goal_reach": prev.get("goal_reach"), "goal_scale": prev.get("goal_scale"),
-                 "goal_ratio": prev.get("goal_ratio")}
+                 "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -718,6 +726,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_reach": s.goal_reach,
             "goal_scale": s.goal_scale,
             "goal_ratio": s.goal_ratio,
+            "goal_gone": s.goal_gone,
         },
         "training": {
             "epochs": epochs_done,
