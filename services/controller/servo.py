@@ -81,6 +81,7 @@ class Rig(Protocol):
     def reward(self, a: Capture, b: Capture) -> np.ndarray: ...
     def truth(self) -> Truth | None: ...
     # last_to_goal: np.ndarray | None, R(b -> goal) of the last reward() call where the models know it
+    # last_object_share: dict camera -> share of the object's goal pixels frame b shows (None: unknown)
 
 
 class TaskFunction(Protocol):
@@ -93,11 +94,25 @@ class TaskFunction(Protocol):
     # to_goal(rig) -> np.ndarray | None: optional (the learned reward), R(b -> goal) of the last observe
 
 
+class OutOfView(Exception):
+    """A camera's task-function input no longer shows the object: its reward there means nothing."""
+
+
+MIN_OBJECT_SHARE = 0.25
+"""The learned reward holds while every view shows at least this share of the object's pixels at the
+goal: a block pushed out of a camera's crop left its model scoring a view without it, and one such
+model scored that near the goal (the servo drove the block 38 cm out). A block seen edge-on or half
+behind a finger keeps more than this; one out of the crop shows nothing."""
+
+
 class LearnedTaskFunction:
     """The learned reward: r = R(a -> b) from the reward service."""
 
     target = "reward"
     needs_images = False
+
+    def __init__(self, min_object_share: float = MIN_OBJECT_SHARE):
+        self.min_object_share = min_object_share
 
     def start(self, rig: Rig, first: Capture) -> int:
         # R(a -> a) must be zero (T(0) = 0): also tells d.
@@ -107,7 +122,13 @@ class LearnedTaskFunction:
         return len(r0)
 
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
-        return rig.reward(a, b)
+        r = rig.reward(a, b)
+        shares = getattr(rig, "last_object_share", None) or {}
+        low = {cam: share for cam, share in shares.items() if share is not None and share < self.min_object_share}
+        if low:
+            raise OutOfView(", ".join(f"camera {c} shows {100 * v:.0f}% of the object (under "
+                                      f"{100 * self.min_object_share:.0f}%)" for c, v in low.items()))
+        return r
 
     def desired(self, b: Capture) -> np.ndarray | None:
         return None
@@ -284,7 +305,7 @@ def run_servo(
             gap = to_goal(rig)
             t4 = time.perf_counter()
             desired = task_function.desired(b)
-        except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
+        except (FeatureError, OutOfView) as exc:  # blobs lost (engineered), or the object left a model's input
             log.warning("object out of view (%s): back to the best pose, then stop", exc)
             uvs.lost_view(applied)
             r, gap, desired, t4 = np.zeros(uvs.d), None, None, time.perf_counter()

@@ -40,7 +40,13 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from services.reward.preprocess import Preprocess, PreprocessError, PreprocessSettings
+from services.reward.preprocess import (
+    Preprocess,
+    PreprocessError,
+    PreprocessSettings,
+    colour_masks,
+    object_masks,
+)
 
 FORMAT = "eyehand-task-function"
 FORMAT_VERSION = 1
@@ -315,6 +321,20 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
 # ---------------------------------------------------------------------------- runner
 
 
+def _goal_object(meta: Any, settings: PreprocessSettings) -> tuple[str, float, Any] | None:
+    """(rule, goal pixel count, colour) from a model's ``goal_object`` sidecar entry (tools.train), or None."""
+    if meta is None:
+        return None
+    try:
+        rule, goal_px = meta["rule"], float(meta["goal_px"])
+        rgb = tuple(float(c) for c in meta["rgb"]) if rule == "colour" else None
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelFileError(f"goal_object {meta!r} needs rule, goal_px (and rgb for the colour rule)") from e
+    if rule not in ("focus", "colour") or not (goal_px > 0 and np.isfinite(goal_px)) or (rule == "focus" and not settings.focus):
+        raise ModelFileError(f"goal_object {meta!r}: rule focus (with focus colours) or colour, goal_px > 0")
+    return rule, goal_px, rgb
+
+
 class TaskFunctionRunner:
     """Reward vectors for raw camera frames, with the model's own preprocess settings.
 
@@ -345,6 +365,8 @@ class TaskFunctionRunner:
                 raise ModelFileError(f"goal_level {metadata.get('goal_level')!r} must be {model.d} finite numbers")
             self._goal_level = level
 
+        self._goal_object = _goal_object(metadata.get("goal_object"), self.settings)
+
     @classmethod
     def from_file(cls, path: str | os.PathLike, device: str | torch.device = "auto") -> TaskFunctionRunner:
         model, meta = load_model(path, device=resolve_device(device))
@@ -362,6 +384,20 @@ class TaskFunctionRunner:
 
     def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
         return self.preprocess.prep(frame_rgb)
+
+    @property
+    def sees_object(self) -> bool:
+        """Whether object_share_prepped can tell how much of the object this model's input shows."""
+        return self._goal_object is not None
+
+    def object_share_prepped(self, pb: np.ndarray) -> np.ndarray:
+        """(N,) share of the object's goal-frame pixels that prepared frames (N, C, H, W) show: about 1
+        with the object in view (more when nearer the camera), 0 when it left the input (the crop)."""
+        if self._goal_object is None:
+            raise ModelFileError("this task function does not know its object's pixels (retrain it with eyehand train)")
+        rule, goal_px, key = self._goal_object
+        masks = object_masks(pb, self.settings.focus) if rule == "focus" else colour_masks(pb, key)
+        return masks.sum((1, 2)) / goal_px
 
     def reward(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self.reward_prepped(self.prep(a), self.prep(b))

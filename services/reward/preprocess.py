@@ -58,6 +58,41 @@ def focus_mask(img_rgb: np.ndarray, refs: list[tuple[float, float]]) -> np.ndarr
     return keep & (v >= FOCUS_MIN_VALUE)
 
 
+KEPT_MIN_DIFF = 12
+"""A prepared pixel is kept (not the focus fill) when a channel differs from the fill by more:
+resizing blends the object's edge with the fill, so a few levels of difference are edge noise."""
+
+
+def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ...]) -> np.ndarray:
+    """(N, H, W) bool: object pixels of prepared RGB frames (N, 3, H, W) uint8 under focus.
+
+    A kept pixel belongs to the focus colour of nearest hue; the first colour is the object's."""
+    if frames.ndim != 4 or frames.shape[1] != 3:
+        raise ValueError(f"object masks need RGB frames (N, 3, H, W), got {frames.shape}")
+    if not focus:
+        raise ValueError("object masks need object-centred input (focus colours)")
+    hues = np.array([2.0 * h for h, _ in focus_refs(focus)])  # OpenCV hue units (0..180) -> degrees
+    out = np.zeros((frames.shape[0], *frames.shape[2:]), bool)
+    for i, f in enumerate(frames):
+        hwc = np.ascontiguousarray(f.transpose(1, 2, 0))
+        kept = (np.abs(hwc.astype(np.int16) - FOCUS_FILL) > KEPT_MIN_DIFF).any(-1)
+        hue = cv2.cvtColor(hwc, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(np.float32) * (360.0 / 256.0)
+        d = np.abs(hue[..., None] - hues)
+        d = np.minimum(d, 360.0 - d)
+        out[i] = kept & (np.argmin(d, -1) == 0)
+    return out
+
+
+def colour_masks(frames: np.ndarray, rgb: tuple[float, float, float]) -> np.ndarray:
+    """(N, H, W) bool: object pixels of prepared whole RGB frames (N, 3, H, W) uint8 by the object's
+    colour alone (carrier-hidden input, where nothing else is gray-filled: the hue test of focus)."""
+    if frames.ndim != 4 or frames.shape[1] != 3:
+        raise ValueError(f"colour masks need RGB frames (N, 3, H, W), got {frames.shape}")
+    refs = focus_refs([rgb])
+    return np.stack([focus_mask(np.ascontiguousarray(f.transpose(1, 2, 0)), refs) for f in frames]) \
+        if len(frames) else np.zeros((0, *frames.shape[2:]), bool)
+
+
 class PreprocessSettings(BaseModel):
     """How raw frames become network input."""
 

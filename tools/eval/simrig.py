@@ -74,8 +74,12 @@ class SimRig:
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         fa, fb = self._frames[a.seqs[0]], self._frames[b.seqs[0]]
-        parts = [self.runners[c].reward_and_goal_prepped(self.runners[c].prep(fa[i]), self.runners[c].prep(fb[i]))
-                 for i, c in enumerate(self.cameras)]
+        parts, self.last_object_share = [], {}
+        for i, c in enumerate(self.cameras):
+            run = self.runners[c]
+            pb = run.prep(fb[i])
+            parts.append(run.reward_and_goal_prepped(run.prep(fa[i]), pb))
+            self.last_object_share[c] = float(run.object_share_prepped(pb[None])[0]) if run.sees_object else None
         gaps = [g for _, g in parts]
         self.last_to_goal = None if any(g is None for g in gaps) else np.concatenate(gaps)
         return np.concatenate([r for r, _ in parts])

@@ -10,9 +10,8 @@ object about its centre: one camera sees a move along its ray only as a change o
 nearer the camera over the target looks like the goal, larger), and that false optimum of a
 single view is what the servo found when the other view's reward was weaker.
 
-The object's pixels: under object-centred input (PreprocessSettings.focus) the kept pixels whose
-hue is nearest the first focus colour (the object's; the others are targets); in carrier-hidden
-whole frames the pixels of the object's own colour (colour_masks). Where the object was, the
+The object's pixels: services.reward.preprocess.object_masks under object-centred input, colour_masks
+in carrier-hidden whole frames (the reward service finds the object the same way). Where the object was, the
 displaced copy shows the focus fill gray, as anything uncovered does under focus and as a hidden
 carrier does.
 """
@@ -23,41 +22,7 @@ import cv2
 import numpy as np
 import torch
 
-from services.reward.preprocess import FOCUS_FILL, focus_mask, focus_refs
-
-KEPT_MIN_DIFF = 12
-"""A prepared pixel is kept (not the focus fill) when a channel differs from the fill by more:
-resizing blends the object's edge with the fill, so a few levels of difference are edge noise."""
-
-
-def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ...]) -> np.ndarray:
-    """(N, H, W) bool: object pixels of prepared RGB frames (N, 3, H, W) uint8 under focus.
-
-    A kept pixel belongs to the focus colour of nearest hue; the first colour is the object's."""
-    if frames.ndim != 4 or frames.shape[1] != 3:
-        raise ValueError(f"object masks need RGB frames (N, 3, H, W), got {frames.shape}")
-    if not focus:
-        raise ValueError("object masks need object-centred input (focus colours)")
-    hues = np.array([2.0 * h for h, _ in focus_refs(focus)])  # OpenCV hue units (0..180) -> degrees
-    out = np.zeros((frames.shape[0], *frames.shape[2:]), bool)
-    for i, f in enumerate(frames):
-        hwc = np.ascontiguousarray(f.transpose(1, 2, 0))
-        kept = (np.abs(hwc.astype(np.int16) - FOCUS_FILL) > KEPT_MIN_DIFF).any(-1)
-        hue = cv2.cvtColor(hwc, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(np.float32) * (360.0 / 256.0)
-        d = np.abs(hue[..., None] - hues)
-        d = np.minimum(d, 360.0 - d)
-        out[i] = kept & (np.argmin(d, -1) == 0)
-    return out
-
-
-def colour_masks(frames: np.ndarray, rgb: tuple[float, float, float]) -> np.ndarray:
-    """(N, H, W) bool: object pixels of prepared whole RGB frames (N, 3, H, W) uint8 by the object's
-    colour alone (carrier-hidden input, where nothing else is gray-filled: the hue test of focus)."""
-    if frames.ndim != 4 or frames.shape[1] != 3:
-        raise ValueError(f"colour masks need RGB frames (N, 3, H, W), got {frames.shape}")
-    refs = focus_refs([rgb])
-    return np.stack([focus_mask(np.ascontiguousarray(f.transpose(1, 2, 0)), refs) for f in frames]) \
-        if len(frames) else np.zeros((0, *frames.shape[2:]), bool)
+from services.reward.preprocess import FOCUS_FILL
 
 
 def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,

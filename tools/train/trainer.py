@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from tqdm import tqdm
 
 from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
-from services.reward.preprocess import FOCUS_FILL, PreprocessSettings
+from services.reward.preprocess import FOCUS_FILL, PreprocessSettings, colour_masks, object_masks
 from tools.train import goal_peak
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
@@ -308,7 +308,7 @@ class _Pool:
 
     def set_goal_frames(self, demos: list[Demo], last: int, masks_of, colours) -> None:
         """The last `last` frames of every demo (the object at its goal) and their object masks
-        (``masks_of(frames, colours)``: goal_peak.object_masks or colour_masks)."""
+        (``masks_of(frames, colours)``: preprocess.object_masks or colour_masks)."""
         ends = np.cumsum([len(d) for d in demos])
         self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
         self.goal_masks = torch.from_numpy(masks_of(self.frames[self.goal_idx].numpy(), colours))
@@ -439,6 +439,20 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)
             loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
     return loss, float(loss.detach()), hits
+
+
+def goal_object(demos: list[Demo], frames: int, pre: PreprocessSettings, rgb) -> dict | None:
+    """The object at the goal as this model's input shows it: how its pixels are found (``focus``: the
+    kept pixels of the object's hue; ``colour``: its colour in carrier-hidden whole frames) and their
+    median count over every demo's last ``frames`` frames. None where the input cannot pick it out."""
+    if pre.colour != "rgb" or not (pre.focus or rgb):
+        return None
+    goal = np.concatenate([d.frames[-frames:] for d in demos])
+    masks = object_masks(goal, pre.focus) if pre.focus else colour_masks(goal, rgb)
+    out = {"rule": "focus" if pre.focus else "colour", "goal_px": float(np.median(masks.sum((1, 2))))}
+    if not pre.focus:
+        out["rgb"] = [float(c) for c in rgb]
+    return out
 
 
 def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, device, rng) -> torch.Tensor:
@@ -623,11 +637,12 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                              "erase_size": resolve_erase_size(s.erase_size, pre.carrier_hidden, notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
+    obj_rgb = object_colour(paths + eval_paths) if pre.carrier_hidden and pre.colour == "rgb" else None
     if s.goal_peak > 0 and s.objective == "ranking":
         if pre.focus and pre.colour == "rgb":
-            pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.object_masks, pre.focus)
-        elif pre.carrier_hidden and pre.colour == "rgb" and (obj_rgb := object_colour(paths + eval_paths)):
-            pool.set_goal_frames(train_demos, s.goal_frames, goal_peak.colour_masks, obj_rgb)
+            pool.set_goal_frames(train_demos, s.goal_frames, object_masks, pre.focus)
+        elif obj_rgb:
+            pool.set_goal_frames(train_demos, s.goal_frames, colour_masks, obj_rgb)
             notes.append("goal peak: the object's pixels by its colour (carrier-hidden whole frames)")
         else:
             notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
@@ -751,6 +766,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         },
         # R(x -> goal) = tanh(goal_level - potential(x)): the servo's evidence of being done (state input)
         "goal_level": None if level is None else [float(v) for v in level],
+        # how much of the object the input shows at the goal: the reward service's out-of-view check
+        "goal_object": goal_object(train_demos, s.goal_frames, pre, obj_rgb),
         "data": {"train": [d.record() for d in train_demos], "holdout": [d.record() for d in hold_demos]},
         "final_cost": final_cost,
         "history": history,

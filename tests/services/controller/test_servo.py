@@ -109,6 +109,35 @@ def test_the_goal_gap_decides_converged_unless_switched_off(use_gap):
         assert not gaps  # the servo ran on the probes alone, as for a model without a goal level
 
 
+class CroppedPotentialRig(PotentialRig):
+    """PotentialRig whose camera crop ends at f_x = 110 px (the goal is at 130): past it the model's
+    input shows none of the object, and the reward it gives there means nothing."""
+
+    EDGE_PX = 110.0
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        r = super().reward(a, b)
+        self.last_object_share = {"main": 0.0 if self.f(self.states[b.seqs[0]])[0] > self.EDGE_PX else 1.0}
+        return r
+
+
+def test_when_the_object_leaves_a_models_input_the_learned_servo_returns_and_says_so():
+    from services.controller.servo import LearnedTaskFunction
+
+    rig = CroppedPotentialRig()
+    res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60))
+    assert res.stop_reason == "lost_view"
+    assert rig.f(rig.qv)[0] <= rig.EDGE_PX and res.records[-1].kind == "return"  # back where it is seen
+    # a rig that cannot tell how much of the object is seen (None) is servoed as before
+    class Unknown(CroppedPotentialRig):
+        def reward(self, a, b):
+            r = super().reward(a, b)
+            self.last_object_share = {"main": None}
+            return r
+
+    assert run_servo(Unknown(), LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60)).stop_reason == "converged"
+
+
 def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
     rig = LineRig()
     res = run_servo(rig, PointFeatures(), UVSSettings(tolerance=1.0))

@@ -1,8 +1,8 @@
 import numpy as np
 import torch
 
-from services.reward.preprocess import FOCUS_FILL
-from tools.train.goal_peak import displace, object_masks, sample_moves
+from services.reward.preprocess import FOCUS_FILL, object_masks
+from tools.train.goal_peak import displace, sample_moves
 
 RED, BLUE = (0.85, 0.12, 0.1), (0.12, 0.32, 0.85)
 
@@ -70,7 +70,7 @@ def test_a_lower_ratio_brings_near_moves_up_to_the_far_ones_and_the_default_stre
 
 
 def test_colour_masks_find_the_object_in_a_whole_frame():
-    from tools.train.goal_peak import colour_masks
+    from services.reward.preprocess import colour_masks
 
     f = _scene()
     f[0, :, :, :8] = 60  # a dark static edge of the scene, not the fill: whole frames keep everything

@@ -231,3 +231,32 @@ def test_erase_size_bounds_the_occluders():
         covered = (oa == FOCUS_FILL).all(1)
         widest[share] = max(int(c.any(0).sum()) for c in covered)  # widest box row span per sample
     assert widest[None] <= 2 * (1 + 64 // 10) and widest[0.4] > 2 * (1 + 64 // 10)
+
+
+def test_a_model_knows_how_much_of_its_object_the_input_shows(tmp_path):
+    """Object-centred stack_blocks demos: the sidecar keeps the object's pixel count at the goal, and
+    the runner measures the share a frame shows: about 1 at the goal, 0 with the block taken out."""
+    import numpy as np
+
+    from services.reward.preprocess import FOCUS_FILL, object_masks
+    from services.scene.demos import generate_demos
+    from tools.train.dataset import iter_frames
+
+    paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless")
+    res = train(paths, tmp_path / "o.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0))
+    _, meta = load_model(res.model_path)
+    assert meta["goal_object"]["rule"] == "focus" and meta["goal_object"]["goal_px"] > 5
+    runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+    assert runner.sees_object
+    goal = np.stack([runner.prep(f) for p in paths for f in list(iter_frames(p))[-3:]])
+    share = runner.object_share_prepped(goal)
+    assert 0.7 <= np.median(share) <= 1.3, share
+    gone = goal.copy()
+    gone[np.broadcast_to(object_masks(goal, runner.settings.focus)[:, None], gone.shape)] = FOCUS_FILL
+    assert runner.object_share_prepped(gone).max() < 0.05
+    # a sidecar entry that cannot be read is named
+    from services.reward.model import ModelFileError
+
+    with pytest.raises(ModelFileError, match="goal_object"):
+        TaskFunctionRunner(runner.model, {**meta, "goal_object": {"rule": "focus", "goal_px": -1}}, device="cpu")
