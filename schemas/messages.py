@@ -199,8 +199,27 @@ class RewardPairQuery(Message):
         return self
 
 
+class HeldFrames(BaseModel):
+    """The frames a reward service holds of one camera: seqs `lo` to `hi`, oldest to newest (it may
+    lack some in between: frames dropped on the way)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+    lo: int = Field(ge=0, lt=2**63)
+    hi: int = Field(ge=0, lt=2**63)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> HeldFrames:
+        if self.lo > self.hi:
+            raise ValueError(f"held frames {self.lo}..{self.hi}: lo is after hi")
+        return self
+
+
 class RewardPairReply(Message):
-    """Reply to RewardPairQuery: the stacked reward vector, or an error that says why."""
+    """Reply to RewardPairQuery: the stacked reward vector, or an error that says why.
+
+    A refusal for frames the service does not hold says so in `missing` and `held` besides the
+    error text, so that a client can tell a frame still on its way (newer than all it holds: wait
+    for it) from one dropped on the way (it holds newer ones: capture again)."""
 
     ok: bool
     r: Vector = Field(default_factory=list)
@@ -210,6 +229,11 @@ class RewardPairReply(Message):
     error: Text = ""
     model: Text = ""
     infer_ms: float = Field(0.0, ge=0)
+    missing: dict[Name, Annotated[list[int], Field(min_length=1, max_length=8)]] = Field(default_factory=dict, max_length=4)
+    """The frames of the query the service does not hold, per camera; empty unless that is why it refused."""
+    held: dict[Name, HeldFrames] = Field(default_factory=dict, max_length=4)
+    """What it held of each camera in `missing` when it replied; a camera of `missing` not named here
+    has sent it no frame yet."""
 
 
 class SectionTiming(BaseModel):

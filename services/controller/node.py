@@ -11,7 +11,6 @@ engineered task function), liveliness and goals.
 from __future__ import annotations
 
 import logging
-import re
 import secrets
 import threading
 import time
@@ -27,6 +26,7 @@ from schemas import (
     RewardPairQuery,
     RewardPairReply,
     RobotInfo,
+    SchemaError,
     ServoGoal,
     ServoSummary,
     WorldState,
@@ -52,8 +52,30 @@ from services.runtime import wait_until
 log = logging.getLogger("eyehand.controller")
 REPEAT_S = 0.25
 RECAPTURES = 3  # a frame the reward service dropped is captured again at most this often per query
-MISSING = re.compile(r"frame (\d+) unknown")  # the reward service's reply for a frame it does not hold
-HOLDS = re.compile(r"buffer holds (\d+)\.\.(\d+)|no frames received yet")  # and what it holds
+
+
+class FrameNotHeld(ServoError):
+    """The reward service still lacked a frame of the pair after the captures that could help."""
+
+
+def not_held(reply: RewardPairReply, cameras: list[str], a: Capture, b: Capture) -> str:
+    """What a refusal says of the pair's frames (RewardPairReply.missing and .held): "late" when the
+    frames it lacks are all of `b` and newer than any it holds of their camera (or it holds none
+    yet): on their way; "dropped" when it holds newer ones; "lost_a" when it lacks a frame of `a`,
+    which no capture brings back (the robot has moved since); "unclear" when it names no frame, or
+    one the pair does not have (an older or foreign service, another failure): taken for dropped."""
+    of_a: dict[str, set[int]] = {}
+    of_b: dict[str, set[int]] = {}
+    for cam, sa, sb in zip(cameras, a.seqs, b.seqs, strict=True):
+        of_a.setdefault(cam, set()).add(sa)
+        of_b.setdefault(cam, set()).add(sb)
+    lacked = [(cam, seq) for cam, seqs in reply.missing.items() for seq in seqs]
+    if not lacked or any(seq not in of_a.get(cam, set()) | of_b.get(cam, set()) for cam, seq in lacked):
+        return "unclear"
+    if a is not b and any(seq in of_a[cam] for cam, seq in lacked):
+        return "lost_a"
+    late = all(cam not in reply.held or seq > reply.held[cam].hi for cam, seq in lacked)
+    return "late" if late else "dropped"
 
 
 class BusRig:
@@ -170,8 +192,8 @@ class BusRig:
             try:
                 self.reward(c, c)
                 return
-            except ServoError as exc:  # not held yet: unknown, or "expired" while it holds a restarted camera's old stream
-                if not ("unknown" in str(exc) or "expired" in str(exc)) or time.monotonic() > end:
+            except FrameNotHeld:  # not held yet, or it still holds a restarted camera's old stream
+                if time.monotonic() > end:
                     raise
             self._wait(lambda c=c: all(self.frames[cam].seq > seq for cam, seq in zip(self.s.cameras, c.seqs, strict=True)),
                        max(end - time.monotonic(), 0.1), "a frame the reward service holds")
@@ -183,7 +205,9 @@ class BusRig:
         updated in place, so the servo goes on with the frame scored): a frame dropped on the way
         (the service holds newer ones) at most RECAPTURES times; while the service holds only older
         frames (its frames stall: a frozen peer on the bus was seen to stall a link for seconds)
-        for up to the frame timeout, as a capture waits for a camera."""
+        for up to the frame timeout, as a capture waits for a camera. The reply's `missing` and `held`
+        tell the two apart (`not_held`); a refusal that names no frame of the pair, or a reply that
+        does not decode (an older or a hostile peer), is taken for a dropped frame."""
         end = time.monotonic() + self.s.reward_timeout_s
         stall_end = time.monotonic() + self.s.frame_timeout_s
         busy = recaptured = behind = 0
@@ -191,6 +215,8 @@ class BusRig:
             q = RewardPairQuery(cameras=self.s.cameras, seq_a=a.seqs, seq_b=b.seqs)
             try:
                 reply = self.bus.query(K.reward_pair(self.bus.rig), q, RewardPairReply, timeout=max(end - time.monotonic(), 0.1))
+                kind = "ok" if reply.ok else not_held(reply, self.s.cameras, a, b)
+                error = reply.error
             except QueryTimeout as exc:
                 # No reply at once: the routes to a service that has just (re)appeared may still be
                 # forming. Ask again while it is alive and time is left.
@@ -206,54 +232,45 @@ class BusRig:
                     log.warning("reward service busy, asking again within the reward timeout: %s", exc)
                 time.sleep(min(0.01 * busy, 0.1))
                 continue
-            if reply.ok or not self._lost_in_b(reply.error, a, b):
+            except SchemaError as exc:  # a reply this build cannot read
+                kind, error = "unreadable", f"unreadable reply: {exc}"
+            if kind in ("ok", "lost_a"):
                 break
             now = time.monotonic()
-            late = self._service_behind(reply.error)
+            late = kind == "late"
             if late:
                 if now >= stall_end:
                     break
                 behind += 1
                 if behind == 1:
                     log.warning("reward service holds no frame as new as R(%s -> %s) (%s): waiting up to %.0f s for "
-                                "its frames", a.seqs, b.seqs, reply.error, stall_end - now)
+                                "its frames", a.seqs, b.seqs, error, stall_end - now)
                 end = min(stall_end, now + self.s.reward_timeout_s)  # a full reward timeout once its frames come
             else:
                 if recaptured >= RECAPTURES or now >= end:
                     break
                 recaptured += 1
-                log.warning("reward service never received a frame of R(%s -> %s) (%s): capturing again (%d of %d)",
-                            a.seqs, b.seqs, reply.error, recaptured, RECAPTURES)
+                if kind == "dropped":
+                    log.warning("reward service never received a frame of R(%s -> %s) (%s): capturing again (%d of %d)",
+                                a.seqs, b.seqs, error, recaptured, RECAPTURES)
+                else:
+                    log.warning("reward service refused R(%s -> %s) with %s (%s): taken for a dropped frame, capturing "
+                                "again (%d of %d)", a.seqs, b.seqs, "no frame of the pair named as missing"
+                                if kind == "unclear" else "a reply that does not decode", error, recaptured, RECAPTURES)
             self._recapture(b, stall_end if late else end)
         if behind:
-            log.info("reward service %s after %d captures it did not hold yet", "answered" if reply.ok else "still behind",
+            log.info("reward service %s after %d captures it did not hold yet", "answered" if kind == "ok" else "still behind",
                      behind)
         if busy:
             log.info("reward service answered after %d busy replies", busy)
-        if not reply.ok:
-            raise ServoError(f"reward service refused R({a.seqs} -> {b.seqs}): {reply.error}")
+        if kind != "ok":
+            failed = FrameNotHeld if kind in ("late", "dropped", "lost_a") else ServoError
+            raise failed(f"reward service refused R({a.seqs} -> {b.seqs}): {error}")
         if reply.to_goal and len(reply.to_goal) != len(reply.r):
             raise ServoError(f"reward service sent {len(reply.to_goal)} goal gaps for {len(reply.r)} rewards")
         self.last_infer_ms = reply.infer_ms
         self.last_to_goal = np.array(reply.to_goal) if reply.to_goal else None
         return np.array(reply.r)
-
-    @staticmethod
-    def _lost_in_b(error: str, a: Capture, b: Capture) -> bool:
-        """The reply names a frame of `b` the service does not hold, and not one of `a` (which no
-        capture can bring back: the robot has moved since)."""
-        seqs = {int(m) for m in MISSING.findall(error)}
-        return bool(seqs) and seqs <= set(b.seqs) and (a is b or not seqs & set(a.seqs))
-
-    @staticmethod
-    def _service_behind(error: str) -> bool:
-        """The frames the reply names as missing are all newer than any the service holds (or it
-        holds none): its frames are late, not lost."""
-        held = HOLDS.search(error)
-        if held is None:
-            return False
-        newest = int(held.group(2)) if held.group(2) else -1
-        return all(int(m) > newest for m in MISSING.findall(error))
 
     def _recapture(self, b: Capture, end: float) -> None:
         """Capture `b` again from frames newer than its own (the robot has not moved since)."""

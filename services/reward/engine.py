@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas import RewardPairQuery, RewardPairReply
+from schemas import HeldFrames, RewardPairQuery, RewardPairReply
 from services.bus import SLOW
 from services.reward.batch import Batcher
 from services.reward.model import TaskFunctionRunner
@@ -166,8 +166,29 @@ class RewardEngine:
                     else:
                         ring.get(seq)  # raises if unknown or expired
         except FrameLookupError as exc:
-            return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
+            return self.not_held(query, exc)
         return SLOW if waits else None
+
+    def not_held(self, query: RewardPairQuery, exc: FrameLookupError) -> RewardPairReply:
+        """The refusal for a query whose frames are not all held: the error, and per camera of the
+        query the frames not held and what its ring holds (RewardPairReply.missing, .held)."""
+        missing: dict[str, list[int]] = {}
+        held = {}
+        if exc.camera is not None:  # a camera served here (not one this service does not know)
+            asked: dict[str, list[int]] = {}
+            for cam, a, b in zip(query.cameras, query.seq_a, query.seq_b, strict=True):
+                if cam in self.rings:
+                    seqs = asked.setdefault(cam, [])
+                    seqs += [s for s in (a, b) if s not in seqs]
+            for cam, seqs in asked.items():
+                lacks, span = self.rings[cam].lacks(seqs)
+                if cam == exc.camera and exc.seq not in lacks:  # it came since: named all the same
+                    lacks.append(exc.seq)
+                if lacks:
+                    missing[cam] = lacks
+                    if span is not None:
+                        held[cam] = HeldFrames(lo=span[0], hi=span[1])
+        return RewardPairReply(ok=False, error=str(exc), model=self.model_name, missing=missing, held=held)
 
     def _frame(self, ring: FrameRing, seq: int) -> HeldFrame:
         return ring.get(seq, self.wait_s)  # waits only for a frame on its way (see FrameRing.in_flight)
@@ -178,7 +199,7 @@ class RewardEngine:
         try:
             r, gap = self.reward_and_goal(query.cameras, query.seq_a, query.seq_b)
         except FrameLookupError as exc:
-            return RewardPairReply(ok=False, error=str(exc), model=self.model_name)
+            return self.not_held(query, exc)
         except FutureTimeout:
             return RewardPairReply(ok=False, error=f"inference took over {RESULT_TIMEOUT_S:g} s", model=self.model_name)
         if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):

@@ -8,7 +8,12 @@ from typing import Any
 
 
 class FrameLookupError(LookupError):
-    """A frame seq asked for is not (or no longer) in the buffer."""
+    """A frame seq asked for is not (or no longer) in the buffer: `camera` and `seq` name it (None
+    when the camera is not served at all)."""
+
+    def __init__(self, message: str, camera: str | None = None, seq: int | None = None):
+        super().__init__(message)
+        self.camera, self.seq = camera, seq
 
 
 # A query may name a frame this far ahead of the newest one held: it may still be in flight (the
@@ -41,6 +46,15 @@ class FrameRing:
         with self._cond:
             return next(reversed(self._frames)) if self._frames else None
 
+    def lacks(self, seqs: list[int]) -> tuple[list[int], tuple[int, int] | None]:
+        """Which of `seqs` the buffer does not hold, and what it holds: (lo, hi), or None (no frame
+        yet); one look, so the two agree."""
+        with self._cond:
+            return [s for s in seqs if s not in self._frames], self._span()
+
+    def _span(self) -> tuple[int, int] | None:
+        return (next(iter(self._frames)), next(reversed(self._frames))) if self._frames else None
+
     def in_flight(self, seq: int) -> bool:
         """Not held yet, but close enough ahead of the newest frame to be on its way."""
         with self._cond:
@@ -56,9 +70,10 @@ class FrameRing:
                 self._cond.wait_for(lambda: seq in self._frames or next(reversed(self._frames)) > seq, wait_s)
             if seq in self._frames:
                 return self._frames[seq]
-            if not self._frames:
-                raise FrameLookupError(f"camera {self.camera}: frame {seq} unknown, no frames received yet")
-            lo, hi = next(iter(self._frames)), next(reversed(self._frames))
-            if seq < lo:
-                raise FrameLookupError(f"camera {self.camera}: frame {seq} expired, buffer holds {lo}..{hi}")
-            raise FrameLookupError(f"camera {self.camera}: frame {seq} unknown, buffer holds {lo}..{hi}")
+            span = self._span()
+            if span is None:
+                raise FrameLookupError(f"camera {self.camera}: frame {seq} unknown, no frames received yet",
+                                       self.camera, seq)
+            lo, hi = span
+            why = "expired" if seq < lo else "unknown"
+            raise FrameLookupError(f"camera {self.camera}: frame {seq} {why}, buffer holds {lo}..{hi}", self.camera, seq)

@@ -11,6 +11,7 @@ from schemas import (
     ControllerStatus,
     Frame,
     Health,
+    HeldFrames,
     JointCommand,
     JointState,
     RewardPairQuery,
@@ -70,7 +71,11 @@ def messages(draw):
     if kind == "RewardPairQuery":
         return RewardPairQuery(seq=seq, stamp_ns=stamp, cameras=["main", "side"], seq_a=[1, 3], seq_b=[2, 4])
     if kind == "RewardPairReply":
-        return RewardPairReply(seq=seq, stamp_ns=stamp, ok=draw(st.booleans()), r=draw(joint_lists()), error=draw(st.text(max_size=20)))
+        lo = draw(u63)
+        missing = draw(st.dictionaries(names, st.lists(st.integers(-(2**63), 2**63 - 1), min_size=1, max_size=8), max_size=4))
+        held = {cam: HeldFrames(lo=lo, hi=lo + draw(st.integers(0, 64))) for cam in missing if draw(st.booleans())}
+        return RewardPairReply(seq=seq, stamp_ns=stamp, ok=draw(st.booleans()), r=draw(joint_lists()),
+                               error=draw(st.text(max_size=20)), missing=missing, held=held)
     if kind == "ControllerStatus":
         phase = draw(st.sampled_from(["idle", "servoing", "done"]))
         summary = None if phase != "done" else ServoSummary(
@@ -104,6 +109,24 @@ def test_all_message_types_are_covered():
         "Frame", "JointCommand", "JointState", "RobotInfo", "WorldState", "RewardVector",
         "RewardPairQuery", "RewardPairReply", "ControllerStatus", "ServoGoal", "SimReset", "Health",
     }
+
+
+def test_a_pair_reply_says_what_is_held_in_bounds_and_one_without_it_still_decodes():
+    body = msgpack.unpackb(encode(RewardPairReply(ok=False, error="frame 9 unknown", missing={"main": [9]},
+                                                  held={"main": HeldFrames(lo=1, hi=8)})))
+    assert decode(msgpack.packb(body), RewardPairReply).held["main"] == HeldFrames(lo=1, hi=8)
+    old = {k: v for k, v in body.items() if k not in ("missing", "held")}  # a service from before the fields
+    reply = decode(msgpack.packb(old), RewardPairReply)
+    assert reply.missing == {} and reply.held == {} and reply.error == "frame 9 unknown"
+    for held, field in (({"lo": 9, "hi": 2}, "held.main"), ({"lo": -1, "hi": 2}, "held.main.lo"),
+                        ({"lo": 1, "hi": 2**64 - 1}, "held.main.hi"), ({"lo": 1, "hi": 2, "x": 1}, "held.main.x"),
+                        ({"lo": True, "hi": 2}, "held.main.lo")):
+        with pytest.raises(SchemaError) as exc:
+            decode(msgpack.packb({**body, "held": {"main": held}}), RewardPairReply)
+        assert exc.value.field == field
+    for missing in ({"main": []}, {"main": list(range(9))}, {f"c{i}": [1] for i in range(5)}, {"a b": [1]}):
+        with pytest.raises(SchemaError, match="missing"):
+            decode(msgpack.packb({**body, "missing": missing}), RewardPairReply)
 
 
 def test_frame_from_array_round_trips_without_copy_on_decode():

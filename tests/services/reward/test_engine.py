@@ -53,3 +53,24 @@ def test_a_carrier_hidden_model_refuses_frames_that_show_the_carrier_and_keeps_w
     assert engine.answer(RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[3])).ok
     with pytest.raises(ValueError, match="without --hide-carrier"):
         RewardEngine({"main": runner(1, False)}).add_frame("main", 1, img, carrier_hidden=True)
+
+
+def test_a_refusal_for_frames_not_held_names_them_and_what_is_held_per_camera():
+    rng = np.random.default_rng(0)
+    engine = RewardEngine({"main": runner(1, False), "left": runner(2, False)}, capacity=4)
+    for seq in (3, 4, 6, 7, 8):  # frame 5 dropped on the way, 1..3 pushed out (and 3 by 8)
+        engine.add_frame("main", seq, rng.integers(0, 256, (40, 50, 3), dtype=np.uint8))
+
+    def refusal(cameras, a, b):
+        q = RewardPairQuery(cameras=cameras, seq_a=a, seq_b=b)
+        quick, answered = engine.triage(q), engine.answer(q)
+        assert quick.missing == answered.missing and quick.held == answered.held
+        assert not answered.ok and answered.error
+        return answered.missing, {c: (h.lo, h.hi) for c, h in answered.held.items()}
+
+    assert refusal(["main"], [4], [5]) == ({"main": [5]}, {"main": (4, 8)})  # dropped: inside the range
+    assert refusal(["main"], [1], [500]) == ({"main": [1, 500]}, {"main": (4, 8)})  # expired and far ahead
+    assert refusal(["main", "left"], [4, 1], [6, 2]) == ({"left": [1, 2]}, {})  # left: nothing received yet
+    assert refusal(["main", "main"], [9, 4], [5, 9]) == ({"main": [9, 5]}, {"main": (4, 8)})  # each named once
+    nocam = engine.answer(RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]))
+    assert not nocam.ok and "not served" in nocam.error and nocam.missing == {} and nocam.held == {}

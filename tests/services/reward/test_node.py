@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from procs import wait_for
 
-from schemas import JointCommand, RewardPairQuery, RewardPairReply, RewardVector
+from schemas import HeldFrames, JointCommand, RewardPairQuery, RewardPairReply, RewardVector
 from schemas import keys as K
 from services.bus import Bus, BusSettings, RemoteError
 from services.reward.model import TaskFunctionRunner
@@ -41,18 +41,27 @@ def test_pair_queries_match_the_model_and_errors_say_why(procs, model_file):
         local = TaskFunctionRunner.from_file(model_file, device="cpu")
         expected = np.concatenate([local.reward(imgs["main"][0], imgs["main"][4]), local.reward(imgs["side"][1], imgs["side"][5])])
         assert np.allclose(reply.r, expected, atol=1e-5)  # stacked: main's 3 then side's 3
-        # unknown, expired, unserved camera: error replies that say so
-        bad = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[999]), RewardPairReply)
-        assert not bad.ok and "frame 999 unknown" in bad.error
+        # unknown, expired, unserved camera: error replies that say so, and (frames not held) say in
+        # fields which frames it lacks and what it holds: a future frame, far ahead (answered at once)
+        # or next (on its way: waited for, --wait-s)
+        for future in (999, 7):
+            q = RewardPairQuery(cameras=["main", "side"], seq_a=[1, 2], seq_b=[future, 6])
+            bad = bus.query(K.reward_pair(bus.rig), q, RewardPairReply, timeout=5)
+            assert not bad.ok and f"frame {future} unknown" in bad.error
+            assert bad.missing == {"main": [future]} and bad.held == {"main": HeldFrames(lo=1, hi=6)}, bad
 
         sent = []
 
         def one_more_then_expired():  # newer frames push frame 1 out of the 8-frame buffer
             sent.append(pubs["main"].put_frame("main", imgs["main"][0]))
             old = RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2])
-            return "expired" in bus.query(K.reward_pair(bus.rig), old, RewardPairReply).error
+            expired.append(bus.query(K.reward_pair(bus.rig), old, RewardPairReply))
+            return "expired" in expired[-1].error
 
+        expired: list[RewardPairReply] = []
         assert wait_for(one_more_then_expired, 20)
+        span = expired[-1].held["main"]
+        assert 1 in expired[-1].missing["main"] and 1 < span.lo <= span.hi <= sent[-1] and span.hi - span.lo < 8
         nocam = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]), RewardPairReply)
         assert not nocam.ok and "not served" in nocam.error
         with pytest.raises(RemoteError, match="where RewardPairQuery was expected"):
