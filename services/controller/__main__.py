@@ -47,6 +47,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="learned, models with a goal level: at a local optimum look --escape-reach out along each "
                         "joint and back this many times, and go on from the end of smallest goal gap if it beats "
                         "the optimum's (0: stop local_optimum at once)")
+    g.add_argument("--min-object-share", type=float, default=UVSSettings.model_fields["min_object_share"].default,
+                   metavar="SHARE", help="learned: stop lost_view (back at the best pose) when a view shows under this "
+                   "share of the object's pixels at the goal, where the models know them (default %(default)s; 0: off)")
     g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
                    help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
     g.add_argument("--min-scale", type=float, default=0.125,
@@ -59,7 +62,8 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
-                       use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach)
+                       use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach,
+                       min_object_share=args.min_object_share)
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

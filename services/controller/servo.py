@@ -98,11 +98,14 @@ class OutOfView(Exception):
     """A camera's task-function input no longer shows the object: its reward there means nothing."""
 
 
-MIN_OBJECT_SHARE = 0.25
-"""The learned reward holds while every view shows at least this share of the object's pixels at the
-goal: a block pushed out of a camera's crop left its model scoring a view without it, and one such
-model scored that near the goal (the servo drove the block 38 cm out). A block seen edge-on or half
-behind a finger keeps more than this; one out of the crop shows nothing."""
+def check_in_view(rig: Rig, min_share: float) -> None:
+    """Raise OutOfView when a view of the last reward showed under `min_share` of the object's goal
+    pixels (rigs that cannot tell, or models that do not know their object, pass)."""
+    shares = getattr(rig, "last_object_share", None) or {}
+    low = {cam: v for cam, v in shares.items() if v is not None and v < min_share}
+    if low:
+        raise OutOfView(", ".join(f"camera {c} shows {100 * v:.0f}% of the object (under {100 * min_share:.0f}%)"
+                                  for c, v in low.items()))
 
 
 class LearnedTaskFunction:
@@ -110,9 +113,6 @@ class LearnedTaskFunction:
 
     target = "reward"
     needs_images = False
-
-    def __init__(self, min_object_share: float = MIN_OBJECT_SHARE):
-        self.min_object_share = min_object_share
 
     def start(self, rig: Rig, first: Capture) -> int:
         # R(a -> a) must be zero (T(0) = 0): also tells d.
@@ -122,13 +122,7 @@ class LearnedTaskFunction:
         return len(r0)
 
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
-        r = rig.reward(a, b)
-        shares = getattr(rig, "last_object_share", None) or {}
-        low = {cam: share for cam, share in shares.items() if share is not None and share < self.min_object_share}
-        if low:
-            raise OutOfView(", ".join(f"camera {c} shows {100 * v:.0f}% of the object (under "
-                                      f"{100 * self.min_object_share:.0f}%)" for c, v in low.items()))
-        return r
+        return rig.reward(a, b)
 
     def desired(self, b: Capture) -> np.ndarray | None:
         return None
@@ -302,6 +296,7 @@ def run_servo(
         applied = settled.q[idx] - q0[idx]
         try:
             r = task_function.observe(rig, a, b)
+            check_in_view(rig, settings.min_object_share)
             gap = to_goal(rig)
             t4 = time.perf_counter()
             desired = task_function.desired(b)

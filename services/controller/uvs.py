@@ -213,6 +213,11 @@ class UVSSettings(BaseModel):
     """How far an escape excursion goes from the local optimum (joint units; moves of at most max_step)."""
     escape_margin: float = Field(0.05, ge=0, le=2.0)
     """An excursion's end must beat the local optimum's mean goal gap by this to be taken."""
+    min_object_share: float = Field(0.25, ge=0.0, le=1.0)
+    """Reward target: the reward holds while every view shows at least this share of the object's pixels
+    at the goal (where the reward service can tell); under it the servo stops lost_view at the best pose.
+    A block pushed out of a camera's crop left its model scoring a view without it, and one such model
+    scored that near the goal; a block half behind a finger keeps more. 0: never checked."""
     reprobe_after: int = Field(1, ge=1, le=100)
     """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)

@@ -136,6 +136,8 @@ def test_when_the_object_leaves_a_models_input_the_learned_servo_returns_and_say
             return r
 
     assert run_servo(Unknown(), LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60)).stop_reason == "converged"
+    off = UVSSettings(refine=True, max_steps=60, min_object_share=0.0)  # the check switched off
+    assert run_servo(CroppedPotentialRig(), LearnedTaskFunction(), off).stop_reason == "converged"
 
 
 def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
