@@ -234,6 +234,9 @@ class RewardPairReply(Message):
     held: dict[Name, HeldFrames] = Field(default_factory=dict, max_length=4)
     """What it held of each camera in `missing` when it replied; a camera of `missing` not named here
     has sent it no frame yet."""
+    object_share: dict[Name, Annotated[float, Field(ge=0.0, le=1000.0)]] = Field(default_factory=dict, max_length=4)
+    """Per camera whose model knows its object: the share of the object's goal-frame pixels that frame b
+    shows in the model's input (about 1 in view, 0 out of the crop); the servo stops where it is low."""
 
 
 class SectionTiming(BaseModel):

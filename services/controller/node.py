@@ -92,6 +92,7 @@ class BusRig:
         self.world: WorldState | None = None
         self.last_infer_ms: float | None = None
         self.last_to_goal: np.ndarray | None = None  # R(b -> goal) of the last reward query, if the models tell
+        self.last_object_share: dict[str, float | None] = {}  # of the object's goal pixels b shows, per camera
         self.cmd = cmd  # one publisher per robot for the node's life: its seqs must keep growing
         self.desc = self._query_info()
         self._subs = [bus.subscribe(K.robot_state(rig, robot_id), JointState, self._on_state),
@@ -270,6 +271,7 @@ class BusRig:
             raise ServoError(f"reward service sent {len(reply.to_goal)} goal gaps for {len(reply.r)} rewards")
         self.last_infer_ms = reply.infer_ms
         self.last_to_goal = np.array(reply.to_goal) if reply.to_goal else None
+        self.last_object_share = {cam: reply.object_share.get(cam) for cam in self.s.cameras}
         return np.array(reply.r)
 
     def _recapture(self, b: Capture, end: float) -> None:

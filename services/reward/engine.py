@@ -51,6 +51,7 @@ class HeldFrame:
 
     prepped: np.ndarray
     potential: Future | None = None
+    object_share: float | None = None  # of the object's goal pixels the frame shows (models that know it)
 
 
 class RewardEngine:
@@ -85,6 +86,8 @@ class RewardEngine:
                              f"{'hidden' if carrier_hidden else 'visible'}: start the camera "
                              f"{'with' if wants else 'without'} --hide-carrier")
         held = HeldFrame(runner.prep(image))
+        if runner.sees_object:
+            held.object_share = float(runner.object_share_prepped(held.prepped[None])[0])
         if runner.model.input == "state":
             held.potential = self.batcher.submit((runner, held.prepped, None))
         self.rings[camera].add(seq, held)
@@ -204,5 +207,13 @@ class RewardEngine:
             return RewardPairReply(ok=False, error=f"inference took over {RESULT_TIMEOUT_S:g} s", model=self.model_name)
         if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):
             return RewardPairReply(ok=False, error="task function returned a non-finite reward", model=self.model_name)
+        shares = {}
+        for cam, seq in zip(query.cameras, query.seq_b, strict=True):
+            try:
+                share = self.rings[cam].get(seq).object_share
+            except FrameLookupError:  # expired since it was scored: the reward stands, the share is unknown
+                continue
+            if share is not None:
+                shares[cam] = min(share, 1000.0)
         return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],
-                               model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3)
+                               model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)

@@ -62,6 +62,18 @@ def test_busy_replies_are_asked_again_within_the_timeout():
     assert len(bus.asked) == 3
 
 
+def test_the_object_share_of_a_reply_reaches_the_servos_out_of_view_check():
+    from services.controller.servo import OutOfView, check_in_view
+
+    rig, _ = rig_with([RewardPairReply(ok=True, r=[0.5], model="m", object_share={"main": 0.1}), OK])
+    rig.reward(Capture([4]), Capture([10]))
+    with pytest.raises(OutOfView, match="camera main shows 10% of the object"):
+        check_in_view(rig, 0.25)
+    rig.reward(Capture([4]), Capture([11]))  # a model that does not know its object: unknown, no stop
+    assert rig.last_object_share == {"main": None}
+    check_in_view(rig, 0.25)
+
+
 def test_busy_past_the_timeout_is_an_error():
     rig, bus = rig_with([RemoteError("reward/pair: busy: full")] * 1000, timeout_s=0.2)
     with pytest.raises(ServoError, match="busy"):

@@ -74,3 +74,23 @@ def test_a_refusal_for_frames_not_held_names_them_and_what_is_held_per_camera():
     assert refusal(["main", "main"], [9, 4], [5, 9]) == ({"main": [9, 5]}, {"main": (4, 8)})  # each named once
     nocam = engine.answer(RewardPairQuery(cameras=["top"], seq_a=[1], seq_b=[2]))
     assert not nocam.ok and "not served" in nocam.error and nocam.missing == {} and nocam.held == {}
+
+
+def test_pair_replies_say_how_much_of_the_object_frame_b_shows_where_the_model_knows_it():
+    red, blue = (0.86, 0.1, 0.1), (0.1, 0.2, 0.86)
+    torch.manual_seed(0)
+    meta = {"task": "stack_blocks", "input": PreprocessSettings(size=32, focus=(red, blue)).model_dump(mode="json"),
+            "goal_object": {"rule": "focus", "goal_px": 16.0}}
+    knows = TaskFunctionRunner(TaskFunction(3, 3, 32, input="state"), meta, device="cpu")
+    gray = np.full((64, 64, 3), 128, np.uint8)
+    seen, gone = gray.copy(), gray.copy()
+    seen[20:28, 20:28] = (219, 26, 26)  # an 8x8 red block at 64 px: 4x4 = 16 pixels at 32 px
+    seen[40:48, 20:28] = gone[40:48, 20:28] = (26, 51, 219)  # the blue target in both
+    engine = RewardEngine({"main": knows, "left": runner(2, True)})  # left's model does not know its object
+    for cam in ("main", "left"):
+        engine.add_frame(cam, 1, seen)
+        engine.add_frame(cam, 2, gone)
+    both = engine.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[2, 2], seq_b=[1, 1]))
+    assert both.ok and set(both.object_share) == {"main"} and 0.8 <= both.object_share["main"] <= 1.2
+    out = engine.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[1, 1], seq_b=[2, 2]))
+    assert out.ok and out.object_share == {"main": 0.0}  # the block left main's input
