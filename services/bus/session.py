@@ -295,7 +295,10 @@ class Bus:
                 if evicted is not None:
                     message = f"busy: {why} on {key}; ask again"
                     respond(evicted[0], lambda: _raise(QueryRefused(message, "busy")))
-        q = self.session.declare_queryable(key, on_query)
+        # On Zenoh's own thread (not the default: one Python thread fed by one queue per queryable), so
+        # that a query never waits behind hundreds a hostile client queued before it: every on_query
+        # above returns at once (a quick handler, a triage, or a place in a lane).
+        q = self.session.declare_queryable(key, zenoh.handlers.Callback(on_query, indirect=False))
         self._decls.append(q)
         return q
 
