@@ -50,6 +50,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--min-object-share", type=float, default=UVSSettings.model_fields["min_object_share"].default,
                    metavar="SHARE", help="learned: stop lost_view (back at the best pose) when a view shows under this "
                    "share of the object's pixels at the goal, where the models know them (default %(default)s; 0: off)")
+    g.add_argument("--unseen-steps", type=int, default=UVSSettings.model_fields["unseen_steps"].default, metavar="N",
+                   help="learned: servo steps that leave a view (under --min-object-share), each undone like a bad "
+                   "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")
     g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
                    help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
     g.add_argument("--min-scale", type=float, default=0.125,
@@ -63,7 +66,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
                        use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach,
-                       min_object_share=args.min_object_share)
+                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

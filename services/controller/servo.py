@@ -300,9 +300,13 @@ def run_servo(
             gap = to_goal(rig)
             t4 = time.perf_counter()
             desired = task_function.desired(b)
-        except (FeatureError, OutOfView) as exc:  # blobs lost (engineered), or the object left a model's input
+        except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
             log.warning("object out of view (%s): back to the best pose, then stop", exc)
             uvs.lost_view(applied)
+            r, gap, desired, t4 = np.zeros(uvs.d), None, None, time.perf_counter()
+        except OutOfView as exc:  # the object left a model's input: that move's reward means nothing
+            log.info("object out of view (%s): the move is undone", exc)
+            uvs.unseen(applied)
             r, gap, desired, t4 = np.zeros(uvs.d), None, None, time.perf_counter()
         else:
             uvs.observe(applied, r, gap)

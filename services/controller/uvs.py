@@ -215,9 +215,13 @@ class UVSSettings(BaseModel):
     """An excursion's end must beat the local optimum's mean goal gap by this to be taken."""
     min_object_share: float = Field(0.25, ge=0.0, le=1.0)
     """Reward target: the reward holds while every view shows at least this share of the object's pixels
-    at the goal (where the reward service can tell); under it the servo stops lost_view at the best pose.
-    A block pushed out of a camera's crop left its model scoring a view without it, and one such model
-    scored that near the goal; a block half behind a finger keeps more. 0: never checked."""
+    at the goal (where the reward service can tell); a move that leaves less is ``unseen``. A block
+    pushed out of a camera's crop left its model scoring a view without it, and one such model scored
+    that near the goal; a block half behind a finger keeps more. 0: never checked."""
+    unseen_steps: int = Field(3, ge=0, le=100)
+    """Servo steps that leave a view (``unseen``), each undone like a bad step, before the servo returns
+    to the best pose and stops lost_view; near the goal a step past it can sink the block behind the
+    target in one view, which the next, shorter step corrects."""
     reprobe_after: int = Field(1, ge=1, le=100)
     """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
@@ -369,6 +373,7 @@ class UVS:
         self._best_offset = np.zeros(n_joints)
         self._since_best = 0
         self._bad_run = 0
+        self._unseen = 0  # servo steps that left a view (unseen())
         if warm_J is not None:
             J = np.asarray(warm_J, dtype=float)
             if J.shape != (d, n_joints) or not np.all(np.isfinite(J)):
@@ -495,6 +500,25 @@ class UVS:
         self.offset = self.offset + dq
         self.last_dq = dq
         self._lose_view()
+
+    def unseen(self, dq_applied: Any) -> None:
+        """The pending move was applied but a view no longer shows the object, so its observation means
+        nothing. A servo step is undone like a bad step (the trust region halves; under refine J is
+        re-probed at that scale); a probe, or more than ``unseen_steps`` such steps in a run, returns
+        to the best pose and stops ``lost_view``."""
+        if self._pending is None:
+            raise ProtocolError("unseen() without a pending move; call next_move() first")
+        dq = _finite_vector("applied dq", dq_applied, self.n_joints)
+        move, self._pending = self._pending, None
+        self.offset = self.offset + dq
+        self.last_dq = dq
+        self._unseen += 1
+        if move.kind != "step" or self._plan is not None or self._unseen > self.settings.unseen_steps:
+            self._lose_view()
+            return
+        self.step += 1
+        self._bad_run += 1
+        self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(), anchor_score=self.accumulated_reward)
 
     def stop(self, reason: StopReason = "stopped") -> None:
         """End the servo now (a stop goal); a pending move is forgotten."""

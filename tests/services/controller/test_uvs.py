@@ -244,6 +244,32 @@ def test_a_bad_step_is_undone_and_halves_the_trust_region_without_probing():
     assert uvs.j0_moves == 4  # Broyden took the bad step's lesson: no probes
 
 
+def test_a_step_that_leaves_a_view_is_undone_shorter_and_too_many_stop_lost_view():
+    A = np.eye(3)
+    uvs = UVS(UVSSettings(max_reestimates=0, unseen_steps=2), n_joints=3, d=3)
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        uvs.observe(m.dq, A @ m.dq)
+    q = np.zeros(3)
+    for n in (1, 2, 3):
+        step = uvs.next_move()
+        assert step.kind == "step" and np.linalg.norm(step.dq) == pytest.approx(0.05 / 2 ** (n - 1))
+        uvs.unseen(step.dq)  # the object left a view: no reward to learn from, no Broyden update
+        q = q + step.dq
+        back = uvs.next_move()
+        assert back.kind == "return"
+        np.testing.assert_allclose(back.dq, -step.dq, atol=1e-12)
+        uvs.observe(back.dq, A @ back.dq)
+        q = q + back.dq
+        if n < 3:
+            assert uvs.phase == "servoing" and uvs.stop_reason is None
+    assert uvs.next_move() is None and uvs.stop_reason == "lost_view"  # the third is one more than allowed
+    np.testing.assert_allclose(q, 0.0, atol=1e-12)  # back where the object was seen
+    assert uvs.j0_moves == 4
+    with pytest.raises(ProtocolError):
+        uvs.unseen(np.zeros(3))  # no pending move
+
+
 def saturating_plant(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     """Like a learned task function: +-1 for any move of probe size, the sign right."""
     return np.tanh(40.0 * (progress_reward(q_b) - progress_reward(q_a)))
