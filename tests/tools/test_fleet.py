@@ -68,6 +68,16 @@ def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model
             # (so consecutive frames differ) until one seq pair lies in that range on every rig.
             since = max(w.vectors[0].seq_a[0] for w in watch.values())
             pubs = {rig: bus.publisher(K.robot_command(rig, "arm6")) for rig in RIGS}
+
+            def moved_pairs() -> list[tuple[int, int]]:
+                """(a, b) pairs every rig has seen: the same seqs, different images on every rig (idle
+                robots re-publish their state, so some consecutive frames are identical)."""
+                newest = min(w.newest() for w in watch.values())
+                return [(b - 2, b) for b in range(newest, since + 1, -1)
+                        if all(b - 2 in w.frames and b in w.frames and np.any(w.frames[b - 2] != w.frames[b])
+                               for w in watch.values())]
+
+            # move the robots (so consecutive frames differ) until such a pair lies in that range
             for i in range(30):
                 for rig in RIGS:
                     mark = watch[rig].newest()
@@ -75,15 +85,10 @@ def test_one_reward_service_serves_three_rigs_from_their_own_frames(procs, model
                     q[0] += 0.03 if i % 2 == 0 else -0.02
                     pubs[rig].put(JointCommand(session="test", robot="arm6", q=q.tolist()))
                     assert wait_for(lambda r=rig, m=mark: watch[r].newest() > m, 30), rigs[rig].log(f"{rig}-robot")
-                if i >= 2 and min(w.newest() for w in watch.values()) - 2 >= since:
+                if i >= 2 and moved_pairs():
                     break
             local = TaskFunctionRunner.from_file(model_file, device="cpu")
-            # one (a, b) pair that every rig has seen: the same seqs, different images on every rig (idle
-            # robots re-publish their state, so some consecutive frames are identical: search for a pair)
-            newest = min(w.newest() for w in watch.values())
-            pairs = [(b - 2, b) for b in range(newest, since + 1, -1)
-                     if all(b - 2 in w.frames and b in w.frames and np.any(w.frames[b - 2] != w.frames[b])
-                            for w in watch.values())]
+            pairs = moved_pairs()
             assert pairs, "no frame pair where every robot moved"
             a, b = pairs[0]
             expected = {rig: local.reward(w.frames[a], w.frames[b]) for rig, w in watch.items()}
