@@ -48,8 +48,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                         "joint and back this many times, and go on from the end of smallest goal gap if it beats "
                         "the optimum's (0: stop local_optimum at once)")
     g.add_argument("--min-object-share", type=float, default=UVSSettings.model_fields["min_object_share"].default,
-                   metavar="SHARE", help="learned: stop lost_view (back at the best pose) when a view shows under this "
-                   "share of the object's pixels at the goal, where the models know them (default %(default)s; 0: off)")
+                   metavar="SHARE", help="learned: a move that leaves a view showing under this share of the object's "
+                   "pixels at the goal (where the models know them) is undone, and --unseen-steps of those stop "
+                   "lost_view at the best pose (e.g. 0.25; default %(default)s: off)")
     g.add_argument("--unseen-steps", type=int, default=UVSSettings.model_fields["unseen_steps"].default, metavar="N",
                    help="learned: servo steps that leave a view (under --min-object-share), each undone like a bad "
                    "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")

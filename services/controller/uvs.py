@@ -213,11 +213,13 @@ class UVSSettings(BaseModel):
     """How far an escape excursion goes from the local optimum (joint units; moves of at most max_step)."""
     escape_margin: float = Field(0.05, ge=0, le=2.0)
     """An excursion's end must beat the local optimum's mean goal gap by this to be taken."""
-    min_object_share: float = Field(0.25, ge=0.0, le=1.0)
+    min_object_share: float = Field(0.0, ge=0.0, le=1.0)
     """Reward target: the reward holds while every view shows at least this share of the object's pixels
     at the goal (where the reward service can tell); a move that leaves less is ``unseen``. A block
     pushed out of a camera's crop left its model scoring a view without it, and one such model scored
-    that near the goal; a block half behind a finger keeps more. 0: never checked."""
+    that near the goal; a block half behind a finger keeps more. 0 (the default): never checked, as
+    with 0.25 trials that leave a view on their way (escape excursions, long detours) and succeed
+    without the check stopped lost_view (reports/taskfn11)."""
     unseen_steps: int = Field(3, ge=0, le=100)
     """Servo steps that leave a view (``unseen``), each undone like a bad step, before the servo returns
     to the best pose and stops lost_view; near the goal a step past it can sink the block behind the

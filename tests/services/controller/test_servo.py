@@ -125,7 +125,7 @@ def test_when_the_object_leaves_a_models_input_the_learned_servo_returns_and_say
     from services.controller.servo import LearnedTaskFunction
 
     rig = CroppedPotentialRig()
-    res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60))
+    res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60, min_object_share=0.25))
     assert res.stop_reason == "lost_view"
     assert rig.f(rig.qv)[0] <= rig.EDGE_PX and res.records[-1].kind == "return"  # back where it is seen
     # a rig that cannot tell how much of the object is seen (None) is servoed as before
@@ -135,8 +135,9 @@ def test_when_the_object_leaves_a_models_input_the_learned_servo_returns_and_say
             self.last_object_share = {"main": None}
             return r
 
-    assert run_servo(Unknown(), LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60)).stop_reason == "converged"
-    off = UVSSettings(refine=True, max_steps=60, min_object_share=0.0)  # the check switched off
+    on = UVSSettings(refine=True, max_steps=60, min_object_share=0.25)
+    assert run_servo(Unknown(), LearnedTaskFunction(), on).stop_reason == "converged"
+    off = UVSSettings(refine=True, max_steps=60)  # the default: not checked
     assert run_servo(CroppedPotentialRig(), LearnedTaskFunction(), off).stop_reason == "converged"
 
 
