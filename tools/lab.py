@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reuse", action="store_true",
                    help="use the models an earlier run of this tag left in OUT/TAG instead of training (e.g. to servo "
                         "another --robot with the same task functions)")
+    p.add_argument("--ensemble", default="", metavar="TAG,TAG",
+                   help="servo with the mean of the models these earlier tags left in OUT (same draws, cameras and "
+                        "input settings) instead of training this tag's: R and the goal gap averaged over the members")
     p.add_argument("--table", action="store_true",
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
 
@@ -71,6 +74,37 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
         train(args.demos, path, settings_from_args(args))
         models[cam] = path
     return models
+
+
+class EnsembleRunner:
+    """The mean of several task functions of one camera (a research switch, `--ensemble`): R(a -> b),
+    the goal gap and the object share averaged over members that share their input settings."""
+
+    def __init__(self, members: list):
+        if not members or any(m.settings != members[0].settings or m.d != members[0].d for m in members):
+            raise ValueError("ensemble members need the same input settings and reward size")
+        self.members = members
+        self.settings, self.metadata, self.d = members[0].settings, members[0].metadata, members[0].d
+        # a flag for the field check (every member knows its goal); each member keeps its own level
+        self.goal_level = members[0].goal_level if all(m.goal_level is not None for m in members) else None
+        self.sees_object = all(m.sees_object for m in members)
+
+    def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
+        return self.members[0].prep(frame_rgb)
+
+    def rewards_prepped(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        return np.mean([m.rewards_prepped(pa, pb) for m in self.members], axis=0)
+
+    def to_goal_prepped(self, pb: np.ndarray) -> np.ndarray:
+        return np.mean([m.to_goal_prepped(pb) for m in self.members], axis=0)
+
+    def reward_and_goal_prepped(self, pa: np.ndarray, pb: np.ndarray):
+        parts = [m.reward_and_goal_prepped(pa, pb) for m in self.members]
+        gaps = [g for _, g in parts]
+        return np.mean([r for r, _ in parts], axis=0), None if any(g is None for g in gaps) else np.mean(gaps, axis=0)
+
+    def object_share_prepped(self, pb: np.ndarray) -> np.ndarray:
+        return self.members[0].object_share_prepped(pb)
 
 
 def check_options(train_args: list[str], servo_args: list[str], max_steps: int) -> str | None:
@@ -178,17 +212,29 @@ def run(args: argparse.Namespace) -> int:
     if problem:  # before any training: a bad option would otherwise surface after minutes of work
         print(f"eyehand lab: {problem}", file=sys.stderr)
         return 2
+    members = [t.strip() for t in args.ensemble.split(",") if t.strip()]
+    missing = [str(args.out / t / f"{d.name}_{c}.safetensors") for t in members for d in args.draws for c in cams
+               if not (args.out / t / f"{d.name}_{c}.safetensors").exists()]
+    if missing:
+        print(f"eyehand lab: --ensemble needs the models of earlier runs: {', '.join(missing[:3])} missing", file=sys.stderr)
+        return 2
     out = args.out / args.tag
     out.mkdir(parents=True, exist_ok=True)
     per_draw = []
     for draw in args.draws:
         t0 = time.perf_counter()
-        models = _train_pair(draw, cams, out, extra, reuse=args.reuse)
+        if members:
+            models = {c: [args.out / t / f"{draw.name}_{c}.safetensors" for t in members] for c in cams}
+            runners = {c: EnsembleRunner([TaskFunctionRunner.from_file(p, device="cpu") for p in ps])
+                       for c, ps in models.items()}
+        else:
+            models = _train_pair(draw, cams, out, extra, reuse=args.reuse)
+            runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
         t_train = time.perf_counter() - t0
-        runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
         field = field_check(runners, robot=args.robot)
         print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)
-        row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) for c, p in models.items()}}
+        row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) if not members else [str(x) for x in p]
+                                                                             for c, p in models.items()}}
         if args.trials:
             trials = _trials(runners, args.robot, args.starts, args.max_steps, shlex.split(args.servo_args))
             row["trials"] = trials
@@ -202,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
         per_draw.append(row)
         # after every draw, so an interrupted run keeps the draws it finished
         result = {"tag": args.tag, "train_args": args.train_args, "servo_args": args.servo_args, "cameras": cams,
+                  "ensemble": members,
                   "robot": args.robot,
                   "starts": args.starts, "max_steps": args.max_steps, "code": code,
                   "draws": per_draw, "summary": summarise(per_draw)}
