@@ -273,7 +273,7 @@ def build_plan(s: PlanSettings) -> Plan:
         # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
         # side) and with object-centred input (main and left: side sees a robot finger, not the
         # object). Occluders are used for the hand only: its fingers cover other parts of the block
-        # than the robot's, while for the tool they cost precision (reports/carriers11).
+        # than the robot's, while for the tool they cost precision (reports/archive/carriers11).
         for m, erase in (("hand", 2), ("tool", 0)):
             focus = TrainOptions(epochs=s.epochs, focus="auto", erase=erase)
             add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
