@@ -52,6 +52,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
 
 
+def _model_path(out: Path, draw: Path, cam: str) -> Path:
+    """Where a tag's folder keeps the model of one draw and camera."""
+    return out / f"{draw.name}_{cam}.safetensors"
+
+
 def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse: bool = False) -> dict[str, Path]:
     from tools.train.cli import add_arguments as train_arguments
     from tools.train.cli import settings_from_args
@@ -64,7 +69,7 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
         pick = [v for v in videos if (v.stem.count("_") == 1 if i == 0 else v.stem.endswith("_" + cam))]
         if not pick:
             raise SystemExit(f"eyehand lab: {draw} has no {cam} videos")
-        path = out / f"{draw.name}_{cam}.safetensors"
+        path = _model_path(out, draw, cam)
         if reuse and path.exists():
             models[cam] = path
             continue
@@ -77,8 +82,9 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
 
 
 class EnsembleRunner:
-    """The mean of several task functions of one camera (a research switch, `--ensemble`): R(a -> b),
-    the goal gap and the object share averaged over members that share their input settings."""
+    """The mean of several task functions of one camera (a research switch, `--ensemble`): R(a -> b)
+    and the goal gap averaged over members that share their input settings (the object share is the
+    first member's)."""
 
     def __init__(self, members: list):
         if not members or any(m.settings != members[0].settings or m.d != members[0].d for m in members):
@@ -213,8 +219,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"eyehand lab: {problem}", file=sys.stderr)
         return 2
     members = [t.strip() for t in args.ensemble.split(",") if t.strip()]
-    missing = [str(args.out / t / f"{d.name}_{c}.safetensors") for t in members for d in args.draws for c in cams
-               if not (args.out / t / f"{d.name}_{c}.safetensors").exists()]
+    missing = [str(p) for t in members for d in args.draws for c in cams
+               if not (p := _model_path(args.out / t, d, c)).exists()]
     if missing:
         print(f"eyehand lab: --ensemble needs the models of earlier runs: {', '.join(missing[:3])} missing", file=sys.stderr)
         return 2
@@ -224,7 +230,7 @@ def run(args: argparse.Namespace) -> int:
     for draw in args.draws:
         t0 = time.perf_counter()
         if members:
-            models = {c: [args.out / t / f"{draw.name}_{c}.safetensors" for t in members] for c in cams}
+            models = {c: [_model_path(args.out / t, draw, c) for t in members] for c in cams}
             runners = {c: EnsembleRunner([TaskFunctionRunner.from_file(p, device="cpu") for p in ps])
                        for c, ps in models.items()}
         else:

@@ -51,7 +51,6 @@ class HeldFrame:
 
     prepped: np.ndarray
     potential: Future | None = None
-    object_share: float | None = None  # of the object's goal pixels the frame shows (models that know it)
 
 
 class RewardEngine:
@@ -86,8 +85,6 @@ class RewardEngine:
                              f"{'hidden' if carrier_hidden else 'visible'}: start the camera "
                              f"{'with' if wants else 'without'} --hide-carrier")
         held = HeldFrame(runner.prep(image))
-        if runner.sees_object:
-            held.object_share = float(runner.object_share_prepped(held.prepped[None])[0])
         if runner.model.input == "state":
             held.potential = self.batcher.submit((runner, held.prepped, None))
         self.rings[camera].add(seq, held)
@@ -207,13 +204,16 @@ class RewardEngine:
             return RewardPairReply(ok=False, error=f"inference took over {RESULT_TIMEOUT_S:g} s", model=self.model_name)
         if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):
             return RewardPairReply(ok=False, error="task function returned a non-finite reward", model=self.model_name)
+        # Measured here, for the frames answered, not on every frame's arrival (the streaming hot path).
         shares = {}
         for cam, seq in zip(query.cameras, query.seq_b, strict=True):
+            runner = self.runners[cam]
+            if not runner.sees_object:
+                continue
             try:
-                share = self.rings[cam].get(seq).object_share
+                held = self.rings[cam].get(seq)
             except FrameLookupError:  # expired since it was scored: the reward stands, the share is unknown
                 continue
-            if share is not None:
-                shares[cam] = min(share, 1000.0)
+            shares[cam] = min(float(runner.object_share_prepped(held.prepped[None])[0]), 1000.0)
         return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],
                                model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)
