@@ -14,6 +14,7 @@ import pytest
 from schemas import Frame
 from services.bus import Bus, BusSettings, add_bus_arguments, bus_settings_from_args
 from services.bus.session import zenoh_config
+from tests.procs import wait_for
 
 PEER = Path(__file__).with_name("frame_peer.py")
 COUNT = 10  # frame_peer's frames: frame i is 480 x 640 x 3 pixels, each i
@@ -96,7 +97,10 @@ def test_a_pool_held_by_a_stuck_subscriber_waits_once_then_sends_bytes(free_port
         assert time.monotonic() - t0 >= WAIT_S
         pub.put_frame("main", img)  # still none: bytes at once
         assert (bus.shm.frames, bus.shm.fallbacks) == (2, 2)
+        # Delivery runs on zenoh's threads: on loaded cores a sample can land after put returns.
+        assert wait_for(lambda: len(held) == 4)
         held.clear()  # the subscriber lets go
         pub.put_frame("main", img)
         assert (bus.shm.frames, bus.shm.fallbacks) == (3, 2)
-        assert len([p for p in held if p.as_shm() is not None]) == 1
+        assert wait_for(lambda: len(held) == 1)
+        assert held[0].as_shm() is not None
