@@ -84,11 +84,16 @@ class JointCommand(Message):
     seqs per session and obeys one session at a time (docs/safety.md). Sending the same command
     again (same session, seq and q, a fresh stamp) renews the target's validity for the realtime
     watchdog without moving anything.
+
+    A session named ``k.<public key>`` is signed (schemas/signing.py): `sig` is its key's signature
+    of the command, and the robot refuses the command without it, so nobody who only reads the
+    session id off the bus can command under it. Other sessions are unsigned and carry no `sig`.
     """
 
     robot: Name
     session: Name
     q: Joints = Field(min_length=1)
+    sig: bytes = Field(b"", max_length=64)
 
 
 class JointState(Message):

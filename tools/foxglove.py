@@ -6,7 +6,7 @@ Each channel has message_encoding "json" and a schema of encoding "jsonschema":
   RawImage has no place for travel beside them in an `eyehand` object (seq, stamp_ns, world_seq,
   capture_ns), which the schema allows, so a replay gets the frame back whole;
 - every other eyehand message is its fields as JSON with `_v` and `_t`, under the type's JSON Schema
-  (`schemas.export.json_schema`);
+  (`schemas.export.json_schema`), bytes fields (a command's signature) as base64 strings;
 - payloads on keys outside the eyehand schema are `eyehand.Opaque`: the bytes as base64.
 
 `to_json` and `from_json` convert one payload each way; `from_json(to_json(p))` is the message
@@ -87,8 +87,20 @@ def schema(name: str) -> dict:
         raise KeyError(name)
     out = json_schema(name)
     out["description"] = out["description"].replace("Encoded as a msgpack map; bytes fields are msgpack bin.",
-                                                    "Encoded as JSON.")
+                                                    "Encoded as JSON; bytes fields are base64 strings.")
+    for field in _bytes_fields(name):
+        prop = out["properties"][field]
+        prop.pop("format", None)
+        prop["contentEncoding"] = "base64"
+        if "maxLength" in prop:  # of the bytes; base64 takes 4 characters per 3
+            prop["maxLength"] = 4 * -(-prop["maxLength"] // 3)
+        if "default" in prop:
+            prop["default"] = base64.b64encode(MESSAGE_TYPES[name].model_fields[field].default).decode("ascii")
     return out
+
+
+def _bytes_fields(name: str) -> list[str]:
+    return [f for f, info in MESSAGE_TYPES[name].model_fields.items() if info.annotation is bytes]
 
 
 def _dumps(body: dict) -> bytes:
@@ -115,19 +127,20 @@ def to_json(key: str, payload: bytes) -> bytes:
             | ({"carrier_hidden": True} if frame.carrier_hidden else {}),
         })
     msg = decode(payload, MESSAGE_TYPES[name], key=key)
-    body = msg.model_dump(mode="json")
+    body = msg.model_dump(mode="json", exclude=set(_bytes_fields(name)))
+    body |= {f: base64.b64encode(getattr(msg, f)).decode("ascii") for f in _bytes_fields(name)}
     body["_v"] = SCHEMA_VERSION
     body["_t"] = name
     return _dumps(body)
 
 
-def _b64(text: object, key: str | None) -> bytes:
+def _b64(text: object, key: str | None, field: str = "data") -> bytes:
     if not isinstance(text, str):
-        raise SchemaError("data must be a base64 string", key=key, field="data")
+        raise SchemaError(f"{field} must be a base64 string", key=key, field=field)
     try:
         return base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError):
-        raise SchemaError("data is not valid base64", key=key, field="data") from None
+        raise SchemaError(f"{field} is not valid base64", key=key, field=field) from None
 
 
 def from_json(schema_name: str, data: bytes, *, key: str | None = None) -> bytes:
@@ -167,4 +180,7 @@ def from_json(schema_name: str, data: bytes, *, key: str | None = None) -> bytes
         return payload
     if schema_name not in MESSAGE_TYPES or schema_name == "Frame":
         raise SchemaError(f"schema {schema_name!r} is not one of the foxglove profile's", key=key)
+    for field in _bytes_fields(schema_name):
+        if field in body:
+            body[field] = _b64(body[field], key, field)
     return encode(decode(msgpack.packb(body, use_bin_type=True), MESSAGE_TYPES[schema_name], key=key))

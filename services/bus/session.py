@@ -92,9 +92,11 @@ class Publisher:
     """Publishes messages on one key, numbering them (seq) and stamping them. Frames go from
     shared memory when the bus has a pool (services/bus/shm.py), else as bytes."""
 
-    def __init__(self, zpub: zenoh.Publisher, key: str, shm: ShmPool | None = None):
+    def __init__(self, zpub: zenoh.Publisher, key: str, shm: ShmPool | None = None,
+                 seal: Callable[[Message], None] | None = None):
         self._pub = zpub
         self._shm = shm
+        self._seal = seal  # last touch before encoding, after seq and stamp (a command's signature)
         self.key = key
         self.seq = 0
         self._lock = threading.Lock()
@@ -107,8 +109,13 @@ class Publisher:
     def put(self, msg: Message) -> Message:
         msg.seq = self._next()
         msg.stamp_ns = now_ns()
-        self._pub.put(encode(msg))
+        self._send(msg)
         return msg
+
+    def _send(self, msg: Message) -> None:
+        if self._seal is not None:
+            self._seal(msg)
+        self._pub.put(encode(msg))
 
     def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0,
                   carrier_hidden: bool = False) -> int:
@@ -122,7 +129,7 @@ class Publisher:
     def repeat(self, msg: Message) -> Message:
         """Send `msg` again under its seq with a fresh stamp (a command's repeat: see JointCommand)."""
         msg.stamp_ns = now_ns()
-        self._pub.put(encode(msg))
+        self._send(msg)
         return msg
 
     def put_bytes(self, payload: bytes) -> None:
@@ -178,13 +185,13 @@ class Bus:
             self.shm.close()
 
     # -- publish / subscribe -------------------------------------------------------------
-    def publisher(self, key: str, *, express: bool = False) -> Publisher:
+    def publisher(self, key: str, *, express: bool = False, seal: Callable[[Message], None] | None = None) -> Publisher:
         # Drop, never block, on congestion (zenoh's default for puts, named here because it is a safety
         # property): a subscriber that reads slowly or not at all loses its own messages, while the
         # publisher and every other subscriber go on (docs/safety.md, the slow-subscriber chaos test).
         zpub = self.session.declare_publisher(key, express=express, congestion_control=zenoh.CongestionControl.DROP)
         self._decls.append(zpub)
-        return Publisher(zpub, key, self.shm)
+        return Publisher(zpub, key, self.shm, seal)
 
     def subscribe(self, key_expr: str, cls: type[M], callback: Callable[[M, str], None]) -> Any:
         """Call `callback(msg, key)` for every valid message; count and log the rest."""

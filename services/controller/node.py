@@ -11,7 +11,6 @@ engineered task function), liveliness and goals.
 from __future__ import annotations
 
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +31,7 @@ from schemas import (
     WorldState,
 )
 from schemas import keys as K
+from schemas.signing import SessionKey
 from services.bus import Bus, BusSettings, Publisher, QueryTimeout, RemoteError
 from services.controller.config import ControllerSettings
 from services.controller.engineered import EngineeredTaskFunction, load_goal_image, point_to_point_for
@@ -303,7 +303,10 @@ class ControllerNode:
         # last one's (run_servo checks it by one move and uses it only for the same joints and views).
         self.warm_starts: dict[str, WarmStart] = {}
         self.cmd_pubs: dict[str, Publisher] = {}
-        self.session = secrets.token_hex(8)  # names this run of the controller in its commands
+        # This run of the controller: its session id is a public key and every command it sends is
+        # signed, so a peer that reads the id off the bus cannot command under it (docs/safety.md).
+        self.key = SessionKey()
+        self.session = self.key.session
         bus.watch_alive(K.alive_of(rig, "robot"), self._on_robot)
         # What a servo needs besides the robot: its cameras and, for the learned task function, a
         # reward service. It starts only once their liveliness tokens are there, and stops when one goes.
@@ -437,7 +440,7 @@ class ControllerNode:
         alive = self.alive[rid]
         task_function = self.task_function()
         if rid not in self.cmd_pubs:
-            self.cmd_pubs[rid] = self.bus.publisher(K.robot_command(self.bus.rig, rid))
+            self.cmd_pubs[rid] = self.bus.publisher(K.robot_command(self.bus.rig, rid), seal=self.key.sign)
         rig = BusRig(self.bus, self.s, rid, alive, self.cmd_pubs[rid], self.session, self.missing_peers)
         try:
             log.info("servoing robot %s (%d task joints) with the %s task function", rid, len(rig.desc.task_index), self.s.task_function)

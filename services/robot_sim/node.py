@@ -119,7 +119,7 @@ class RobotSimNode:
             self._reset(cmd)
             return False
         try:
-            gated = self.gate.admit(cmd.robot, cmd.session, cmd.q, cmd.seq, cmd.stamp_ns, self.world.target)
+            gated = self.gate.admit(cmd.robot, cmd.session, cmd.q, cmd.seq, cmd.stamp_ns, self.world.target, cmd.sig)
         except CommandRejected as exc:
             self.bus.rejects.reject(self.command_key, str(exc), exc.reason)
             return False

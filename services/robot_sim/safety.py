@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.signing import BadSignature, check_signature
+
 
 class CommandRejected(ValueError):
     """A joint command was refused; the message says why (the robot does not move)."""
@@ -34,6 +36,8 @@ class CommandGate:
       refuses non-finite floats; the gate checks again because in-process callers skip the wire);
     - no stamp (0), stamped longer than `max_age_s` ago, or more than `max_skew_s` in the future:
       refused (a clock may run a little ahead of ours, an hour is no clock skew);
+    - a signed session's command (schemas/signing.py) must carry its key's signature: a peer
+      that copies the session id off the bus cannot command under it;
     - one session commands the robot at a time. Another session takes over only after the
       current one sent nothing for `handover_s` (or after a reset), so a second controller cannot
       interleave its commands with the one driving the robot;
@@ -76,14 +80,16 @@ class CommandGate:
     def rejected(self) -> int:
         return sum(self.rejections.values())
 
-    def admit(self, robot: str, session: str, q, seq: int, stamp_ns: int, current_target: np.ndarray) -> Gated:
+    def admit(self, robot: str, session: str, q, seq: int, stamp_ns: int, current_target: np.ndarray,
+              sig: bytes = b"") -> Gated:
         try:
-            return self._admit(robot, session, q, seq, stamp_ns, current_target)
+            return self._admit(robot, session, q, seq, stamp_ns, current_target, sig)
         except CommandRejected as exc:
             self.rejections[exc.reason] += 1
             raise
 
-    def _admit(self, robot: str, session: str, q, seq: int, stamp_ns: int, current_target: np.ndarray) -> Gated:
+    def _admit(self, robot: str, session: str, q, seq: int, stamp_ns: int, current_target: np.ndarray,
+               sig: bytes) -> Gated:
         if robot != self.robot:
             raise CommandRejected("wrong_robot", f"command {seq} is for robot {robot!r}, this is {self.robot!r}")
         arr = np.asarray(q, dtype=float)
@@ -91,6 +97,10 @@ class CommandGate:
             raise CommandRejected("wrong_dof", f"command {seq} has {arr.size} joint values, this robot has {self.dof}")
         if not np.all(np.isfinite(arr)):
             raise CommandRejected("non_finite", f"command {seq} holds NaN or inf: {arr.tolist()}")
+        try:
+            check_signature(robot, session, seq, stamp_ns, arr, sig)
+        except BadSignature as exc:
+            raise CommandRejected("bad_signature", str(exc)) from None
         now = self.clock_ns()
         if stamp_ns <= 0:
             raise CommandRejected("no_stamp", f"command {seq} carries no stamp (stamp_ns {stamp_ns}): its age is unknown")

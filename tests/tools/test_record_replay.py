@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 
 from schemas import Frame, JointCommand, decode, encode, encode_frame
 from schemas.export import json_schema
+from schemas.signing import check_signature
 from services.bus import Bus, BusSettings
 from tools.mcap_io import McapRecorder, RecordingError, peek_stamp, read_messages, rename_rig, summarize
 from tools.replay import replay_messages
@@ -252,6 +253,8 @@ def test_foxglove_profile_decodes_every_message_with_the_schema_it_names(recordi
     # Read back, the foxglove file gives the bus payloads of the same stream, byte for byte.
     again = by_key(read_messages(recordings["foxglove"]))
     assert {k: [m.payload for m in v] for k, v in again.items()} == {k: [m.payload for m in v] for k, v in lossless.items()}
+    cmd = decode(again["eyehand/rr/robot/arm/command"][0].payload, JointCommand)  # its signature (base64 in JSON)
+    check_signature(cmd.robot, cmd.session, cmd.seq, cmd.stamp_ns, cmd.q, cmd.sig)  # survives the round trip
 
 
 def test_export_converts_both_ways_with_the_function_record_uses(recordings, eyehand_cmd, tmp_path):

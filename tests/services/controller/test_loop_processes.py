@@ -121,9 +121,12 @@ def test_hot_swap_holds_then_adopts_the_other_robot(procs, goal_videos, cameras)
     assert any("/gantry3/" in k for _, _, k in log.commands)
 
 
-def test_a_hostile_huge_seq_does_not_stop_the_servo(procs):
-    """One command with seq 2**63-1 used to make the robot refuse the controller for good (issue: seq lockout)."""
-    from schemas import JointState, encode
+def test_hostile_commands_neither_stop_the_servo_nor_move_the_robot(procs):
+    """- One command with seq 2**63-1 used to make the robot refuse the controller for good (issue: seq lockout).
+    - The session id is on the bus (JointState, every command); it used to be all a peer needed to move
+      the robot under the controller's name (issue: forgeable identity). Now the controller signs: a
+      copied session with other targets, or a real command with its targets changed, is refused."""
+    from schemas import Health, JointState, encode
 
     procs.start("robot", "run", "robot-sim", "--robot", "arm6", "--task", "stack_blocks", "--seed", "2", "--clock", "lockstep")
     procs.start("camera", "run", "camera", "--source", "sim", "--fps", "0")
@@ -131,18 +134,27 @@ def test_a_hostile_huge_seq_does_not_stop_the_servo(procs):
             Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as hostile:
         log = StatusLog(bus)
         states: list[JointState] = []
+        health: list[Health] = []
         bus.subscribe(K.robot_state(bus.rig, "arm6"), JointState, lambda m, k: states.append(m))
+        bus.subscribe(K.service_health(bus.rig, "robot.arm6"), Health, lambda m, k: health.append(m))
         wait_up(bus, procs)
         ctl = procs.start("controller", "run", "controller", "--task-function", "engineered", "--once", "--max-steps", "20")
         assert wait_for(lambda: any(s.phase == "servoing" and s.step >= 1 for s in log.items), 120), procs.log("controller")
         pub = hostile.publisher(K.robot_command(bus.rig, "arm6"))
-        st = states[-1]
-        for session in ("evil", st.session):  # a session of its own, then the controller's own (it is on the bus)
-            cmd = JointCommand(session=session, robot="arm6", q=st.q)
-            cmd.seq, cmd.stamp_ns = 2**63 - 1, time.time_ns()
+        st, real = states[-1], log.commands[-1][1]
+        assert real.session == st.session and real.session.startswith("k.") and len(real.sig) == 64
+        far = [x + 0.3 for x in st.q]
+        copied = JointCommand(session=st.session, robot="arm6", q=far, seq=10**9, stamp_ns=time.time_ns())
+        tampered = real.model_copy(update={"q": far, "seq": 10**9 + 1, "stamp_ns": time.time_ns()})
+        huge = JointCommand(session="evil", robot="arm6", q=st.q, seq=2**63 - 1, stamp_ns=time.time_ns())
+        for cmd in (huge, copied, tampered):
             pub.put_bytes(encode(cmd))
+        forged = lambda: sum(c.count for c in health[-1].rejected if c.reason == "bad_signature") if health else 0  # noqa: E731
+        assert wait_for(lambda: forged() == 2, 10), health[-1:]
+        assert "not signed by the key of session" in health[-1].last_error  # the robot says why
         assert ctl.wait(240) == 0, procs.log("controller")
     assert "done" in log.phases() and "error" not in log.phases(), procs.log("controller")
+    assert {s.applied_seq for s in states}.isdisjoint({10**9, 10**9 + 1, 2**63 - 1})  # no forgery moved the robot
     assert "obeys session" in procs.log("robot")  # the foreign session was refused while the controller drove
 
 

@@ -95,3 +95,20 @@ def test_a_repeat_renews_the_watchdog_and_moves_nothing(gate):
     gate.clock.ns += 2 * S // 10
     assert gate.stale()  # no repeat for 0.6 s: the controller is gone, hold
     assert "other targets" in refused(gate, "bad_repeat", seq=1, q=(0.9, 0.9))
+
+
+def test_a_signed_session_moves_the_robot_only_with_its_keys_signature(gate):
+    from schemas import JointCommand
+    from schemas.signing import SessionKey
+
+    key = SessionKey()
+    cmd = JointCommand(robot="arm6", session=key.session, q=[0.1, 0.1], seq=1, stamp_ns=gate.clock.ns)
+    key.sign(cmd)
+    assert gate.admit("arm6", key.session, cmd.q, 1, cmd.stamp_ns, np.zeros(2), cmd.sig).target.tolist() == [0.1, 0.1]
+    gate.clock.ns += S // 10
+    # a peer that copied the session id: no signature, then the real one on other targets
+    assert "0 signature bytes" in refused(gate, "bad_signature", session=key.session, seq=2, q=(0.4, 0.4))
+    with pytest.raises(CommandRejected) as err:
+        gate.admit("arm6", key.session, [0.4, 0.4], 1, gate.clock.ns, np.zeros(2), cmd.sig)
+    assert err.value.reason == "bad_signature"
+    assert gate.last_q.tolist() == [0.1, 0.1] and gate.rejections == {"bad_signature": 2}
