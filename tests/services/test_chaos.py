@@ -286,8 +286,8 @@ from schemas import keys as K
 from services.bus import BusSettings
 from services.bus.session import zenoh_config
 
-port, rig, delay = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
-session = zenoh.open(zenoh_config(BusSettings.loopback(port, rig=rig)))
+port, rig, delay, shm = int(sys.argv[1]), sys.argv[2], float(sys.argv[3]), sys.argv[4] == "1"
+session = zenoh.open(zenoh_config(BusSettings.loopback(port, rig=rig, shm=shm)))
 got = [0]
 
 def on_frame(sample):
@@ -314,11 +314,15 @@ def servo_beside_hostile_subscribers(procs, model_file, frozen: bool, baseline: 
     from schemas import Frame
     from tools.processes import ROOT
 
-    robot = ["run", "robot-sim", "--seed", "2", "--clock", "realtime"]
+    # CHAOS_SHM=0: every process sends frames as bytes, as between hosts (the frozen-subscriber
+    # stall was seen so; docs/usage.md, Reliability).
+    shm = os.environ.get("CHAOS_SHM", "1") != "0"
+    no_shm = [] if shm else ["--no-shm"]
+    robot = ["run", "robot-sim", "--seed", "2", "--clock", "realtime", *no_shm]
     procs.start("robot", *robot)
-    procs.start("camera", "run", "camera", "--source", "sim")  # as `eyehand up local` starts it
-    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu")
-    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+    procs.start("camera", "run", "camera", "--source", "sim", *no_shm)  # as `eyehand up local` starts it
+    procs.start("reward", "run", "reward", "--model", str(model_file), "--device", "cpu", *no_shm)
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig, shm=shm)) as bus:
         rig = bus.rig
         frames: list[tuple[float, float]] = []  # (received, latency s) at a healthy subscriber
         states: list[JointState] = []
@@ -338,7 +342,7 @@ def servo_beside_hostile_subscribers(procs, model_file, frozen: bool, baseline: 
             assert wait_for(lambda: up <= set(bus.alive_now(K.alive_all(rig), timeout=0.5)) and states and frames, 60)
             n_frames, n_states, n_cmds, n_status = len(frames), len(states), len(commands), len(status)
             t0 = time.monotonic()
-            ctl = procs.start("controller", "run", "controller", "--once", "--max-steps", "8")
+            ctl = procs.start("controller", "run", "controller", "--once", "--max-steps", "8", *no_shm)
             assert ctl.wait(300) == 0, procs.log("controller")
             wall = time.monotonic() - t0
             done = [s for s in status[n_status:] if s.phase == "done"]
@@ -370,7 +374,7 @@ def servo_beside_hostile_subscribers(procs, model_file, frozen: bool, baseline: 
             procs.stop("robot")  # back to the seeded start for the second run
             procs.start("robot", *robot)
             states.clear()
-        slow = [subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, str(procs.port), rig, "1.0"], cwd=ROOT,
+        slow = [subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, str(procs.port), rig, "1.0", str(int(shm))], cwd=ROOT,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(2)]
         try:
             for s in slow:  # each one gets frames before it turns slow
@@ -389,7 +393,8 @@ def servo_beside_hostile_subscribers(procs, model_file, frozen: bool, baseline: 
         got = max([1] + [int(w) for w in slow[0].communicate(timeout=10)[0].split() if w.isdigit()])
         slow[1].communicate(timeout=10)
         robot_rejects = sum(c.count for c in health["robot.arm6"].rejected if c.key == K.robot_command(rig, "arm6"))
-    text = (f"chaos {'a frozen (SIGSTOPped) and a slow subscriber' if frozen else 'two slow subscribers'} on the frame key "
+    text = (f"chaos {'a frozen (SIGSTOPped) and a slow subscriber' if frozen else 'two slow subscribers'} on the frame key"
+            f"{'' if shm else ' (frames as bytes: CHAOS_SHM=0)'} "
             f"(sleeping 1 s per frame: one got {got} frames while the camera sent {sent_during}), a learned servo on "
             f"a realtime robot:\n  " + "\n  ".join(say(f) for f in runs) + f"\n  robot refused {robot_rejects} commands")
     print("\n" + text)
@@ -420,7 +425,7 @@ def test_a_frozen_subscriber_on_the_frame_key_does_not_stop_the_servo(procs, mod
     """A subscriber SIGSTOPped mid-stream (it never reads its socket again, until its 2 s lease ends):
     the run still ends done with every command applied. In some runs one link of the bus (camera to
     reward service, robot to camera, camera to a monitor) then carries nothing for seconds, inside
-    zenoh (the camera's publishing never waits; docs/usage.md, Reliability); before the controller waited for a
+    zenoh (the camera's publishing never waits; with frames as bytes: CHAOS_SHM=0; docs/usage.md, Reliability); before the controller waited for a
     reward service whose frames are late (up to its frame timeout), that ended the run in error."""
     (frozen,), text = servo_beside_hostile_subscribers(procs, model_file, frozen=True, baseline=False)
     assert frozen["run"].stop_reason != "error", text
