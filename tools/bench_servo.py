@@ -43,14 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _models(specs: list[str], cameras: tuple[str, ...]) -> dict:
-    from services.reward.model import TaskFunctionRunner
+    from services.reward.model import open_runner
 
     if len(specs) == 1 and "=" not in specs[0]:
-        return {c: TaskFunctionRunner.from_file(specs[0], device="cpu") for c in cameras}
+        return {c: open_runner(specs[0], device="cpu") for c in cameras}
     out = {}
     for s in specs:
         cam, _, path = s.partition("=")
-        out[cam] = TaskFunctionRunner.from_file(path, device="cpu")
+        out[cam] = open_runner(path, device="cpu")
     missing = [c for c in cameras if c not in out]
     if missing:
         raise SystemExit(f"no --model for camera(s) {missing}")

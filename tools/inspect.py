@@ -100,10 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.reward.model import ModelFileError, TaskFunctionRunner
+    from services.reward.model import ModelFileError, open_runner
 
     try:
-        runner = TaskFunctionRunner.from_file(args.model, device="cpu")
+        runner = open_runner(args.model, device="cpu")
     except ModelFileError as exc:
         print(f"eyehand inspect: {exc}", file=sys.stderr)
         return 2
@@ -124,12 +124,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_field(args: argparse.Namespace, first, task: str) -> int:
-    from services.reward.model import ModelFileError, TaskFunctionRunner
+    from services.reward.model import ModelFileError, open_runner
     from tools.train.field import FieldGrid, field_check, format_field, plot_field
 
     paths = [args.model, *args.more]
     try:
-        runners = [first] + [TaskFunctionRunner.from_file(p, device="cpu") for p in args.more]
+        runners = [first] + [open_runner(p, device="cpu") for p in args.more]
     except ModelFileError as exc:
         print(f"eyehand inspect: {exc}", file=sys.stderr)
         return 2

@@ -81,38 +81,6 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
     return models
 
 
-class EnsembleRunner:
-    """The mean of several task functions of one camera (a research switch, `--ensemble`): R(a -> b)
-    and the goal gap averaged over members that share their input settings (the object share is the
-    first member's)."""
-
-    def __init__(self, members: list):
-        if not members or any(m.settings != members[0].settings or m.d != members[0].d for m in members):
-            raise ValueError("ensemble members need the same input settings and reward size")
-        self.members = members
-        self.settings, self.metadata, self.d = members[0].settings, members[0].metadata, members[0].d
-        # a flag for the field check (every member knows its goal); each member keeps its own level
-        self.goal_level = members[0].goal_level if all(m.goal_level is not None for m in members) else None
-        self.sees_object = all(m.sees_object for m in members)
-
-    def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
-        return self.members[0].prep(frame_rgb)
-
-    def rewards_prepped(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
-        return np.mean([m.rewards_prepped(pa, pb) for m in self.members], axis=0)
-
-    def to_goal_prepped(self, pb: np.ndarray) -> np.ndarray:
-        return np.mean([m.to_goal_prepped(pb) for m in self.members], axis=0)
-
-    def reward_and_goal_prepped(self, pa: np.ndarray, pb: np.ndarray):
-        parts = [m.reward_and_goal_prepped(pa, pb) for m in self.members]
-        gaps = [g for _, g in parts]
-        return np.mean([r for r, _ in parts], axis=0), None if any(g is None for g in gaps) else np.mean(gaps, axis=0)
-
-    def object_share_prepped(self, pb: np.ndarray) -> np.ndarray:
-        return self.members[0].object_share_prepped(pb)
-
-
 def check_options(train_args: list[str], servo_args: list[str], max_steps: int) -> str | None:
     """What is wrong with the train and servo options, in words, or None."""
     from tools.train.cli import add_arguments as train_arguments
@@ -207,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     if args.table:
         print(table([json.loads(Path(p).read_text()) for p in args.draws]))
         return 0
-    from services.reward.model import TaskFunctionRunner
+    from services.reward.model import EnsembleRunner, open_runner
     from tools.eval.pipeline import code_version
     from tools.train.field import field_check, format_field
 
@@ -231,11 +199,11 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         if members:
             models = {c: [_model_path(args.out / t, draw, c) for t in members] for c in cams}
-            runners = {c: EnsembleRunner([TaskFunctionRunner.from_file(p, device="cpu") for p in ps])
+            runners = {c: EnsembleRunner([open_runner(p, device="cpu") for p in ps])
                        for c, ps in models.items()}
         else:
             models = _train_pair(draw, cams, out, extra, reuse=args.reuse)
-            runners = {c: TaskFunctionRunner.from_file(p, device="cpu") for c, p in models.items()}
+            runners = {c: open_runner(p, device="cpu") for c, p in models.items()}
         t_train = time.perf_counter() - t0
         field = field_check(runners, robot=args.robot)
         print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)

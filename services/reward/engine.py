@@ -20,12 +20,12 @@ import numpy as np
 from schemas import HeldFrames, RewardPairQuery, RewardPairReply
 from services.bus import SLOW
 from services.reward.batch import Batcher
-from services.reward.model import TaskFunctionRunner
+from services.reward.model import Runner
 from services.reward.ring import FrameLookupError, FrameRing
 
 # A job for the network: (runner, a, None) is the potential of prepared frame a (state input);
 # (runner, a, b) the reward of the pair a -> b (change input).
-Job = tuple[TaskFunctionRunner, np.ndarray, "np.ndarray | None"]
+Job = tuple[Runner, np.ndarray, "np.ndarray | None"]
 # How long a query waits for a result from the batcher before it gives up (the batcher is stuck).
 RESULT_TIMEOUT_S = 10.0
 
@@ -58,7 +58,7 @@ class RewardEngine:
     `batcher` runs the network's jobs (share one between the engines of a fleet so that all rigs'
     frames go through in one pass); without one every job runs alone on the caller's thread."""
 
-    def __init__(self, runners: dict[str, TaskFunctionRunner], capacity: int = 64, wait_s: float = 0.5,
+    def __init__(self, runners: dict[str, Runner], capacity: int = 64, wait_s: float = 0.5,
                  batcher: Batcher | None = None):
         if not runners:
             raise ValueError("the reward engine needs at least one camera with a model")
@@ -108,7 +108,7 @@ class RewardEngine:
 
         def both(_f: Future) -> None:
             if a.potential.exception() is None and b.potential.exception() is None:
-                emit(np.tanh(b.potential.result() - a.potential.result()))
+                emit(runner.reward_from_potentials(a.potential.result(), b.potential.result()))
 
         def after_b(f: Future) -> None:  # a's potential usually came first (arrival order), unless a query hurried b's
             if a.potential.done():
@@ -142,9 +142,8 @@ class RewardEngine:
                 gaps.append(None)
                 continue
             pa, pb = fa.result(RESULT_TIMEOUT_S), fb.result(RESULT_TIMEOUT_S)
-            parts.append(np.tanh(pb - pa))
-            level = runner.goal_level
-            gaps.append(None if level is None else np.tanh(level - pb))
+            parts.append(runner.reward_from_potentials(pa, pb))
+            gaps.append(runner.gap_from_potential(pb))
         return np.concatenate(parts), (None if any(g is None for g in gaps) else np.concatenate(gaps))
 
     def _ring(self, cam: str) -> FrameRing:

@@ -234,8 +234,12 @@ def save_model(path: str | os.PathLike, model: TaskFunction, metadata: dict[str,
     meta["architecture"] = model.config()
     meta.setdefault("d", model.d)
     meta["torch_version"] = torch.__version__
+    return _write(path, {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, meta)
+
+
+def _write(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> Path:
+    """Weights with the metadata in their header, and the sidecar: temporary names first, then renamed."""
     text = json.dumps(meta, indent=2, sort_keys=True, default=_json_default)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata={"eyehand": text})
     side = sidecar_path(path)
@@ -301,6 +305,8 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     header = _header_metadata(path)
     if header.get("format") != FORMAT:
         raise ModelFileError(f"model file {path} has format {header.get('format')!r}, need {FORMAT!r}")
+    if "ensemble" in header:
+        raise ModelFileError(f"model file {path} is an ensemble of task functions, not one: open it with open_runner")
     arch = header["architecture"]
     model = TaskFunction(**arch)
     dev = resolve_device(device)
@@ -460,3 +466,136 @@ class TaskFunctionRunner:
         if self._goal_level is None:
             raise ModelFileError("this task function has no goal_level (retrain it with eyehand train)")
         return np.tanh(self._goal_level - self.potentials_prepped(pb, batch))
+
+    def reward_from_potentials(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        """R(a -> b) from two frames' potentials_prepped rows (a reward service computes each once)."""
+        return np.tanh(pb - pa)
+
+    def gap_from_potential(self, pb: np.ndarray) -> np.ndarray | None:
+        """R(b -> goal) from b's potential row; None without a goal level."""
+        return None if self._goal_level is None else np.tanh(self._goal_level - pb)
+
+
+# ---------------------------------------------------------------------------- ensembles
+
+
+class EnsembleRunner:
+    """Several task functions of one camera, served as their mean: R(a -> b) and the goal gap are
+    averaged over the members (each member keeps its own potential and goal level). Members must
+    share their input settings, reward size and input kind, so every frame is prepared once. Two
+    members trained with different goal-peak reaches beat either alone in closed loop, where two
+    seeds of one recipe did not (reports/taskfn11). The object share is the first member's."""
+
+    def __init__(self, members: list[TaskFunctionRunner], metadata: dict[str, Any] | None = None):
+        if len(members) < 2:
+            raise ModelFileError(f"an ensemble needs at least 2 members, got {len(members)}")
+        first = members[0]
+        for m in members[1:]:
+            if m.settings != first.settings or m.d != first.d or m.model.input != first.model.input:
+                raise ModelFileError("ensemble members need the same input settings, reward size and input kind")
+        if len({m._goal_level is None for m in members}) > 1:
+            raise ModelFileError("ensemble members need a goal level each, or none")
+        self.members = members
+        self.model = first.model  # its kind (`input`) and size are every member's
+        self.device = first.device
+        self.settings, self.preprocess, self.d = first.settings, first.preprocess, first.d
+        self.metadata = metadata if metadata is not None else first.metadata
+        self._levels = None if first._goal_level is None else np.stack([m._goal_level for m in members])
+
+    @property
+    def goal_level(self) -> np.ndarray | None:
+        """The members' goal levels (M, d): not None means R(b -> goal) is known."""
+        return self._levels
+
+    @property
+    def sees_object(self) -> bool:
+        return self.members[0].sees_object
+
+    def prep(self, frame_rgb: np.ndarray) -> np.ndarray:
+        return self.preprocess.prep(frame_rgb)
+
+    def object_share_prepped(self, pb: np.ndarray) -> np.ndarray:
+        return self.members[0].object_share_prepped(pb)
+
+    def reward(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self.reward_prepped(self.prep(a), self.prep(b))
+
+    def reward_prepped(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        return self.rewards_prepped(pa[None], pb[None])[0]
+
+    def rewards_prepped(self, pa: np.ndarray, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        return np.mean([m.rewards_prepped(pa, pb, batch) for m in self.members], axis=0).astype(np.float32)
+
+    def reward_and_goal_prepped(self, pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        parts = [m.reward_and_goal_prepped(pa, pb) for m in self.members]
+        r = np.mean([r for r, _ in parts], axis=0).astype(np.float32)
+        return r, None if self._levels is None else np.mean([g for _, g in parts], axis=0).astype(np.float32)
+
+    def potentials_prepped(self, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        """(N, M, d): each member's potential of each frame."""
+        return np.stack([m.potentials_prepped(pb, batch) for m in self.members], axis=1)
+
+    def to_goal_prepped(self, pb: np.ndarray, batch: int = 256) -> np.ndarray:
+        if self._levels is None:
+            raise ModelFileError("this ensemble has no goal levels (retrain it with eyehand train)")
+        return np.mean([m.to_goal_prepped(pb, batch) for m in self.members], axis=0).astype(np.float32)
+
+    def reward_from_potentials(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        return np.tanh(pb - pa).mean(axis=-2).astype(np.float32)
+
+    def gap_from_potential(self, pb: np.ndarray) -> np.ndarray | None:
+        return None if self._levels is None else np.tanh(self._levels - pb).mean(axis=-2).astype(np.float32)
+
+
+Runner = TaskFunctionRunner | EnsembleRunner
+
+
+def save_ensemble(path: str | os.PathLike, members: Sequence[tuple[TaskFunction, dict[str, Any]]],
+                  metadata: dict[str, Any]) -> Path:
+    """One model file holding several task functions of one camera (served as their mean, see
+    EnsembleRunner): member i's tensors as ``m<i>.<name>``, its metadata (architecture included)
+    under ``ensemble`` beside the file's own."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(metadata)
+    meta["format"] = FORMAT
+    meta["format_version"] = FORMAT_VERSION
+    meta["torch_version"] = torch.__version__
+    meta["ensemble"] = []
+    tensors = {}
+    for i, (model, member_meta) in enumerate(members):
+        meta["ensemble"].append(dict(member_meta) | {"architecture": model.config()})
+        tensors |= {f"m{i}.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    meta.setdefault("d", members[0][0].d)
+    return _write(path, tensors, meta)
+
+
+def open_runner(path: str | os.PathLike, device: str | torch.device = "auto") -> Runner:
+    """The runner of a model file: one task function, or an ensemble file's mean."""
+    path = Path(path)
+    if not path.exists():
+        raise ModelFileError(f"model file {path} does not exist")
+    header = _header_metadata(path)
+    if "ensemble" not in header:
+        return TaskFunctionRunner.from_file(path, device=device)
+    members_meta = header["ensemble"]
+    if not isinstance(members_meta, list) or len(members_meta) < 2:
+        raise ModelFileError(f"model file {path}: 'ensemble' must list at least 2 members")
+    try:
+        state = load_file(str(path), device="cpu")
+    except (OSError, SafetensorError) as e:
+        raise ModelFileError(f"model file {path} is unreadable: {e}") from e
+    dev = resolve_device(device)
+    members = []
+    for i, member_meta in enumerate(members_meta):
+        arch = member_meta.get("architecture") if isinstance(member_meta, dict) else None
+        if not isinstance(arch, dict):
+            raise ModelFileError(f"model file {path}: ensemble member {i} has no architecture")
+        model = TaskFunction(**arch)
+        prefix = f"m{i}."
+        try:
+            model.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        except RuntimeError as e:
+            raise ModelFileError(f"model file {path}: member {i} does not match its architecture {arch}: {e}") from e
+        members.append(TaskFunctionRunner(model.to(dev).eval(), member_meta, device=dev))
+    return EnsembleRunner(members, read_metadata(path))

@@ -15,19 +15,19 @@ from services.bus import Bus, BusSettings
 from services.reward.batch import Batcher
 from services.reward.config import RewardSettings
 from services.reward.engine import RewardEngine, run_jobs
-from services.reward.model import TaskFunctionRunner
+from services.reward.model import Runner, open_runner
 
 log = logging.getLogger("eyehand.reward")
 
 
-def load_runners(settings: RewardSettings) -> dict[str, TaskFunctionRunner]:
-    runners = {cam: TaskFunctionRunner.from_file(settings.model_for(cam), device=settings.device) for cam in settings.cameras}
+def load_runners(settings: RewardSettings) -> dict[str, Runner]:
+    runners = {cam: open_runner(settings.model_for(cam), device=settings.device) for cam in settings.cameras}
     for cam, r in runners.items():
         log.info("camera %s: model %s (task %s, d=%d) on %s", cam, settings.model_for(cam), r.metadata.get("task"), r.d, r.device)
     return runners
 
 
-def build_engine(settings: RewardSettings, runners: dict[str, TaskFunctionRunner] | None = None,
+def build_engine(settings: RewardSettings, runners: dict[str, Runner] | None = None,
                  batcher: Batcher | None = None) -> RewardEngine:
     """One rig's engine; pass `runners` to share models already loaded and `batcher` to share the
     batches (a fleet)."""

@@ -45,34 +45,6 @@ def test_bad_train_or_servo_options_are_named_before_any_training():
     assert check_options(["--no-such"], [], 60).startswith("--train-args")
 
 
-def test_an_ensemble_averages_its_members_and_refuses_mismatched_ones():
-    import numpy as np
-    import pytest
-    import torch
-
-    from services.reward.model import TaskFunction, TaskFunctionRunner
-    from services.reward.preprocess import PreprocessSettings
-    from tools.lab import EnsembleRunner
-
-    def member(seed, size=32):
-        torch.manual_seed(seed)
-        meta = {"task": "stack_blocks", "input": PreprocessSettings(size=size).model_dump(mode="json"),
-                "goal_level": [0.3, -0.1, 0.2]}
-        return TaskFunctionRunner(TaskFunction(3, 3, size, input="state"), meta, device="cpu")
-
-    a, b = member(1), member(2)
-    ens = EnsembleRunner([a, b])
-    rng = np.random.default_rng(0)
-    pa, pb = (rng.integers(0, 256, (2, 3, 32, 32), dtype=np.uint8) for _ in range(2))
-    np.testing.assert_allclose(ens.rewards_prepped(pa, pb), (a.rewards_prepped(pa, pb) + b.rewards_prepped(pa, pb)) / 2,
-                               atol=1e-6)
-    r, gap = ens.reward_and_goal_prepped(pa[0], pb[0])
-    np.testing.assert_allclose(gap, (a.to_goal_prepped(pb[:1])[0] + b.to_goal_prepped(pb[:1])[0]) / 2, atol=1e-6)
-    assert ens.goal_level is not None and not ens.sees_object
-    with pytest.raises(ValueError, match="same input settings"):
-        EnsembleRunner([a, member(3, size=40)])
-
-
 def test_an_ensemble_of_tags_without_their_models_is_refused_before_any_work(tmp_path, capsys):
     from tools.lab import add_arguments, run
 

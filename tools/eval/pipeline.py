@@ -61,7 +61,7 @@ def command_line(name: str) -> str:
 def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: bool = True) -> dict[str, dict]:
     """The field check (tools.train.field) of every learned row's models, together over its cameras, on its
     scene; cached by the models and the scene, so reruns cost nothing."""
-    from services.reward.model import TaskFunctionRunner
+    from services.reward.model import open_runner
     from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE, code_hash
     from tools.train.field import field_check
 
@@ -74,7 +74,7 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
         if path.exists():
             out[key] = json.loads(path.read_text())
             continue
-        runners = {m.camera: TaskFunctionRunner.from_file(model_paths[m.key()], device="cpu") for m in row.models}
+        runners = {m.camera: open_runner(model_paths[m.key()], device="cpu") for m in row.models}
         out[key] = field_check(runners, row.task, variation=row.variation)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out[key]))

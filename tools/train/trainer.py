@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
@@ -117,6 +117,10 @@ class TrainSettings(BaseModel):
     """How many of each demo's last frames show the object at its goal (demos end there)."""
     goal_reach: float = Field(0.35, gt=0, le=0.5)
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
+    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
+    """Train one member per goal reach listed here (each a whole training run, else alike) and write
+    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner); empty or
+    one value: a single task function (with `goal_reach`)."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     goal_gone: float = Field(0.0, ge=0)
@@ -552,6 +556,10 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
     s = settings or TrainSettings()
+    if len(s.ensemble) > 1:
+        return _train_ensemble(demo_paths, Path(out_path), s)
+    if len(s.ensemble) == 1:
+        s = s.model_copy(update={"goal_reach": s.ensemble[0], "ensemble": ()})
     t_start = time.perf_counter()
     notes: list[str] = []
     out_path = Path(out_path)
@@ -798,6 +806,57 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         samples=len(pool),
         final_cost=final_cost,
         notes=notes,
+    )
+
+
+def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult:
+    """One training run per goal reach of `s.ensemble`, written as one ensemble file; the field check
+    (the servo's view) runs on the ensemble, the other diagnostics per member."""
+    from services.reward.model import EnsembleRunner, TaskFunctionRunner, save_ensemble
+
+    if s.resume:
+        raise TrainError("--resume continues one task function, not an ensemble: give a single --ensemble value")
+    stem = out_path.name.removesuffix(".safetensors")
+    results: list[TrainResult] = []
+    for i, reach in enumerate(s.ensemble):
+        _log(f"ensemble member {i + 1}/{len(s.ensemble)}: goal reach {reach}")
+        part = out_path.with_name(f"{stem}.member{i}.safetensors")
+        results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False})))
+    members = [TaskFunctionRunner.from_file(r.model_path, device="cpu") for r in results]
+    first = members[0].metadata
+    meta = {k: v for k, v in first.items() if k not in ("architecture", "goal_level", "history", "field", "metrics",
+                                                           "final_cost", "format", "format_version", "torch_version")}
+    meta["ensemble_reaches"] = list(s.ensemble)
+    notes = [n for r in results for n in r.notes]
+    ensemble = EnsembleRunner(members, meta)
+    task, camera = first.get("task"), first.get("camera")
+    field = None
+    if s.field:
+        try:
+            from services.scene import CAMERAS, TASKS
+            from tools.train.field import field_check, format_field
+
+            if task in TASKS and camera in CAMERAS:
+                field = field_check({camera: ensemble}, task, seed=s.seed)
+                _log(format_field(field))
+            else:
+                notes.append(f"field check: skipped (task {task!r} or camera {camera!r} is not a simulated one)")
+        except ImportError:
+            pass
+        except Exception as e:  # a diagnostic must not lose the trained members
+            notes.append(f"field check failed: {type(e).__name__}: {e}")
+    meta["field"] = field
+    meta["notes"] = notes
+    save_ensemble(out_path, [(m.model, m.metadata) for m in members], meta)
+    for r in results:  # the members live on inside the ensemble file; their curves stay beside it
+        r.model_path.unlink(missing_ok=True)
+        r.sidecar_path.unlink(missing_ok=True)
+    return TrainResult(
+        model_path=out_path, sidecar_path=Path(str(out_path) + ".json"), curve_path=results[0].curve_path,
+        metrics=results[0].metrics, history=results[0].history, epochs=sum(r.epochs for r in results),
+        time_s=sum(r.time_s for r in results), train_s=sum(r.train_s for r in results),
+        samples_per_s=float(np.mean([r.samples_per_s for r in results])), samples=results[0].samples,
+        final_cost=float(np.mean([r.final_cost for r in results])), notes=notes,
     )
 
 

@@ -186,3 +186,35 @@ def test_two_rigs_batched_get_the_rewards_of_one_frame_at_a_time(procs, model_fi
             for seq in range(3, 7):
                 np.testing.assert_allclose(streamed[rig, seq], local.reward(imgs[rig][seq - 3], imgs[rig][seq - 1]), atol=1e-5)
         assert not np.allclose(streamed["r1", 3], streamed["r2", 3])  # each rig scored from its own frames
+
+
+def test_the_service_serves_an_ensemble_file_as_its_members_mean(procs, tmp_path):
+    import torch
+
+    from services.reward.model import TaskFunction, open_runner, save_ensemble
+
+    inp = {"size": 32, "colour": "rgb", "crop": None, "gap": 2}
+    members = []
+    for seed, level in ((0, [0.2, 0.0, -0.1]), (1, [0.0, 0.3, 0.1])):
+        torch.manual_seed(seed)
+        members.append((TaskFunction(d=3, in_channels=3, size=32, input="state"),
+                        {"task": "stack_blocks", "input": inp, "goal_level": level}))
+    path = save_ensemble(tmp_path / "ens.safetensors", members, {"task": "stack_blocks", "input": inp})
+    procs.start("reward", "run", "reward", "--model", str(path), "--camera", "main", "--device", "cpu")
+    with Bus(BusSettings.loopback(procs.port, rig=procs.rig)) as bus:
+        assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "reward")), 30), procs.log("reward")
+        pub = bus.publisher(K.camera_frame(bus.rig, "main"))
+        imgs = frames(2, 3)
+        for img in imgs:
+            seq = pub.put_frame("main", img)
+            one = RewardPairQuery(cameras=["main"], seq_a=[seq], seq_b=[seq])
+            assert wait_for(lambda one=one: bus.query(K.reward_pair(bus.rig), one, RewardPairReply, timeout=5).ok, 10)
+        reply = bus.query(K.reward_pair(bus.rig), RewardPairQuery(cameras=["main"], seq_a=[1], seq_b=[2]),
+                          RewardPairReply, timeout=5)
+    assert reply.ok, reply.error
+    local = open_runner(path, device="cpu")
+    pa, pb = local.prep(imgs[0])[None], local.prep(imgs[1])[None]
+    np.testing.assert_allclose(reply.r, local.rewards_prepped(pa, pb)[0], atol=1e-5)
+    np.testing.assert_allclose(reply.to_goal, local.to_goal_prepped(pb)[0], atol=1e-5)
+    single = [open_runner(path, device="cpu").members[i].rewards_prepped(pa, pb)[0] for i in (0, 1)]
+    assert not np.allclose(reply.r, single[0], atol=1e-4)  # the mean, not the first member alone

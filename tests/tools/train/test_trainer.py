@@ -260,3 +260,27 @@ def test_a_model_knows_how_much_of_its_object_the_input_shows(tmp_path):
 
     with pytest.raises(ModelFileError, match="goal_object"):
         TaskFunctionRunner(runner.model, {**meta, "goal_object": {"rule": "focus", "goal_px": -1}}, device="cpu")
+
+
+def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos, tmp_path):
+    import numpy as np
+
+    from services.reward.model import EnsembleRunner, open_runner
+
+    res = train(square_demos, tmp_path / "e.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4)))
+    ens = open_runner(res.model_path, device="cpu")
+    assert isinstance(ens, EnsembleRunner) and len(ens.members) == 2
+    assert [m.metadata["objective"]["goal_reach"] for m in ens.members] == [0.2, 0.4]
+    assert ens.metadata["ensemble_reaches"] == [0.2, 0.4] and ens.goal_level.shape == (2, 3)
+    assert sorted(p.name for p in tmp_path.glob("e*.safetensors*")) == ["e.safetensors", "e.safetensors.json"]
+    # member 0 is the very run a single training with its reach makes (same seed, same data)
+    alone = open_runner(train(square_demos, tmp_path / "a.safetensors",
+                              tiny(tmp_path, input="state", goal_reach=0.2)).model_path, device="cpu")
+    rng = np.random.default_rng(0)
+    pa, pb = (rng.integers(0, 256, (4, 3, 32, 32), dtype=np.uint8) for _ in range(2))
+    np.testing.assert_allclose(ens.members[0].rewards_prepped(pa, pb), alone.rewards_prepped(pa, pb), atol=1e-6)
+    np.testing.assert_allclose(ens.rewards_prepped(pa, pb), np.mean([m.rewards_prepped(pa, pb) for m in ens.members], 0),
+                               atol=1e-6)
+    with pytest.raises(TrainError, match="not an ensemble"):
+        train(square_demos, tmp_path / "r.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4),
+                                                           resume=tmp_path / "a.safetensors"))
