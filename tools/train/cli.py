@@ -39,6 +39,8 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def _floats(text: str) -> tuple[float, ...]:
+    if text.strip().lower() == "off":
+        return ()
     try:
         return tuple(float(p) for p in text.split(",") if p.strip())
     except ValueError as e:
@@ -97,9 +99,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-reach", type=float, default=0.35, metavar="SHARE",
                    help="goal-peak moves reach this share of the input side, out to where the servo starts "
                         "(default 0.35)")
-    o.add_argument("--ensemble", type=_floats, default=(), metavar="REACH,REACH",
-                   help="train one task function per goal reach listed (each a whole training run, --goal-reach "
-                        "ignored) and write them as one model file, served as their mean (default: off, one model)")
+    o.add_argument("--ensemble", type=_floats, default=None, metavar="REACH,REACH|off",
+                   help="train one task function per goal reach listed (each a whole training run) and write them "
+                        "as one model file, served as their mean (default 0.35,0.5; off, or a single value: one task "
+                        "function, with --goal-reach or that value); only where the goal peak applies")
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")
@@ -166,7 +169,7 @@ def settings_from_args(args: argparse.Namespace):
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box, focus=args.focus,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
-        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, ensemble=args.ensemble, goal_scale=args.goal_scale,
+        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
         goal_ratio=args.goal_ratio, goal_gone=args.goal_gone,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
@@ -175,6 +178,8 @@ def settings_from_args(args: argparse.Namespace):
         eval_demos=[str(p) for p in args.eval_demos], resume=args.resume, device=args.device,
         threads=args.threads, cache_dir=args.cache_dir, progress_bar=args.progress_bar, probe=args.probe, field=args.field,
     )
+    if args.ensemble is not None:
+        fields["ensemble"] = args.ensemble
     if args.resume:
         # With --resume, input and objective settings come from the model; only options the
         # user changed from their defaults are passed on (and checked against the model).

@@ -25,7 +25,14 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from tqdm import tqdm
 
-from services.reward.model import TaskFunction, load_model, negate_change, resolve_device, save_model
+from services.reward.model import (
+    TaskFunction,
+    load_model,
+    negate_change,
+    read_metadata,
+    resolve_device,
+    save_model,
+)
 from services.reward.preprocess import FOCUS_FILL, PreprocessSettings, colour_masks, object_masks
 from tools.train import goal_peak
 from tools.train import objectives as obj
@@ -117,10 +124,13 @@ class TrainSettings(BaseModel):
     """How many of each demo's last frames show the object at its goal (demos end there)."""
     goal_reach: float = Field(0.35, gt=0, le=0.5)
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
-    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
+    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((0.35, 0.5), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
-    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner); empty or
-    one value: a single task function (with `goal_reach`)."""
+    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner): two
+    reaches beat either alone in closed loop, two seeds of one did not (reports/taskfn11). Empty:
+    a single task function with `goal_reach`; one value: a single one with that reach. Only for
+    goal-peak training (the state input with object-centred RGB): elsewhere the reach changes nothing
+    and one task function is trained."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     goal_gone: float = Field(0.0, ge=0)
@@ -556,9 +566,13 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
     s = settings or TrainSettings()
-    if len(s.ensemble) > 1:
+    if s.resume:
+        if "ensemble" in s.model_fields_set and len(s.ensemble) > 1:
+            raise TrainError("--resume continues one task function, not an ensemble: give a single --ensemble value")
+        s = s.model_copy(update={"ensemble": ()})
+    elif len(s.ensemble) > 1:
         return _train_ensemble(demo_paths, Path(out_path), s)
-    if len(s.ensemble) == 1:
+    elif len(s.ensemble) == 1:
         s = s.model_copy(update={"goal_reach": s.ensemble[0], "ensemble": ()})
     t_start = time.perf_counter()
     notes: list[str] = []
@@ -575,6 +589,9 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     history: list[dict] = []
     epochs_before = 0
     if s.resume:
+        if "ensemble" in read_metadata(s.resume):
+            raise TrainError(f"--resume {s.resume} is an ensemble file: --resume continues one task function "
+                             "(train it with --ensemble off), or train anew on all the demos")
         model, meta = load_model(s.resume, device="cpu")
         pre = PreprocessSettings.model_validate(meta["input"])
         wanted = {"size": s.size, "colour": s.colour, "gap": s.gap}
@@ -752,6 +769,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_gone": s.goal_gone,
         },
         "training": {
+            "goal_peak_used": bool(len(pool.goal_idx)),
             "epochs": epochs_done,
             "epochs_total": epochs_before + epochs_done,
             "batch_size": s.batch_size,
@@ -814,14 +832,20 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
     (the servo's view) runs on the ensemble, the other diagnostics per member."""
     from services.reward.model import EnsembleRunner, TaskFunctionRunner, save_ensemble
 
-    if s.resume:
-        raise TrainError("--resume continues one task function, not an ensemble: give a single --ensemble value")
+    single = s.model_copy(update={"ensemble": (), "goal_reach": s.ensemble[0]})
+    if s.objective != "ranking" or s.goal_peak <= 0:  # the members would differ in nothing
+        return train(demo_paths, out_path, single)
     stem = out_path.name.removesuffix(".safetensors")
     results: list[TrainResult] = []
     for i, reach in enumerate(s.ensemble):
         _log(f"ensemble member {i + 1}/{len(s.ensemble)}: goal reach {reach}")
         part = out_path.with_name(f"{stem}.member{i}.safetensors")
         results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False})))
+        if i == 0 and not json.loads(results[0].sidecar_path.read_text())["training"]["goal_peak_used"]:
+            _log("ensemble: the goal peak does not apply to these demos, so one task function (the reach changes nothing)")
+            for p in (results[0].model_path, results[0].sidecar_path):
+                p.unlink(missing_ok=True)
+            return train(demo_paths, out_path, single)
     members = [TaskFunctionRunner.from_file(r.model_path, device="cpu") for r in results]
     first = members[0].metadata
     meta = {k: v for k, v in first.items() if k not in ("architecture", "goal_level", "history", "field", "metrics",

@@ -10,7 +10,7 @@ from tools.train.trainer import TrainError, TrainSettings, train
 
 def tiny(tmp_path, **kw):
     base = dict(size=32, gap=4, epochs=8, seed=1, batch_size=16, cache_dir=tmp_path / "cache", progress_bar=False,
-                probe=False, field=False)
+                probe=False, field=False, ensemble=())
     return TrainSettings(**(base | kw))
 
 
@@ -263,24 +263,34 @@ def test_a_model_knows_how_much_of_its_object_the_input_shows(tmp_path):
 
 
 def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos, tmp_path):
+    """Object-centred stack_blocks demos (where the goal peak applies): one member per reach in one
+    file. Square demos (no goal peak, the reach would change nothing): one task function."""
     import numpy as np
 
     from services.reward.model import EnsembleRunner, open_runner
+    from services.scene.demos import generate_demos
 
-    res = train(square_demos, tmp_path / "e.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4)))
+    paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless")
+    quick = dict(input="state", epochs=1, holdout=0)
+    res = train(paths, tmp_path / "e.safetensors", tiny(tmp_path, ensemble=(0.2, 0.4), **quick))
     ens = open_runner(res.model_path, device="cpu")
     assert isinstance(ens, EnsembleRunner) and len(ens.members) == 2
     assert [m.metadata["objective"]["goal_reach"] for m in ens.members] == [0.2, 0.4]
-    assert ens.metadata["ensemble_reaches"] == [0.2, 0.4] and ens.goal_level.shape == (2, 3)
+    assert ens.metadata["ensemble_reaches"] == [0.2, 0.4] and ens.goal_level.shape == (2, 3) and ens.sees_object
     assert sorted(p.name for p in tmp_path.glob("e*.safetensors*")) == ["e.safetensors", "e.safetensors.json"]
     # member 0 is the very run a single training with its reach makes (same seed, same data)
-    alone = open_runner(train(square_demos, tmp_path / "a.safetensors",
-                              tiny(tmp_path, input="state", goal_reach=0.2)).model_path, device="cpu")
+    alone = open_runner(train(paths, tmp_path / "a.safetensors", tiny(tmp_path, goal_reach=0.2, **quick)).model_path,
+                        device="cpu")
     rng = np.random.default_rng(0)
     pa, pb = (rng.integers(0, 256, (4, 3, 32, 32), dtype=np.uint8) for _ in range(2))
     np.testing.assert_allclose(ens.members[0].rewards_prepped(pa, pb), alone.rewards_prepped(pa, pb), atol=1e-6)
+    assert not np.allclose(ens.members[1].rewards_prepped(pa, pb), alone.rewards_prepped(pa, pb), atol=1e-4)
     np.testing.assert_allclose(ens.rewards_prepped(pa, pb), np.mean([m.rewards_prepped(pa, pb) for m in ens.members], 0),
                                atol=1e-6)
     with pytest.raises(TrainError, match="not an ensemble"):
-        train(square_demos, tmp_path / "r.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4),
-                                                           resume=tmp_path / "a.safetensors"))
+        train(paths, tmp_path / "r.safetensors", tiny(tmp_path, ensemble=(0.2, 0.4), resume=tmp_path / "a.safetensors"))
+    with pytest.raises(TrainError, match="is an ensemble file"):
+        train(paths, tmp_path / "r.safetensors", tiny(tmp_path, resume=res.model_path))
+    plain = train(square_demos, tmp_path / "p.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4)))
+    assert not isinstance(open_runner(plain.model_path, device="cpu"), EnsembleRunner)
