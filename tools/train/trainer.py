@@ -13,6 +13,7 @@ frame once whatever the gaps. Adam, shuffled minibatches, optional time budget.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -832,20 +833,19 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
     (the servo's view) runs on the ensemble, the other diagnostics per member."""
     from services.reward.model import EnsembleRunner, TaskFunctionRunner, save_ensemble
 
-    single = s.model_copy(update={"ensemble": (), "goal_reach": s.ensemble[0]})
     if s.objective != "ranking" or s.goal_peak <= 0:  # the members would differ in nothing
-        return train(demo_paths, out_path, single)
+        return train(demo_paths, out_path, s.model_copy(update={"ensemble": (), "goal_reach": s.ensemble[0]}))
     stem = out_path.name.removesuffix(".safetensors")
     results: list[TrainResult] = []
     for i, reach in enumerate(s.ensemble):
         _log(f"ensemble member {i + 1}/{len(s.ensemble)}: goal reach {reach}")
         part = out_path.with_name(f"{stem}.member{i}.safetensors")
-        results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False})))
+        # the first member keeps the field check: it is the model when the goal peak turns out not to apply
+        update = {"ensemble": (), "goal_reach": reach} | ({} if i == 0 else {"field": False})
+        results.append(train(demo_paths, part, s.model_copy(update=update)))
         if i == 0 and not json.loads(results[0].sidecar_path.read_text())["training"]["goal_peak_used"]:
             _log("ensemble: the goal peak does not apply to these demos, so one task function (the reach changes nothing)")
-            for p in (results[0].model_path, results[0].sidecar_path):
-                p.unlink(missing_ok=True)
-            return train(demo_paths, out_path, single)
+            return _moved(results[0], out_path)
     members = [TaskFunctionRunner.from_file(r.model_path, device="cpu") for r in results]
     first = members[0].metadata
     meta = {k: v for k, v in first.items() if k not in ("architecture", "goal_level", "history", "field", "metrics",
@@ -882,6 +882,16 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
         samples_per_s=float(np.mean([r.samples_per_s for r in results])), samples=results[0].samples,
         final_cost=float(np.mean([r.final_cost for r in results])), notes=notes,
     )
+
+
+def _moved(result: TrainResult, out_path: Path) -> TrainResult:
+    """`result`'s model, sidecar and curve renamed to those of `out_path`."""
+    curve = out_path.with_name(out_path.name.removesuffix(".safetensors") + ".curve.png")
+    side = Path(str(out_path) + ".json")
+    for src, dst in ((result.model_path, out_path), (result.sidecar_path, side), (result.curve_path, curve)):
+        os.replace(src, dst)
+    result.model_path, result.sidecar_path, result.curve_path = out_path, side, curve
+    return result
 
 
 def summary_json(result: TrainResult) -> str:

@@ -294,3 +294,5 @@ def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos
         train(paths, tmp_path / "r.safetensors", tiny(tmp_path, resume=res.model_path))
     plain = train(square_demos, tmp_path / "p.safetensors", tiny(tmp_path, input="state", ensemble=(0.2, 0.4)))
     assert not isinstance(open_runner(plain.model_path, device="cpu"), EnsembleRunner)
+    assert sorted(p.name for p in tmp_path.glob("p.*")) == ["p.curve.png", "p.safetensors", "p.safetensors.json"]
+    assert plain.curve_path.exists() and json.loads(plain.sidecar_path.read_text())["objective"]["goal_reach"] == 0.2
