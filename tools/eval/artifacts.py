@@ -151,8 +151,8 @@ COST_ROW_START_S = 8.0
 
 
 def _members(m: ModelSpec) -> int:
-    """Training runs of a model: train's default ensemble where the goal peak applies (object-centred
-    input, the ranking objective), else one."""
+    """Training runs of a model: one per member of train's default ensemble where the goal peak applies
+    (object-centred input, the ranking objective), else one."""
     from tools.train.trainer import TrainSettings
 
     peak = m.train.objective == "ranking" and m.train.focus != "off" and m.train.colour == "rgb"

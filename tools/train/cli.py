@@ -101,8 +101,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default 0.35)")
     o.add_argument("--ensemble", type=_floats, default=None, metavar="REACH,REACH|off",
                    help="train one task function per goal reach listed (each a whole training run) and write them "
-                        "as one model file, served as their mean (default 0.35,0.5; off, or a single value: one task "
-                        "function, with --goal-reach or that value); only where the goal peak applies")
+                        "as one model file, served as their mean, e.g. 0.35,0.5 (default off: one task function; a "
+                        "single value: one, with that reach); only where the goal peak applies")
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")

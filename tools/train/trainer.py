@@ -125,13 +125,14 @@ class TrainSettings(BaseModel):
     """How many of each demo's last frames show the object at its goal (demos end there)."""
     goal_reach: float = Field(0.35, gt=0, le=0.5)
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
-    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((0.35, 0.5), max_length=4)
+    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
-    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner): two
-    reaches beat either alone in closed loop, two seeds of one did not (reports/taskfn11). Empty:
-    a single task function with `goal_reach`; one value: a single one with that reach. Only for
-    goal-peak training (the state input with object-centred RGB): elsewhere the reach changes nothing
-    and one task function is trained."""
+    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). In-process,
+    reaches 0.35 and 0.5 beat either alone over five demo draws, two seeds of one did not; but make
+    demo's draw went from 2/3 to 0/3 with them, so it is not the default (reports/taskfn11). Empty
+    (the default): a single task function with `goal_reach`; one value: a single one with that reach.
+    Only for goal-peak training (the state input with object-centred RGB): elsewhere the reach
+    changes nothing and one task function is trained."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     goal_gone: float = Field(0.0, ge=0)
