@@ -174,7 +174,7 @@ class ServoResult:
     wall_s: float = 0.0
     j0_source: str = "probes"
     warm_start: WarmStart | None = None
-    """The J the servo started servoing with, to warm-start the next run."""
+    """The J the servo started servoing with, to warm-start the next run; None unless it converged."""
 
     def move_kinds(self) -> dict[str, int]:
         """Robot moves by kind: probe (J0 and checks), step (servo steps), return (undo and back to best)."""
@@ -339,4 +339,8 @@ def run_servo(
     return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
                        timings=timer.summary(), start=start, end=rig.truth(), wall_s=time.perf_counter() - t_wall,
-                       j0_source=uvs.j0_source, warm_start=None if j0 is None else WarmStart(key, j0))
+                       j0_source=uvs.j0_source,
+                       # Only a run that reached its goal by its own evidence hands its J0 on: a failed
+                       # run's J0, trusted after one check move at the next start, led learned runs to
+                       # its false optimum (make demo: 0/3 with it, 2/3 without; reports/taskfn11).
+                       warm_start=None if j0 is None or uvs.stop_reason != "converged" else WarmStart(key, j0))

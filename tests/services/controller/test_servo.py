@@ -167,6 +167,9 @@ def test_a_warm_start_from_the_last_run_is_checked_by_one_move_and_saves_the_pro
     second = run_servo(LineRig(), PointFeatures(), UVSSettings(tolerance=1.0), warm_start=first.warm_start)
     assert second.j0_source == "warm" and second.j0_moves == 1 and second.stop_reason == "converged"
     assert second.j0_time_s < first.j0_time_s
+    # a run that did not reach its goal hands no J0 on (here: the object leaves the view on the way)
+    lost = run_servo(LineRig(view_radius_px=20.0), PointFeatures(), UVSSettings(tolerance=1.0))
+    assert lost.stop_reason == "lost_view" and lost.warm_start is None
 
 
 # -------------------------------------------------------------------- goal features' validity
