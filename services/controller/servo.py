@@ -262,7 +262,12 @@ def run_servo(
     settings = settings.model_copy(update={"target": task_function.target})
     clock = RobotClock()
     key = warm_key(desc, task_function.target, d)
-    warm_J = warm_start.J if warm_start is not None and warm_start.key == key else None
+    # Error target only: a feature Jacobian carries over between nearby starts. A learned reward's J0
+    # is the direction to the goal from the pose it was probed at; from another start, one progressing
+    # check move does not show it still points there: warm-started learned runs fell from 2/3 to 0-1/3
+    # (make demo's draw, reports/taskfn11).
+    warm_J = (warm_start.J if warm_start is not None and warm_start.key == key and task_function.target == "error"
+              else None)
     uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock, views=len(a.seqs) if d % len(a.seqs) == 0 else 1,
               warm_J=warm_J)
     desired = task_function.desired(a)
@@ -340,7 +345,5 @@ def run_servo(
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
                        timings=timer.summary(), start=start, end=rig.truth(), wall_s=time.perf_counter() - t_wall,
                        j0_source=uvs.j0_source,
-                       # Only a run that reached its goal by its own evidence hands its J0 on: a failed
-                       # run's J0, trusted after one check move at the next start, led learned runs to
-                       # its false optimum (make demo: 0/3 with it, 2/3 without; reports/taskfn11).
+                       # Only a run that reached its goal by its own evidence hands its J0 on.
                        warm_start=None if j0 is None or uvs.stop_reason != "converged" else WarmStart(key, j0))

@@ -109,6 +109,17 @@ def test_the_goal_gap_decides_converged_unless_switched_off(use_gap):
         assert not gaps  # the servo ran on the probes alone, as for a model without a goal level
 
 
+def test_a_learned_run_probes_its_own_j0_even_when_offered_a_warm_start():
+    """A learned reward's J0 points to the goal from where it was probed, not from another start."""
+    from services.controller.servo import LearnedTaskFunction
+
+    settings = UVSSettings(refine=True, max_steps=60)
+    first = run_servo(PotentialRig(), LearnedTaskFunction(), settings)
+    assert first.stop_reason == "converged" and first.warm_start is not None
+    second = run_servo(PotentialRig(), LearnedTaskFunction(), settings, warm_start=first.warm_start)
+    assert second.j0_source == "probes" and second.j0_moves >= first.j0_moves > 1
+
+
 class CroppedPotentialRig(PotentialRig):
     """PotentialRig whose camera crop ends at f_x = 110 px (the goal is at 130): past it the model's
     input shows none of the object, and the reward it gives there means nothing."""
