@@ -38,6 +38,8 @@ the evidence allows:
 - **Warm start**: a J0 from the last run (same robot and cameras) is checked by one move, a step
   along its direction: trusted when that step makes progress and the observed change points where
   J predicted (cosine >= ``warm_cos``); otherwise the move is undone and J0 probed afresh.
+  (``run_servo`` offers one only to the error target, and only from a run that converged: a
+  learned reward's J0 is the direction to the goal from where it was probed.)
 - **Broyden instead of re-probing**: every move with an observation updates J by the rank-1 secant
   rule J += alpha (r - J dq) dq^T / (dq^T dq), a bad step too (it tells where J is wrong). A bad
   step (progress under ``r_thres``) is undone (a ``"return"`` move) and the trust region halved;
