@@ -150,15 +150,6 @@ COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # at 60 servo steps, one cam
 COST_ROW_START_S = 8.0
 
 
-def _members(m: ModelSpec) -> int:
-    """Training runs of a model: one per member of train's default ensemble where the goal peak applies
-    (object-centred input, the ranking objective), else one."""
-    from tools.train.trainer import TrainSettings
-
-    peak = m.train.objective == "ranking" and m.train.focus != "off" and m.train.colour == "rgb"
-    return max(1, len(TrainSettings().ensemble)) if peak else 1
-
-
 def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
     """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
     demos = 0.0
@@ -167,7 +158,7 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
         info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
         if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
             demos += max(n, info["count"]) * len(set(cams) | set(info["cameras"])) * ds.max_frames * COST_DEMO_S_PER_FRAME
-    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH * _members(m)
+    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())

@@ -524,12 +524,19 @@ def _diagnostic(name: str, run, fmt, model, pre, task, sizes, notes: list[str], 
     meta = {"task": task, "input": pre.model_dump(mode="json"), "source_size": next(iter(sizes)) if sizes else None,
             "goal_level": None if level is None else level.tolist()}
     try:
-        result = run(TaskFunctionRunner(model, meta, device=next(model.parameters()).device))
+        return _run_diagnostic(name, run, fmt, TaskFunctionRunner(model, meta, device=next(model.parameters()).device),
+                               notes)
+    finally:
+        model.train()
+
+
+def _run_diagnostic(name: str, run, fmt, runner, notes: list[str]) -> dict | None:
+    """`run(runner)`, logged by `fmt`; None with a note when it fails."""
+    try:
+        result = run(runner)
     except Exception as e:  # reported in the notes: the trained model is kept
         notes.append(f"{name} failed: {type(e).__name__}: {e}")
         return None
-    finally:
-        model.train()
     _log(fmt(result))
     return result
 
@@ -549,8 +556,9 @@ def _robot_probe(model, pre, task, sizes, s: TrainSettings, notes: list[str]) ->
                        format_probe, model, pre, task, sizes, notes)
 
 
-def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str], level=None) -> dict | None:
-    if not s.field:
+def _field_run(task, camera, s: TrainSettings, notes: list[str]):
+    """(run, fmt) of the field check for `_diagnostic`, or None when it is off or the scene is not simulated."""
+    if not s.field or not camera:
         return None
     try:
         from services.scene import CAMERAS, TASKS
@@ -561,8 +569,12 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
         return None
     from tools.train.field import field_check, format_field
 
-    return _diagnostic("field check", lambda r: field_check({camera: r}, task, seed=s.seed), format_field,
-                       model, pre, task, sizes, notes, level)
+    return (lambda r: field_check({camera: r}, task, seed=s.seed)), format_field
+
+
+def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str], level=None) -> dict | None:
+    check = _field_run(task, camera, s, notes)
+    return None if check is None else _diagnostic("field check", *check, model, pre, task, sizes, notes, level)
 
 
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
@@ -740,7 +752,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     if camera is None and s.resume:
         camera = meta.get("camera")
     level = goal_peak.goal_level(model, train_demos + hold_demos, s.goal_frames) if model.input == "state" else None
-    field = _field_check(model, pre, task, camera, sizes, s, notes, level) if camera else None
+    field = _field_check(model, pre, task, camera, sizes, s, notes, level)
     if field is not None:
         metrics["field"] = field
     total_s = time.perf_counter() - t_start
@@ -831,46 +843,28 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
 
 def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult:
     """One training run per goal reach of `s.ensemble`, written as one ensemble file; the field check
-    (the servo's view) runs on the ensemble, the other diagnostics per member."""
+    (the servo's view) runs on the ensemble, the other diagnostics per member. Where the goal peak does
+    not apply the reach changes nothing: the first member is then the model."""
     from services.reward.model import EnsembleRunner, TaskFunctionRunner, save_ensemble
 
-    if s.objective != "ranking" or s.goal_peak <= 0:  # the members would differ in nothing
-        return train(demo_paths, out_path, s.model_copy(update={"ensemble": (), "goal_reach": s.ensemble[0]}))
     stem = out_path.name.removesuffix(".safetensors")
     results: list[TrainResult] = []
     for i, reach in enumerate(s.ensemble):
         _log(f"ensemble member {i + 1}/{len(s.ensemble)}: goal reach {reach}")
         part = out_path.with_name(f"{stem}.member{i}.safetensors")
-        # the first member keeps the field check: it is the model when the goal peak turns out not to apply
-        update = {"ensemble": (), "goal_reach": reach} | ({} if i == 0 else {"field": False})
-        results.append(train(demo_paths, part, s.model_copy(update=update)))
+        results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False})))
         if i == 0 and not json.loads(results[0].sidecar_path.read_text())["training"]["goal_peak_used"]:
             _log("ensemble: the goal peak does not apply to these demos, so one task function (the reach changes nothing)")
-            return _moved(results[0], out_path)
+            return _single(results[0], out_path, s)
     members = [TaskFunctionRunner.from_file(r.model_path, device="cpu") for r in results]
     first = members[0].metadata
-    meta = {k: v for k, v in first.items() if k not in ("architecture", "goal_level", "history", "field", "metrics",
+    meta = {k: v for k, v in first.items() if k not in ("architecture", "goal_level", "history", "metrics",
                                                            "final_cost", "format", "format_version", "torch_version")}
     meta["ensemble_reaches"] = list(s.ensemble)
     notes = [n for r in results for n in r.notes]
-    ensemble = EnsembleRunner(members, meta)
-    task, camera = first.get("task"), first.get("camera")
-    field = None
-    if s.field:
-        try:
-            from services.scene import CAMERAS, TASKS
-            from tools.train.field import field_check, format_field
-
-            if task in TASKS and camera in CAMERAS:
-                field = field_check({camera: ensemble}, task, seed=s.seed)
-                _log(format_field(field))
-            else:
-                notes.append(f"field check: skipped (task {task!r} or camera {camera!r} is not a simulated one)")
-        except ImportError:
-            pass
-        except Exception as e:  # a diagnostic must not lose the trained members
-            notes.append(f"field check failed: {type(e).__name__}: {e}")
-    meta["field"] = field
+    check = _field_run(first.get("task"), first.get("camera"), s, notes)
+    field = None if check is None else _run_diagnostic("field check", *check, EnsembleRunner(members, meta), notes)
+    meta["metrics"] = {} if field is None else {"field": field}  # where a single model's sidecar keeps it
     meta["notes"] = notes
     save_ensemble(out_path, [(m.model, m.metadata) for m in members], meta)
     for r in results:  # the members live on inside the ensemble file; their curves stay beside it
@@ -885,13 +879,23 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
     )
 
 
-def _moved(result: TrainResult, out_path: Path) -> TrainResult:
-    """`result`'s model, sidecar and curve renamed to those of `out_path`."""
+def _single(result: TrainResult, out_path: Path, s: TrainSettings) -> TrainResult:
+    """The ensemble's first member as the model at `out_path`, with the field check it was trained without."""
+    from services.reward.model import TaskFunctionRunner
+
+    runner = TaskFunctionRunner.from_file(result.model_path, device="cpu")
+    meta = runner.metadata
+    check = _field_run(meta.get("task"), meta.get("camera"), s, meta["notes"])
+    field = None if check is None else _run_diagnostic("field check", *check, runner, meta["notes"])
+    if field is not None:
+        meta["metrics"]["field"] = result.metrics["field"] = field
+    save_model(out_path, runner.model, meta)
     curve = out_path.with_name(out_path.name.removesuffix(".safetensors") + ".curve.png")
-    side = Path(str(out_path) + ".json")
-    for src, dst in ((result.model_path, out_path), (result.sidecar_path, side), (result.curve_path, curve)):
-        os.replace(src, dst)
-    result.model_path, result.sidecar_path, result.curve_path = out_path, side, curve
+    os.replace(result.curve_path, curve)
+    result.model_path.unlink()
+    result.sidecar_path.unlink()
+    result.model_path, result.sidecar_path, result.curve_path = out_path, Path(str(out_path) + ".json"), curve
+    result.notes = meta["notes"]
     return result
 
 
