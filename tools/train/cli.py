@@ -96,9 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default weight 1; 0: off)")
     o.add_argument("--goal-frames", type=int, default=3, metavar="N",
                    help="how many of each demo's last frames show the object at its goal (default 3)")
-    o.add_argument("--goal-reach", type=float, default=0.35, metavar="SHARE",
+    o.add_argument("--goal-reach", type=float, default=None, metavar="SHARE",
                    help="goal-peak moves reach this share of the input side, out to where the servo starts "
-                        "(default 0.35)")
+                        "(default 0.35; 0.5 for carrier-hidden demos)")
     o.add_argument("--ensemble", type=_floats, default=None, metavar="REACH,REACH|off",
                    help="train one task function per goal reach listed (each a whole training run) and write them "
                         "as one model file, served as their mean, e.g. 0.35,0.5 (default off: one task function; a "

@@ -347,6 +347,22 @@ def resolve_erase_size(size: float | None, hidden: bool, notes: list[str]) -> fl
     return size
 
 
+GOAL_REACH = 0.35
+HIDDEN_GOAL_REACH = 0.5
+"""Goal-peak reach (share of the input side): carrier-hidden whole frames change little far from the
+goal, so their goal peak's slopes reach further out, to where the servo starts (reports/taskfn11: plug_in)."""
+
+
+def resolve_goal_reach(reach: float | None, hidden: bool, notes: list[str]) -> float:
+    """As given; None -> HIDDEN_GOAL_REACH for carrier-hidden demos, else GOAL_REACH."""
+    if reach is not None:
+        return reach
+    if hidden:
+        notes.append(f"goal reach: {HIDDEN_GOAL_REACH} of the side (carrier-hidden demos)")
+        return HIDDEN_GOAL_REACH
+    return GOAL_REACH
+
+
 def resolve_carrier_hidden(paths: list[Path]) -> bool:
     """Whether the demos' frames hide their carrier (sidecar carrier_hidden): all do, or none. A mix
     is an error: one model cannot learn from frames where a hand counts and frames where it is gone."""

@@ -52,6 +52,7 @@ from tools.train.dataset import (
     resolve_erase,
     resolve_erase_size,
     resolve_focus,
+    resolve_goal_reach,
     resolve_task,
 )
 from tools.train.metrics import evaluate, format_metrics
@@ -123,8 +124,9 @@ class TrainSettings(BaseModel):
     the last frames of each demo with the object moved out of its goal score lower."""
     goal_frames: int = Field(3, ge=1, le=30)
     """How many of each demo's last frames show the object at its goal (demos end there)."""
-    goal_reach: float = Field(0.35, gt=0, le=0.5)
-    """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near)."""
+    goal_reach: float | None = Field(None, gt=0, le=0.5)
+    """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near).
+    None: 0.35, or 0.5 for carrier-hidden demos (dataset.resolve_goal_reach)."""
     ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
     them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). In-process,
@@ -673,7 +675,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         s = s.model_copy(update={"erase_size": meta.get("training", {}).get("erase_size")})
     s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes,
                                                     hidden=pre.carrier_hidden),
-                             "erase_size": resolve_erase_size(s.erase_size, pre.carrier_hidden, notes)})
+                             "erase_size": resolve_erase_size(s.erase_size, pre.carrier_hidden, notes),
+                             "goal_reach": resolve_goal_reach(s.goal_reach, pre.carrier_hidden, notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
     obj_rgb = object_colour(paths + eval_paths) if pre.carrier_hidden and pre.colour == "rgb" else None

@@ -185,3 +185,12 @@ def test_carrier_hidden_demos_turn_focus_off_and_a_mix_is_refused(square_demos, 
     assert resolve_carrier_hidden([b]) is False
     b.with_suffix(".json").write_text(json.dumps({**side, "object_rgb": [0.9, 0.9, 0.88]}))
     assert object_colour([b]) is None  # too pale to pick out by hue: no goal peak by colour
+
+
+def test_goal_reach_defaults_further_out_for_carrier_hidden_demos():
+    from tools.train.dataset import GOAL_REACH, HIDDEN_GOAL_REACH, resolve_goal_reach
+
+    notes: list[str] = []
+    assert resolve_goal_reach(None, False, notes) == GOAL_REACH and not notes
+    assert resolve_goal_reach(None, True, notes) == HIDDEN_GOAL_REACH > GOAL_REACH and "carrier-hidden" in notes[-1]
+    assert resolve_goal_reach(0.2, True, notes) == 0.2  # as given

@@ -200,6 +200,7 @@ def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_p
     assert meta["input"]["carrier_hidden"] is True and meta["input"]["focus"] == []
     assert any("goal peak: the object's pixels by its colour" in n for n in meta["notes"]), meta["notes"]
     assert meta["training"]["erase"] == 4 and meta["training"]["erase_size"] == 0.35
+    assert meta["objective"]["goal_reach"] == 0.5  # the carrier-hidden default reaches further out
     runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
     assert runner.settings.carrier_hidden
     # the in-process rig renders what such a model's camera sends: the robot hidden
