@@ -67,6 +67,16 @@ def demos_dir(cache: Path, ds: DemoSet) -> Path:
     return cache / "demos" / f"{ds.key()}-{code_hash(SCENE_CODE)}"
 
 
+def demos_args(ds: DemoSet, count: int, folder: Path, cameras: list[str]) -> list[str]:
+    """The `eyehand demos generate` arguments of a demo set (cameras: main first)."""
+    args = ["demos", "generate", "--task", ds.task, "--count", str(count), "--out", str(folder), "--carrier", ds.carrier,
+            "--seed", str(ds.seed), "--max-frames", str(ds.max_frames), "--size", str(ds.size), "--cameras",
+            ",".join(cameras), "--codec", ds.codec]
+    if ds.hide_carrier:
+        args.append("--hide-carrier")
+    return args
+
+
 def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...], timeout_s: float = 7200) -> Path:
     """The demo folder holding at least `count` demos rendered from `cameras` (main first)."""
     folder = demos_dir(cache, ds)
@@ -79,10 +89,7 @@ def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...],
         done.unlink()
     cams = ["main", *[c for c in cameras if c != "main"]]
     t0 = time.perf_counter()
-    _cli(["demos", "generate", "--task", ds.task, "--count", str(count), "--out", str(folder), "--carrier", ds.carrier,
-          "--seed", str(ds.seed), "--max-frames", str(ds.max_frames), "--size", str(ds.size), "--cameras", ",".join(cams),
-          "--codec", ds.codec],
-         folder.with_suffix(".log"), timeout_s)
+    _cli(demos_args(ds, count, folder, cams), folder.with_suffix(".log"), timeout_s)
     done.write_text(json.dumps({"count": count, "cameras": cams, "seconds": time.perf_counter() - t0,
                                 "set": ds.model_dump(mode="json")}))
     return folder
@@ -146,18 +153,20 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
 COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
 COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
-COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # at 60 servo steps, one camera, measured per trial
+COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # per trial, 60 servo steps, one camera (cameras multiply it)
 COST_ROW_START_S = 8.0
 
 
 def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
     """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
     demos = 0.0
-    for ds, n, cams in plan.demo_needs().values():
+    for ds, n, cams in plan.demo_needs().values():  # each draw its own set; its counts share it
         done = demos_dir(cache, ds) / "done.json"
         info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
         if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
-            demos += max(n, info["count"]) * len(set(cams) | set(info["cameras"])) * ds.max_frames * COST_DEMO_S_PER_FRAME
+            rendered = {"main"} | set(cams) | set(info["cameras"])  # ensure_demos always renders main
+            demos += max(n, info["count"]) * len(rendered) * ds.max_frames * COST_DEMO_S_PER_FRAME
+    # one model per camera (plan.models), each trained on its own camera's videos
     train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60

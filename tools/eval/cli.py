@@ -1,4 +1,5 @@
-"""`eyehand eval`: reproduce the paper's Tables I-III (and ablations) through the real services."""
+"""`eyehand eval`: the paper's Tables I-III (and an ablation) through the real services, measuring
+today's recipe beside the paper's method as written."""
 
 from __future__ import annotations
 
@@ -7,19 +8,24 @@ import sys
 from pathlib import Path
 
 DESCRIPTION = """\
-Plan the rows of the paper's tables (Table I: four tasks x {paper method as written, default task
-function on bare-hand demos, on gripper-tool demos, engineered baseline}, plus a row with more demos;
-Table II: seven variations of stack_blocks; Table III: plug_in with 1, 5, 11 demos; an ablation
-switching off one improvement at a time; one versus two cameras), render demos and train models
-where the cache lacks them (by `eyehand demos generate` and `eyehand train`), then run seeded trials
-through the real services in the lockstep clock, two rigs at a time with --jobs 2. Writes
-OUT/report.md, OUT/report.html, OUT/results.json (every trial's raw result) and OUT/figures/.
+Plan the rows of the paper's tables and measure today's recipe beside the paper's method. Table I:
+four tasks x {paper: the method as written (camera main, gray whole frames); hand: today's recipe
+(bare-hand demos, cameras main and left, `eyehand train`'s defaults, carrier-hidden demos where a
+task's colour is too pale for object-centred input); tool: the same on gripper-tool demos;
+engineered: the colour-blob baseline}, plus stack_blocks with more demos. Table II: seven variations
+of stack_blocks. Table III: plug_in and stack_blocks with 1, 5, 11 demos, each on independent demo
+draws. The ablation switches one change from the paper back per row; the camera rows compare one
+camera with two. Renders demos and trains models where the cache lacks them (by `eyehand demos
+generate` and `eyehand train`), then runs seeded trials through the real services in the lockstep
+clock, two rigs at a time with --jobs 2. Writes OUT/report.md (with the issue's targets, met or
+missed), OUT/report.html, OUT/results.json (every trial's raw result) and OUT/figures/.
 
-  eyehand eval --quick                      # a few minutes: one task, small models, 2 trials a row
+  eyehand eval --quick                      # one task, small models, 2 trials a row
   eyehand eval                              # everything (hours on 2 cores: see --dry-run)
   eyehand eval --tables I --tasks stack_blocks,plug_in --trials 10
   eyehand eval --report-only                # rebuild the report from OUT/results.json
 """
+
 
 def _csv(text: str) -> tuple[str, ...]:
     return tuple(p.strip() for p in text.split(",") if p.strip())
@@ -33,31 +39,37 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tools.eval.plan import METHODS, TABLES, TASKS, VARIATIONS
+    from tools.eval.plan import METHODS, TABLE_III_TASKS, TABLES, TASKS, VARIATIONS
 
     parser.description = DESCRIPTION
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--tables", type=_csv, default=None, help=f"comma-separated from {','.join(TABLES)} (default all)")
-    parser.add_argument("--tasks", type=_csv, default=None, help=f"Table I tasks, from {','.join(TASKS)} (default all)")
+    parser.add_argument("--tasks", type=_csv, default=None,
+                        help=f"Table I tasks, from {','.join(TASKS)} (default all); Table III runs those of "
+                             f"{','.join(TABLE_III_TASKS)} among them")
     parser.add_argument("--variations", type=_csv, default=None,
                         help=f"Table II variations, from {','.join(VARIATIONS)} (default all)")
-    parser.add_argument("--methods", type=_csv, default=None, help=f"Table I methods, from {','.join(METHODS)} (default all)")
+    parser.add_argument("--methods", type=_csv, default=None,
+                        help=f"Table I methods, from {','.join(METHODS)} (default all); the other tables' learned "
+                             "rows use hand when given, else tool, else paper")
     parser.add_argument("--trials", type=int, default=None, help="seeded trials per row (default 10; --quick 2)")
     parser.add_argument("--seed", type=int, default=0, help="first start seed; trial i uses seed+i in every row")
     parser.add_argument("--jobs", type=int, default=2, help="rows run at the same time, each its own services and bus")
     parser.add_argument("--out", type=Path, default=Path("reports"), help="report folder (default reports/)")
     parser.add_argument("--demos", type=int, default=None, help="demos per model (default 11, the paper's; --quick 3)")
     parser.add_argument("--extra-demos", type=int, default=None,
-                        help="Table I extra row with this many demos (default 60; 0: none)")
+                        help="Table I extra stack_blocks row with this many demos (default 60; 0: none)")
     parser.add_argument("--demo-counts", type=_ints, default=None, help="Table III demo counts (default 1,5,11)")
+    parser.add_argument("--draws", type=int, default=None,
+                        help="Table III: independent demo draws per count (default 3; --quick 1)")
     parser.add_argument("--epochs", type=int, default=None, help="training epochs per model (default: the trainer's; --quick 4); no time budget")
     parser.add_argument("--max-frames", type=int, default=None, help="frames per demo at most (default 150; --quick 60)")
     parser.add_argument("--codec", choices=["mp4", "lossless"], default=None,
                         help="demo videos: mp4 (default) or lossless, which removes the codec gap to raw live frames")
     parser.add_argument("--max-steps", type=int, default=None, help="servo steps per trial at most (default 60; --quick 30)")
     parser.add_argument("--quick", action="store_true",
-                        help="few trials, stack_blocks only, tool and engineered methods, small demo sets, short "
-                             "training (given options still win)")
+                        help="few trials, stack_blocks only, hand and engineered methods, one demo draw, small demo "
+                             "sets, short training (given options still win)")
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="demos, models and service logs (default $EYEHAND_CACHE/eval or ~/.cache/eyehand/eval)")
     parser.add_argument("--trial-timeout", type=float, default=600.0, help="seconds one trial may take (default 600)")
@@ -75,7 +87,7 @@ def settings_from_args(args: argparse.Namespace):
     fields = dict(QUICK) if args.quick else {}
     given = dict(tables=args.tables, tasks=args.tasks, variations=args.variations, methods=args.methods,
                  trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
-                 max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec)
+                 max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec, draws=args.draws)
     fields.update({k: v for k, v in given.items() if v is not None})
     if args.extra_demos is not None:
         fields["extra_demos"] = args.extra_demos or None

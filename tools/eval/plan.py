@@ -1,21 +1,30 @@
 """What an evaluation runs: demo sets, models, rows (one controller set-up on one scene) and tables.
 
 Pure: no I/O. A row is identified by a hash of everything that decides its trials, so a row shared
-by two tables (Table I's stack_blocks row is Table II's reference and the ablation's baseline)
-runs once. Methods:
+by two tables runs once (Table I's stack_blocks hand row is the ablation's baseline, a camera row
+and Table III's first draw at that many demos), and a model shared by two rows is trained once
+(Table II's rows use Table I's models on varied scenes). Methods:
 
 - ``paper``: the paper's method as written: objective D + D^2/(2 sigma0^2), plain tanh network,
-  gray whole frames, bare-hand demos, step pinv(J) R_max;
-- ``hand``: our default task function (trainer defaults: state input) on bare-hand demos, gradient step with refine;
-- ``tool``: the same on demos with a hand-held copy of the gripper (closes the embodiment gap);
-- ``engineered``: colour-blob point-to-point UVS, no learning (the classic baseline).
+  gray whole frames, camera main only, bare-hand demos, step pinv(J) R_max;
+- ``hand``: today's recipe: bare-hand demos, cameras main and left, `eyehand train`'s own defaults
+  (which read the demo sidecars), gradient step with refine; for a task whose object or target
+  colour is too pale to pick out by hue the demos hide their carrier (`learned_recipe`);
+- ``tool``: the same on demos with a hand-held copy of the gripper;
+- ``engineered``: colour-blob point-to-point UVS on cameras main and left, no learning (the
+  classic baseline; its desired views are the last frames of a gripper-tool demo).
+
+Tables: I (every task and method, plus stack_blocks with more demos), II (variations of
+stack_blocks), III (plug_in and stack_blocks by demo count, each count on several independent demo
+draws), the ablation (the recipe with one change from the paper switched back per row) and the
+cameras table (one camera against two).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -24,8 +33,12 @@ from schemas.tasks import VARIATIONS as CATALOGUE_VARIATIONS
 
 TASKS = tuple(CATALOGUE_TASKS)
 VARIATIONS = tuple(CATALOGUE_VARIATIONS)
-TABLES = ("I", "II", "III", "ablation", "cameras", "carriers")
+TABLES = ("I", "II", "III", "ablation", "cameras")
 METHODS = ("paper", "hand", "tool", "engineered")
+TABLE_III_TASKS = ("plug_in", "stack_blocks")
+"""Table III's tasks (those of --tasks among them); the paper's Table III is plug_in only."""
+RECIPE_CAMERAS = ("main", "left")
+"""Learned and engineered rows: one camera cannot see depth; left sees the object where side sees a robot finger."""
 
 Method = Literal["paper", "hand", "tool", "engineered"]
 
@@ -45,16 +58,19 @@ class DemoSet(BaseModel):
     task: str
     carrier: Literal["hand", "gripper-tool"] = "gripper-tool"
     seed: int = 0
+    """The demo draw: sets of different seeds share no demo."""
     max_frames: int = Field(150, ge=20, le=600)
     size: int = 580
     codec: Literal["mp4", "lossless"] = "mp4"
+    hide_carrier: bool = False
+    """`eyehand demos generate --hide-carrier`: the hand (or tool) painted gray from the renderer's segmentation."""
 
     def key(self) -> str:
         return f"{self.task}-{self.carrier}-{_hash(self)}"
 
 
 class TrainOptions(BaseModel):
-    """The `eyehand train` options a row varies; everything else is the trainer's default."""
+    """The `eyehand train` options a row varies; everything else (None here too) is the trainer's default."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     objective: Literal["paper", "ranking"] = "ranking"
@@ -65,10 +81,14 @@ class TrainOptions(BaseModel):
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
     size: int = 160
-    focus: str = "off"
-    """Object-centred input (`eyehand train --focus`): off, auto (the sidecars' colours) or #rrggbb,..."""
-    erase: int = Field(0, ge=0, le=8)
-    """`eyehand train --erase`: boxes per sample (under focus: gray occluders on the object or target)."""
+    focus: str | None = None
+    """Object-centred input (`eyehand train --focus`): off, auto (the sidecars' colours) or #rrggbb,...;
+    None: train's default, which follows the demo sidecars."""
+    erase: int | None = Field(None, ge=0, le=8)
+    """`eyehand train --erase`: boxes per sample (under focus: gray occluders on the object or target);
+    None: train's default, which follows the demo sidecars."""
+    goal_peak: float | None = Field(None, ge=0)
+    """`eyehand train --goal-peak` weight (0: off); None: train's default."""
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0
@@ -84,7 +104,12 @@ class TrainOptions(BaseModel):
             out.append("--antisymmetric" if self.antisymmetric else "--no-antisymmetric")
         out.append("--progress" if self.progress else "--no-progress")
         out.append("--crop" if self.crop else "--no-crop")
-        out += ["--focus", self.focus, "--erase", str(self.erase)]  # explicit: train's defaults depend on the demos
+        if self.focus is not None:
+            out += ["--focus", self.focus]
+        if self.erase is not None:
+            out += ["--erase", str(self.erase)]
+        if self.goal_peak is not None:
+            out += ["--goal-peak", f"{self.goal_peak:g}"]
         return out
 
 
@@ -162,6 +187,31 @@ class Plan(BaseModel):
         return {k: (ds, n, tuple(sorted(cams, key=lambda c: (c != "main", c)))) for k, (ds, n, cams) in need.items()}
 
 
+class Recipe(NamedTuple):
+    """How the learned rows (hand, tool) of a task are made beyond train's own defaults."""
+
+    cameras: tuple[str, ...]
+    hide_carrier: bool
+
+
+def learned_recipe(task: str) -> Recipe:
+    """The recipe of a task's hand and tool rows: cameras main and left, and carrier-hidden demos
+    where the object's or target's colour is too pale for object-centred input.
+
+    Object-centred input (train's default `--focus auto` from the sidecars) keeps the pixels of the
+    object's and target's colours, picked out by hue; a pale colour (plug_in's white socket) has no
+    hue to pick, so the target would vanish from the input. For such a task the demos are rendered
+    with their carrier hidden by the renderer's segmentation instead, which works for any colour
+    (train then defaults to whole frames with large occluders, and the eval's sim camera hides the
+    robot alike for such a model)."""
+    # here, not at the top: it loads cv2, and the plan module stays light to import
+    from services.reward.preprocess import MIN_FOCUS_SATURATION, saturation
+
+    t = CATALOGUE_TASKS[task]
+    pale = any(saturation(rgb) < MIN_FOCUS_SATURATION for rgb in (t.object_rgb, t.target_rgb))
+    return Recipe(cameras=RECIPE_CAMERAS, hide_carrier=pale)
+
+
 class PlanSettings(BaseModel):
     """What `eyehand eval` was asked for; `build_plan` turns it into rows."""
 
@@ -172,8 +222,10 @@ class PlanSettings(BaseModel):
     trials: int = Field(10, ge=1, le=1000)
     seed: int = Field(0, ge=0, le=2**31 - 1000)
     demos: int = Field(11, ge=1, le=500, description="demos per model (the paper: 11)")
-    extra_demos: int | None = Field(60, ge=1, le=500, description="Table I extra row with this many demos (None: none)")
+    extra_demos: int | None = Field(60, ge=1, le=500,
+                                    description="Table I extra stack_blocks row with this many demos (None: none)")
     demo_counts: tuple[int, ...] = (1, 5, 11)
+    draws: int = Field(3, ge=1, le=50, description="Table III: independent demo draws per count (demo seeds 0..draws-1)")
     max_frames: int = Field(150, ge=20, le=600)
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     max_steps: int = Field(60, ge=1, le=10_000)
@@ -199,50 +251,70 @@ class PlanSettings(BaseModel):
         return tuple(sorted(set(v)))
 
 
-QUICK = dict(trials=2, demos=3, extra_demos=None, demo_counts=(1, 3), max_frames=60, epochs=4, max_steps=30,
+QUICK = dict(trials=2, demos=3, extra_demos=None, demo_counts=(1, 3), draws=1, max_frames=60, epochs=4, max_steps=30,
              tasks=("stack_blocks",), variations=("change_target1",), tables=("I", "II", "III"),
-             methods=("tool", "engineered"))
-"""`--quick`: few trials, one task, small demo sets and short training (tests, a first report)."""
+             methods=("hand", "engineered"))
+"""`--quick`: few trials, one task, one demo draw, small demo sets and short training (tests, a first report)."""
+
+PAPER_TRAIN = dict(objective="paper", antisymmetric=False, colour="gray", crop=False, focus="off", erase=0)
+"""The paper's training as written. Focus and erase explicit: train's defaults follow the demo
+sidecars (object-centred input with occluders for bare-hand stack_blocks demos), the paper saw whole frames."""
+
+
+def reference_method(methods: tuple[str, ...]) -> str:
+    """The learned method of Tables II/III, the ablation and the cameras table: hand (the recipe)
+    when asked for, else tool, else paper; hand when no learned method is asked for at all."""
+    return next((m for m in ("hand", "tool", "paper") if m in methods), "hand")
 
 
 def build_plan(s: PlanSettings) -> Plan:
     rows: dict[str, RowSpec] = {}
     tables: dict[str, list[TableEntry]] = {}
 
-    def demo_set(task: str, carrier: str) -> DemoSet:
-        return DemoSet(task=task, carrier=carrier, max_frames=s.max_frames, codec=s.codec)
+    def demo_set(task: str, carrier: str, draw: int = 0, hide_carrier: bool = False) -> DemoSet:
+        return DemoSet(task=task, carrier=carrier, seed=draw, max_frames=s.max_frames, codec=s.codec,
+                       hide_carrier=hide_carrier)
 
     def row(task: str, method: str, *, count: int | None = None, variation: str | None = None,
-            cameras: tuple[str, ...] = ("main",), step: str | None = None, train: TrainOptions | None = None,
-            refine: bool | None = None) -> RowSpec:
+            cameras: tuple[str, ...] | None = None, step: str | None = None, train: TrainOptions | None = None,
+            refine: bool | None = None, draw: int = 0) -> RowSpec:
         count = count or s.demos
         if method == "engineered":
-            r = RowSpec(task=task, variation=variation, method="engineered", controller="engineered", cameras=cameras,
+            # the desired views do not depend on how a task function would see the demos
+            cams = cameras or RECIPE_CAMERAS
+            r = RowSpec(task=task, variation=variation, method="engineered", controller="engineered", cameras=cams,
                         step=step or "transpose", goal_demos=demo_set(task, "gripper-tool"), max_steps=s.max_steps)
+            rows.setdefault(r.key(), r)
+            return r
+        if method == "paper":
+            cams = cameras or ("main",)
+            demos = demo_set(task, "hand", draw)
+            train = train or TrainOptions(**PAPER_TRAIN, epochs=s.epochs)
         else:
-            if train is None:
-                train = (TrainOptions(objective="paper", antisymmetric=False, colour="gray", crop=False, epochs=s.epochs)
-                         if method == "paper" else TrainOptions(epochs=s.epochs))
-            carrier = "gripper-tool" if method == "tool" else "hand"
-            models = tuple(ModelSpec(demos=demo_set(task, carrier), count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
-                           for c in cameras)
-            r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cameras,
-                        step=step or ("pinv" if method == "paper" else "transpose"), models=models,
-                        max_steps=s.max_steps, refine=refine)
+            recipe = learned_recipe(task)
+            cams = cameras or recipe.cameras
+            demos = demo_set(task, "gripper-tool" if method == "tool" else "hand", draw, recipe.hide_carrier)
+            train = train or TrainOptions(epochs=s.epochs)
+        models = tuple(ModelSpec(demos=demos, count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
+                       for c in cams)
+        r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cams,
+                    step=step or ("pinv" if method == "paper" else "transpose"), models=models,
+                    max_steps=s.max_steps, refine=refine)
         rows.setdefault(r.key(), r)
         return r
 
     def add(table: str, label: str, r: RowSpec, paper: str | None = None) -> None:
         tables.setdefault(table, []).append(TableEntry(table=table, label=label, row=r.key(), paper=paper))
 
-    # The reference learned method of Tables II/III, the ablation and the camera rows: the best one asked for.
-    ref = next((m for m in ("tool", "hand", "paper") if m in s.methods), "tool")
+    ref = reference_method(s.methods)
     base_task = "stack_blocks"
     if "I" in s.tables:
         for task in s.tasks:
             for m in s.methods:
                 add("I", f"{task}: {m}", row(task, m), paper=task)
-            if s.extra_demos and s.extra_demos != s.demos:
+            # more demos on one task only: a long training per model, and stack_blocks is the task
+            # the other tables vary
+            if task == base_task and s.extra_demos and s.extra_demos != s.demos:
                 add("I", f"{task}: {ref}, {s.extra_demos} demos", row(task, ref, count=s.extra_demos), paper=task)
     if "II" in s.tables:
         for v in s.variations:
@@ -250,35 +322,39 @@ def build_plan(s: PlanSettings) -> Plan:
             if "engineered" in s.methods:
                 add("II", f"{v}: engineered", row(base_task, "engineered", variation=v), paper=v)
     if "III" in s.tables:
+        # each count on independent demo draws: which demos were drawn decides a small set's success
+        # as much as its size; draw 0 with s.demos demos is Table I's row
         counts = sorted(set(s.demo_counts) | {s.demos})
-        for n in counts:
-            add("III", f"plug_in: {ref}, {n} demos", row("plug_in", ref, count=n), paper=str(n))
+        for task in [t for t in TABLE_III_TASKS if t in s.tasks]:
+            for n in counts:
+                for d in range(s.draws):
+                    add("III", f"{task}: {ref}, {n} demos, draw {d}", row(task, ref, count=n, draw=d),
+                        paper=str(n) if task == "plug_in" else None)
     if "ablation" in s.tables:
+        # the recipe with one change from the paper switched back per row (from the paper's method
+        # itself there is nothing to switch back)
+        abl = ref if ref != "paper" else "hand"
         base = TrainOptions(epochs=s.epochs)
-        add("ablation", "default (all improvements)", row(base_task, "tool"))
+
+        def switched(**update) -> TrainOptions:
+            return base.model_copy(update=update)
+
+        add("ablation", "default (all improvements)", row(base_task, abl))
         add("ablation", "paper objective (no ranking, so no progress ranking either)",
-            row(base_task, "tool", train=base.model_copy(update={"objective": "paper", "antisymmetric": True})))
-        add("ablation", "no antisymmetry", row(base_task, "tool", train=base.model_copy(update={"antisymmetric": False})))
-        add("ablation", "no progress ranking", row(base_task, "tool", train=base.model_copy(update={"progress": False})))
-        add("ablation", "no input crop", row(base_task, "tool", train=base.model_copy(update={"crop": False})))
-        add("ablation", "step pinv(J) R_max", row(base_task, "tool", step="pinv"))
-        add("ablation", "the paper's input: T(ds) of the state change",
-            row(base_task, "tool", train=base.model_copy(update={"input": "change"})))
-        add("ablation", "no refine (fixed trust region)", row(base_task, "tool", refine=False))
+            row(base_task, abl, train=switched(objective="paper", antisymmetric=True)))
+        add("ablation", "no antisymmetry", row(base_task, abl, train=switched(antisymmetric=False)))
+        add("ablation", "no progress ranking", row(base_task, abl, train=switched(progress=False)))
+        add("ablation", "no input crop", row(base_task, abl, train=switched(crop=False)))
+        add("ablation", "gray input", row(base_task, abl, train=switched(colour="gray")))
+        add("ablation", "whole frames (--focus off --erase 0)", row(base_task, abl, train=switched(focus="off", erase=0)))
+        add("ablation", "no goal peak (--goal-peak 0)", row(base_task, abl, train=switched(goal_peak=0.0)))
+        add("ablation", "step pinv(J) R_max", row(base_task, abl, step="pinv"))
+        add("ablation", "the paper's input: T(ds) of the state change", row(base_task, abl, train=switched(input="change")))
+        add("ablation", "no refine (fixed trust region)", row(base_task, abl, refine=False))
     if "cameras" in s.tables:
         for m in (ref, "engineered"):
-            for cams in (("main",), ("main", "side")):
-                add("cameras", f"{m}, {len(cams)} camera{'s' if len(cams) > 1 else ''}", row(base_task, m, cameras=cams))
-    if "carriers" in s.tables:
-        # Bare hand against the hand-held gripper copy, each with whole frames (cameras main and
-        # side) and with object-centred input (main and left: side sees a robot finger, not the
-        # object). Occluders are used for the hand only: its fingers cover other parts of the block
-        # than the robot's, while for the tool they cost precision (reports/archive/carriers11).
-        for m, erase in (("hand", 2), ("tool", 0)):
-            focus = TrainOptions(epochs=s.epochs, focus="auto", erase=erase)
-            add("carriers", f"{m}, whole frames, main+side", row(base_task, m, cameras=("main", "side")))
-            add("carriers", f"{m}, object-centred (--focus auto{f' --erase {erase}' if erase else ''}), main+left",
-                row(base_task, m, cameras=("main", "left"), train=focus))
+            for cams in (("main",), RECIPE_CAMERAS):
+                add("cameras", f"{m}, {'+'.join(cams)}", row(base_task, m, cameras=cams))
     if not rows:
         raise PlanError(f"tables {list(s.tables)} with tasks {list(s.tasks)} and variations {list(s.variations)} "
                         "plan no rows")

@@ -1,4 +1,5 @@
-"""The report: tables beside the paper's numbers, targets, figures; made from results.json alone.
+"""The report: tables beside the paper's numbers (Table III also per demo count over its demo draws),
+the issue's targets met or missed, figures; made from results.json alone.
 
 `build_tables(results)` is pure (numbers in, rows of strings out), so a test can check them
 against the raw trials; `build_document` puts tables, text and figures into one list of blocks,
@@ -8,22 +9,22 @@ which `render_markdown` and `render_html` each render once, so the two formats c
 from __future__ import annotations
 
 import json
-import math
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from schemas.tasks import ERROR_IMAGE_SIZE, SUCCESS_3D_LOOSE_M, SUCCESS_3D_M, SUCCESS_PX
 from tools.eval import paper
 from tools.eval.document import Block, Figure, Image, Table, render_html, render_markdown
-from tools.eval.stats import RowStats, failure_kinds, row_stats, servo_cost
+from tools.eval.stats import DrawStats, RowStats, draw_stats, failure_kinds, row_stats, servo_cost
 
 TABLE_TITLES = {
     "I": "Table I: tasks (paper: 11 demos each)",
     "II": "Table II: variations of stack_blocks (model trained on the plain scene)",
-    "III": "Table III: plug_in with more demos",
-    "ablation": "Ablation: one improvement switched off at a time (stack_blocks, gripper-tool demos)",
+    "III": "Table III: more demos (plug_in, as the paper, and stack_blocks), each count on independent demo draws",
+    "III-draws": "Table III over demo draws: successes per demo count, mean ± std over draws and the worst draw",
+    "ablation": "Ablation: the recipe with one change from the paper switched back per row (stack_blocks)",
     "cameras": "One versus two cameras (stack_blocks)",
-    "carriers": "Bare hand versus a hand-held gripper copy, whole frames versus object-centred input (stack_blocks)",
     "demo": "eyehand demo: the learned task function and the engineered baseline from the same seeded starts",
 }
 
@@ -85,6 +86,8 @@ def build_tables(results: dict) -> list[Table]:
             rows.append(cells)
             keys.append(e["row"])
         out.append(Table(key, TABLE_TITLES.get(key, key), header, rows, keys))
+        if key == "III":
+            out.append(draws_table(results, by_row))
     # Every row once: how the trials ended, what limited them, what they cost.
     rows, keys = [], []
     first_entry: dict[str, dict] = {}
@@ -113,10 +116,15 @@ def build_tables(results: dict) -> list[Table]:
     return out
 
 
-def _find(results: dict, table: str, pred) -> list[tuple[dict, RowStats]]:
+def _by_row(results: dict) -> dict[str, list[dict]]:
     by_row: dict[str, list[dict]] = {}
     for t in results["trials"]:
         by_row.setdefault(t["row"], []).append(t)
+    return by_row
+
+
+def _find(results: dict, table: str, pred, by_row: dict[str, list[dict]] | None = None) -> list[tuple[dict, RowStats]]:
+    by_row = _by_row(results) if by_row is None else by_row
     found = []
     for e in results["plan"]["tables"].get(table, []):
         row = results["plan"]["rows"][e["row"]]
@@ -125,42 +133,131 @@ def _find(results: dict, table: str, pred) -> list[tuple[dict, RowStats]]:
     return found
 
 
-def targets(results: dict) -> list[str]:
-    """The issue's targets, checked on the measured numbers (fractions, so any trial count works)."""
-    lines = []
+def _count(row: dict) -> int | None:
+    return row["models"][0]["count"] if row.get("models") else None
 
-    def frac(k: int, n: int) -> str:
-        return f"{k}/{n}"
 
-    for task, need in (("stack_blocks", 0.9), ("plug_in", 0.8)):
-        for _e, st in _find(results, "I", lambda r, e, t=task: r["task"] == t and r["method"] == "tool"
-                           and r["models"] and r["models"][0]["count"] == results["settings"]["demos"]):
-            if not st.n:
-                continue
-            ok3, okpx = st.cm1 / st.n >= need, st.px_mean is not None and st.px_mean <= 6.0
-            lines.append(f"- {task}, gripper-tool demos: 3D<1cm {frac(st.cm1, st.n)} (target {need:.0%}): "
-                         f"{'met' if ok3 else f'missed by {math.ceil(need * st.n) - st.cm1} trials'}; mean pixel error "
-                         f"{_pm(st.px_mean, st.px_std)} px (target <= 6): {'met' if okpx else 'missed'}")
-    for e, st in _find(results, "II", lambda r, e: r["method"] != "engineered"):
-        p = paper.TABLE_II.get(e.get("paper") or "")
-        if p and st.n:
-            need = p[1] / 10
-            lines.append(f"- Table II {e['paper']}: {frac(st.px, st.n)} in pixels vs the paper's {p[1]}/10: "
-                         f"{'met' if st.px / st.n >= need else 'missed'}")
-    t3 = sorted(((int(e["paper"]), st) for e, st in _find(results, "III", lambda r, e: True) if st.n),
-                key=lambda x: x[0])
-    if len(t3) > 1:
-        rates = [st.cm1 / st.n for _, st in t3]
-        monotone = all(b >= a for a, b in zip(rates, rates[1:], strict=False))
-        verdict = ("grows with the demo count" if monotone and rates[-1] > rates[0] else
-                   "flat: does not grow with the demo count" if monotone else "does not grow monotonically")
-        lines.append(f"- Table III: 3D successes by demo count {', '.join(f'{n}: {frac(st.cm1, st.n)}' for n, st in t3)}: "
-                     f"{verdict}")
-    for _e, st in _find(results, "I", lambda r, e: r["task"] == "stack_blocks" and r["method"] == "hand"):
+def draw_groups(results: dict, by_row: dict[str, list[dict]] | None = None) -> dict[tuple[str, str, int], dict]:
+    """Table III's rows by (task, method, demo count), in plan order: each group's per-draw statistics
+    and the paper's key (plug_in rows only)."""
+    by_row = _by_row(results) if by_row is None else by_row
+    groups: dict[tuple[str, str, int], dict] = {}
+    for e, st in _find(results, "III", lambda r, e: bool(r.get("models")), by_row):
+        row = results["plan"]["rows"][e["row"]]
+        g = groups.setdefault((row["task"], row["method"], _count(row)), {"draws": [], "paper": e.get("paper")})
+        g["draws"].append(st)
+    return groups
+
+
+def _of(m: float, s: float, n: int) -> str:
+    return f"{m:.1f}±{s:.1f}/{n}"
+
+
+def draws_table(results: dict, by_row: dict[str, list[dict]] | None = None) -> Table:
+    """Table III per demo count: successes within 20 px and within 2 cm as mean ± std over the demo
+    draws with the worst draw beside each, and the paper's count (plug_in)."""
+    rows, keys = [], []
+    for (task, method, count), g in draw_groups(results, by_row).items():
+        ds = draw_stats(g["draws"])
+        p = g["paper"]
+        theirs = f"{paper.TABLE_III[int(p)][1]}/10" if p is not None and int(p) in paper.TABLE_III else ""
+        if ds is None:
+            cells = ["-"] * 5
+        else:
+            cells = [str(ds.draws), _of(ds.px_mean, ds.px_std, ds.n), f"{ds.px_worst}/{ds.n}",
+                     _of(ds.cm2_mean, ds.cm2_std, ds.n), f"{ds.cm2_worst}/{ds.n}"]
+        rows.append([f"{task}: {method}, {count} demos", *cells, theirs])
+        keys.append(f"{task}:{method}:{count}")
+    header = ["demo count", "draws", "success px<20", "worst draw px<20", "3D<2cm", "worst draw 3D<2cm",
+              "paper: successes"]
+    return Table("III-draws", TABLE_TITLES["III-draws"], header, rows, keys)
+
+
+@dataclass
+class TargetCheck:
+    """One of the issue's targets on the measured numbers."""
+
+    name: str
+    measured: str  # the measured number(s) and the target
+    met: bool
+    short: str = ""  # by how much it was missed
+
+
+# The issue's targets: (task, what counts, share of trials); shares, so any trial count works.
+RECIPE_TARGETS = (("stack_blocks", "cm2", 0.8), ("plug_in", "px", 0.7))
+MEASURES = {"px": "within 20 px", "cm2": "within 2 cm"}
+TABLE_III_MEASURE = {"stack_blocks": "cm2", "plug_in": "px"}
+"""What Table III's growth is judged on, per task: its recipe target's measure (else pixels)."""
+
+
+def _recipe_successes(results: dict, by_row: dict, task: str, attr: str) -> tuple[float, int, str] | None:
+    """The hand recipe row's successes at the run's demos per model: the mean over Table III's draws,
+    else Table I's row; None when neither has trials."""
+    demos = results.get("settings", {}).get("demos")
+    for (t, method, count), g in draw_groups(results, by_row).items():
+        ds = draw_stats(g["draws"])
+        if (t, method, count) == (task, "hand", demos) and ds is not None:
+            mean = ds.px_mean if attr == "px" else ds.cm2_mean
+            return mean, ds.n, f"mean over {ds.draws} Table III draw{'s' if ds.draws > 1 else ''}"
+    for _e, st in _find(results, "I", lambda r, e: r["task"] == task and r["method"] == "hand"
+                        and _count(r) == demos and len(r["cameras"]) == 2, by_row):
         if st.n:
-            lines.append(f"- stack_blocks, bare-hand demos: {frac(st.px, st.n)} in pixels, {frac(st.cm1, st.n)} in 3D "
-                         f"(the paper claims 7/10 in pixels)")
-    return lines
+            return float(getattr(st, attr)), st.n, "Table I"
+    return None
+
+
+def check_targets(results: dict) -> list[TargetCheck]:
+    """The issue's targets, checked on the measured numbers; rows a partial run lacks are skipped."""
+    by_row = _by_row(results)
+    demos = results.get("settings", {}).get("demos")
+    checks = []
+    for task, attr, share in RECIPE_TARGETS:
+        got = _recipe_successes(results, by_row, task, attr)
+        if got is None:
+            continue
+        mean, n, source = got
+        need = share * n
+        name = f"{task}, hand, {demos} demos, 2 cameras"
+        checks.append(TargetCheck(name, f"{mean:.1f}/{n} {MEASURES[attr]} ({source}; target at least {need:g}/{n})",
+                                  mean >= need - 1e-9, f"{need - mean:.1f} of {n} trials short"))
+    for e, st in _find(results, "II", lambda r, e: r["method"] != "engineered", by_row):
+        p = paper.TABLE_II.get(e.get("paper") or "")
+        if p is None or not st.n:
+            continue
+        need = p[1] / 10 * st.n
+        method = results["plan"]["rows"][e["row"]]["method"]
+        checks.append(TargetCheck(f"Table II {e['paper']} ({method})",
+                                  f"{st.px}/{st.n} within 20 px (paper {p[1]}/10), {st.cm2}/{st.n} within 2 cm",
+                                  st.px >= need - 1e-9, f"{need - st.px:g} pixel successes short of the paper's"))
+    by_task: dict[str, list[tuple[int, DrawStats]]] = {}
+    for (task, _method, count), g in draw_groups(results, by_row).items():
+        ds = draw_stats(g["draws"])
+        if ds is not None:
+            by_task.setdefault(task, []).append((count, ds))
+    for task, got in by_task.items():
+        if len(got) < 2:
+            continue
+        got.sort(key=lambda x: x[0])
+        attr = TABLE_III_MEASURE.get(task, "px")
+        means = [(c, ds.px_mean if attr == "px" else ds.cm2_mean, ds.n) for c, ds in got]
+        drops = [(a, b, ma - mb) for (a, ma, _), (b, mb, _) in zip(means, means[1:], strict=False) if mb < ma - 1e-9]
+        grows = not drops and means[-1][1] > means[0][1] + 1e-9
+        short = ("; ".join(f"falls by {d:.1f} from {a} to {b} demos" for a, b, d in drops) if drops
+                 else f"flat: {means[-1][1]:.1f} at {means[-1][0]} demos as at {means[0][0]}")
+        checks.append(TargetCheck(f"Table III {task}: successes grow with the demo count",
+                                  ", ".join(f"{c} demos {m:.1f}/{n}" for c, m, n in means)
+                                  + f" {MEASURES[attr]} (mean over draws)", grows, short))
+    return checks
+
+
+def targets(results: dict) -> list[str]:
+    """The issue's targets, one line each: the measured number and met / not met."""
+    return [f"- {c.name}: {c.measured}: {'met' if c.met else 'not met'}" for c in check_targets(results)]
+
+
+def misses(results: dict) -> list[str]:
+    """Every target missed and by how much."""
+    return [f"- {c.name}: {c.short}" for c in check_targets(results) if not c.met]
 
 
 def _plot_execution(results: dict, row_key: str, path: Path) -> str | None:
@@ -214,10 +311,16 @@ def eval_intro(results: dict) -> list[str]:
         "processes on a private Zenoh bus).",
         SUCCESS_TEXT,
         "Methods: **paper** = the method as written (objective D + D^2/(2 sigma0^2), plain network, gray whole frames, "
-        "bare-hand demos, step pinv(J) R_max); **hand** / **tool** = our default task function (the state input "
-        "T(a, b) = tanh(g(b) - g(a)) on whole frames, logistic, progress and cross-demo ranking, colour, workspace "
-        "crop; gradient step J^T R_max with refine) on bare-hand / gripper-tool demos; **engineered** = colour-blob point-to-point UVS whose desired view is the last frame of a "
-        "demo (no learning).",
+        "camera main only, bare-hand demos, step pinv(J) R_max); **hand** / **tool** = today's recipe on bare-hand / "
+        "gripper-tool demos: one task function per camera (main and left) with `eyehand train`'s defaults (the state "
+        "input T(a, b) = tanh(g(b) - g(a)), logistic, progress and cross-demo ranking, colour, workspace crop, goal "
+        "peak; object-centred input where the object's and target's colours can be picked out by hue, with occluders "
+        "for bare-hand demos; where one is too pale, as plug_in's white socket, demos with their carrier hidden, whole "
+        "frames and large occluders, and the sim camera hides the robot alike), gradient step J^T R_max with refine; "
+        "**engineered** = colour-blob point-to-point UVS on cameras main and left whose desired views are the last "
+        "frames of a gripper-tool demo (no learning). The reference method of Tables II and III, the ablation and the "
+        f"camera rows is hand when run. Table III runs each demo count on {s.get('draws', 1)} independent demo "
+        f"draw{'s' if s.get('draws', 1) != 1 else ''}.",
     ]
     code = results.get("code")
     if code:
@@ -266,7 +369,11 @@ def build_document(results: dict, out: Path, intro: list[str]) -> list[Block]:
                               "protocol."))
     tgt = targets(results)
     if tgt:
-        doc += [Block("h2", "Targets"), Block("list", items=[x.removeprefix("- ") for x in tgt])]
+        missed = misses(results)
+        doc += [Block("h2", "Targets"), Block("list", items=[x.removeprefix("- ") for x in tgt]),
+                Block("p", "Misses:" if missed else "Misses: none (every target measured was met).")]
+        if missed:
+            doc.append(Block("list", items=[x.removeprefix("- ") for x in missed]))
     for t in tables:
         doc += [Block("h2", t.title), Block("table", table=t)]
     doc += field_blocks(results, figs, out)

@@ -1,4 +1,5 @@
-"""Statistics of a row's trials (results.json dicts): successes, errors, why trials fell short, servo cost.
+"""Statistics of a row's trials (results.json dicts): successes, errors, why trials fell short, servo
+cost, and a demo count's successes over independent demo draws.
 
 Pure: numbers in, numbers (or short strings) out; the report's tables are made from these.
 """
@@ -60,6 +61,32 @@ def _mean_std(xs: list[float]) -> tuple[float | None, float | None]:
         return None, None
     m = sum(xs) / len(xs)
     return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
+
+
+@dataclass
+class DrawStats:
+    """One demo count's successes over independent demo draws (one row per draw): mean and std over
+    the draws and the worst draw, for pixel successes and 3D within 2 cm."""
+
+    draws: int
+    n: int  # trials per draw (the most of any draw)
+    px_mean: float
+    px_std: float
+    px_worst: int
+    cm2_mean: float
+    cm2_std: float
+    cm2_worst: int
+
+
+def draw_stats(draws: list[RowStats]) -> DrawStats | None:
+    """Over the draws that have trials (a partial run leaves some out); None when none has."""
+    done = [d for d in draws if d.n]
+    if not done:
+        return None
+    px_m, px_s = _mean_std([float(d.px) for d in done])
+    cm_m, cm_s = _mean_std([float(d.cm2) for d in done])
+    return DrawStats(draws=len(done), n=max(d.n for d in done), px_mean=px_m, px_std=px_s,
+                     px_worst=min(d.px for d in done), cm2_mean=cm_m, cm2_std=cm_s, cm2_worst=min(d.cm2 for d in done))
 
 
 def row_stats(trials: list[dict]) -> RowStats:

@@ -1,5 +1,6 @@
-"""`eyehand eval` on a tiny run through the real services: an engineered row and a learned row (a
-tiny model trained on 2 short demos), 2 trials each; the report agrees with results.json."""
+"""`eyehand eval` on a tiny run through the real services: an engineered row and a learned row (the
+recipe: bare-hand demos, cameras main and left, one tiny model per camera trained on 2 short demos
+with train's defaults), 2 trials each; the report agrees with results.json."""
 
 import json
 import re
@@ -9,7 +10,7 @@ import pytest
 
 from schemas.tasks import SUCCESS_3D_M, SUCCESS_PX
 
-TINY = ["--tables", "I", "--tasks", "stack_blocks", "--methods", "tool,engineered", "--trials", "2", "--demos", "2",
+TINY = ["--tables", "I", "--tasks", "stack_blocks", "--methods", "hand,engineered", "--trials", "2", "--demos", "2",
         "--extra-demos", "0", "--epochs", "1", "--max-frames", "20", "--max-steps", "3", "--jobs", "2", "--no-progress"]
 
 
@@ -39,12 +40,13 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     rows = res["plan"]["rows"]
     learned = [k for k, r in rows.items() if r["controller"] == "learned"]
     assert len(learned) == 1 and res["models"][rows[learned[0]]["model_keys"][0]]["train_time_s"] > 0
+    assert [m["camera"] for m in rows[learned[0]]["models"]] == ["main", "left"]
     eng = [t for t in trials if rows[t["row"]]["controller"] == "engineered"]
     assert all(t["j0_moves"] > 0 and t["j0_time_s"] > 0 for t in eng)
 
     md = (out / "report.md").read_text()
     table = table_rows(md, "Table I")
-    assert set(table) == {"stack_blocks: tool", "stack_blocks: engineered"}
+    assert set(table) == {"stack_blocks: hand", "stack_blocks: engineered"}
     for e in res["plan"]["tables"]["I"]:
         mine = [t for t in trials if t["row"] == e["row"]]
         cells = table[e["label"]]
@@ -55,6 +57,7 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     assert sorted(details) == sorted(r["label"] for r in rows.values())  # every row once, with how its trials ended
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
         assert (out / ref).is_file(), ref
+    assert "## Targets" in md and "stack_blocks, hand, 2 demos, 2 cameras" in md  # the recipe's target, on Table I
     # Table I, the details and the field check of the learned row (beside its success)
     assert "took" in md and (out / "report.html").read_text().count("<table>") == 3
     assert set(res["fields"]) == set(learned) and "Field check against the closed loop" in md

@@ -1,59 +1,207 @@
-"""The evaluation plan: rows shared between tables run once, demo sets cover every model, bad input is named."""
+"""The evaluation plan: rows shared between tables run once, demo sets cover every model, the learned
+rows follow today's recipe (train's own defaults, two cameras, carrier-hidden demos for pale colours),
+Table III runs each count on independent demo draws, and bad input is named."""
+
+from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
 
-from tools.eval.plan import QUICK, PlanSettings, build_plan
+from tools.eval.plan import (
+    QUICK,
+    TABLES,
+    DemoSet,
+    ModelSpec,
+    PlanSettings,
+    TrainOptions,
+    build_plan,
+    learned_recipe,
+)
+
+
+def entries_by_label(plan):
+    return {(e.table, e.label): e for es in plan.tables.values() for e in es}
 
 
 def test_full_plan_shares_rows_between_tables():
     plan = build_plan(PlanSettings())
     entries = [e for es in plan.tables.values() for e in es]
-    assert len(plan.rows) < len(entries)  # Table I's stack_blocks tool row is the ablation's default and a camera row
-    by_label = {(e.table, e.label): e.row for e in entries}
-    assert by_label[("ablation", "default (all improvements)")] == by_label[("I", "stack_blocks: tool")]
-    assert by_label[("III", "plug_in: tool, 11 demos")] == by_label[("I", "plug_in: tool")]
-    assert len(plan.tables["I"]) == 4 * 5 and len(plan.tables["II"]) == 7 * 2 and len(plan.tables["III"]) == 3
+    assert len(plan.rows) < len(entries)
+    by_label = {k: e.row for k, e in entries_by_label(plan).items()}
+    hand = by_label[("I", "stack_blocks: hand")]  # the recipe's row is every other table's reference
+    assert by_label[("ablation", "default (all improvements)")] == hand
+    varied = plan.rows[by_label[("II", "change_target1: hand")]]
+    assert varied.key() != hand and varied.models == plan.rows[hand].models  # the same models on a varied scene
+    assert by_label[("cameras", "hand, main+left")] == hand
+    assert by_label[("III", "stack_blocks: hand, 11 demos, draw 0")] == hand
+    assert by_label[("III", "plug_in: hand, 11 demos, draw 0")] == by_label[("I", "plug_in: hand")]
+    # 4 methods per task, and the extra-demos row on stack_blocks only
+    assert len(plan.tables["I"]) == 4 * 4 + 1 and ("I", "stack_blocks: hand, 60 demos") in by_label
+    assert not any("60 demos" in label for t, label in by_label if t == "I" and not label.startswith("stack_blocks"))
+    assert len(plan.tables["II"]) == 7 * 2 and len(plan.tables["III"]) == 2 * 3 * 3
     assert plan.seeds == list(range(10))
+    assert TABLES == tuple(plan.tables) and "carriers" not in TABLES
 
 
 def test_methods_are_what_the_report_says():
     plan = build_plan(PlanSettings(tables=("I",), tasks=("plug_in_6dof",), extra_demos=None))
     rows = {r.method: r for r in plan.rows.values()}
-    paper, tool, eng = rows["paper"], rows["tool"], rows["engineered"]
-    assert paper.step == "pinv" and paper.models[0].train.objective == "paper"
+    paper, hand, tool, eng = rows["paper"], rows["hand"], rows["tool"], rows["engineered"]
+    assert paper.step == "pinv" and paper.cameras == ("main",) and paper.models[0].train.objective == "paper"
     assert paper.models[0].train.antisymmetric is False and paper.models[0].demos.carrier == "hand"
+    assert not paper.models[0].demos.hide_carrier  # the paper's network sees the hand
+    args = paper.models[0].train.cli_args()  # gray whole frames whatever train's defaults would pick
+    assert args[args.index("--colour") + 1] == "gray" and "--no-crop" in args
+    assert args[args.index("--focus") + 1] == "off" and args[args.index("--erase") + 1] == "0"
     assert tool.step == "transpose" and tool.models[0].demos.carrier == "gripper-tool" and tool.models[0].d == 6
-    assert rows["hand"].models[0].demos.carrier == "hand" and rows["hand"].models[0].train == tool.models[0].train
-    assert eng.models == () and eng.goal_demos is not None
+    assert hand.models[0].demos.carrier == "hand" and hand.models[0].train == tool.models[0].train
+    assert hand.cameras == tool.cameras == eng.cameras == ("main", "left")
+    assert [m.camera for m in hand.models] == ["main", "left"]
+    assert eng.models == () and eng.goal_demos is not None and eng.goal_demos.carrier == "gripper-tool"
+
+
+def test_pale_target_tasks_hide_the_carrier_and_leave_focus_to_train():
+    assert learned_recipe("plug_in").hide_carrier and learned_recipe("plug_in_6dof").hide_carrier  # white socket
+    assert not learned_recipe("stack_blocks").hide_carrier and not learned_recipe("screw_driver").hide_carrier
+    plan = build_plan(PlanSettings(tables=("I", "III"), tasks=("plug_in", "stack_blocks"), extra_demos=None))
+    for r in plan.rows.values():
+        for m in r.models:
+            args = m.train.cli_args()
+            if r.method in ("hand", "tool"):
+                assert m.demos.hide_carrier == (r.task == "plug_in"), r.label()
+                assert "--focus" not in args and "--erase" not in args and "--goal-peak" not in args, r.label()
+                assert r.cameras == ("main", "left")
+    assert any(ds.hide_carrier for ds, _, _ in plan.demo_needs().values())
+
+
+def test_train_options_pass_only_what_a_row_sets():
+    args = TrainOptions().cli_args()
+    assert "--focus" not in args and "--erase" not in args and "--goal-peak" not in args
+    args = TrainOptions(focus="off", erase=0, goal_peak=0).cli_args()
+    assert args[args.index("--focus") + 1] == "off" and args[args.index("--erase") + 1] == "0"
+    assert args[args.index("--goal-peak") + 1] == "0"
+
+
+def test_demo_sets_hide_the_carrier_in_demos_generate(tmp_path):
+    from tools.eval.artifacts import demos_args
+
+    hidden = demos_args(DemoSet(task="plug_in", carrier="hand", hide_carrier=True), 3, tmp_path, ["main", "left"])
+    shown = demos_args(DemoSet(task="plug_in", carrier="hand"), 3, tmp_path, ["main"])
+    assert "--hide-carrier" in hidden and "--hide-carrier" not in shown
+    assert hidden[hidden.index("--cameras") + 1] == "main,left"
+
+
+def test_hiding_the_carrier_and_the_goal_peak_switch_decide_the_keys():
+    ds = DemoSet(task="stack_blocks", carrier="hand", seed=1, codec="lossless")
+    assert ds.key() != DemoSet(task="stack_blocks", carrier="hand", seed=1, codec="lossless", hide_carrier=True).key()
+    m = ModelSpec(demos=ds, count=11, camera="left", train=TrainOptions(focus="auto", erase=2))
+    assert m.key() != m.model_copy(update={"train": TrainOptions(focus="auto", erase=2, goal_peak=0)}).key()
+
+
+def test_table_iii_runs_every_count_on_independent_draws():
+    plan = build_plan(PlanSettings(tables=("I", "III"), tasks=("plug_in", "stack_blocks"), draws=3, extra_demos=None))
+    entries = plan.tables["III"]
+    cells = {}
+    for e in entries:
+        r = plan.rows[e.row]
+        cells[(r.task, r.models[0].count, r.models[0].demos.seed)] = e
+    assert set(cells) == {(t, n, d) for t in ("plug_in", "stack_blocks") for n in (1, 5, 11) for d in range(3)}
+    assert len({e.row for e in entries}) == len(entries)  # every draw its own row
+    e = cells[("plug_in", 5, 1)]
+    assert e.label == "plug_in: hand, 5 demos, draw 1" and e.paper == "5"
+    assert all(cells[("stack_blocks", n, d)].paper is None for n in (1, 5, 11) for d in range(3))
+    table1 = {e.label: e.row for e in plan.tables["I"]}
+    assert cells[("stack_blocks", 11, 0)].row == table1["stack_blocks: hand"]
+    assert cells[("plug_in", 11, 0)].row == table1["plug_in: hand"]
+    assert cells[("plug_in", 11, 1)].row != table1["plug_in: hand"]
+    # each draw's counts share one demo set, rendered for the largest; draws share none
+    sets = {(ds.task, ds.seed): n for ds, n, _ in plan.demo_needs().values() if ds.carrier == "hand"
+            and ds.hide_carrier == (ds.task == "plug_in")}
+    assert sets == {(t, d): 11 for t in ("plug_in", "stack_blocks") for d in range(3)}
+
+
+def test_table_iii_follows_the_tasks_asked_for():
+    plan = build_plan(PlanSettings(tables=("III",), tasks=("stack_blocks",), draws=2, demo_counts=(1, 5)))
+    assert {plan.rows[e.row].task for e in plan.tables["III"]} == {"stack_blocks"} and len(plan.tables["III"]) == 3 * 2
+
+
+def test_the_reference_method_is_hand_when_asked_for():
+    def ref(methods):
+        plan = build_plan(PlanSettings(tables=("II",), variations=("background1",), methods=methods))
+        return {plan.rows[e.row].method for e in plan.tables["II"]} - {"engineered"}
+
+    assert ref(("paper", "hand", "tool", "engineered")) == {"hand"}
+    assert ref(("paper", "tool")) == {"tool"} and ref(("paper",)) == {"paper"} and ref(("engineered",)) == {"hand"}
 
 
 def test_demo_sets_cover_the_largest_model_and_every_camera():
-    plan = build_plan(PlanSettings(tables=("III", "cameras"), demo_counts=(1, 5)))
-    needs = {ds.carrier: (n, cams) for ds, n, cams in plan.demo_needs().values() if ds.task == "stack_blocks"}
-    assert needs["gripper-tool"] == (11, ("main", "side"))  # 2-camera rows need side videos; engineered needs demo 0
-    plug = [n for ds, n, _ in plan.demo_needs().values() if ds.task == "plug_in"]
-    assert plug == [11]
+    plan = build_plan(PlanSettings(tables=("III", "cameras"), demo_counts=(1, 5), draws=2))
+    needs = {(ds.carrier, ds.seed): (n, cams) for ds, n, cams in plan.demo_needs().values() if ds.task == "stack_blocks"}
+    assert needs[("hand", 0)] == (11, ("main", "left")) and needs[("hand", 1)] == (11, ("main", "left"))
+    assert needs[("gripper-tool", 0)] == (1, ("main", "left"))  # the engineered rows need demo 0 only
+    plug = sorted((ds.seed, n) for ds, n, _ in plan.demo_needs().values() if ds.task == "plug_in")
+    assert plug == [(0, 11), (1, 11)]
 
 
-def test_ablation_switches_off_one_thing_per_row():
-    plan = build_plan(PlanSettings(tables=("ablation",)))
+ABLATION_FIELDS = ("objective", "input", "antisymmetric", "progress", "crop", "colour", "focus", "erase", "goal_peak")
+
+
+def test_ablation_switches_one_change_back_per_row():
+    plan = build_plan(PlanSettings(tables=("ablation", "I"), tasks=("stack_blocks",)))
     rows = [plan.rows[e.row] for e in plan.tables["ablation"]]
     base = rows[0]
+    assert base.key() == next(e.row for e in plan.tables["I"] if e.label == "stack_blocks: hand")
+    assert base.cameras == ("main", "left") and base.models[0].train == TrainOptions()
+    changed = set()
     for r in rows[1:]:
-        diffs = [k for k in ("objective", "input", "antisymmetric", "progress", "crop") if getattr(r.models[0].train, k)
-                 != getattr(base.models[0].train, k)]
-        # the paper objective also sets antisymmetric explicitly
-        assert len(diffs) + (r.step != base.step) + (r.refine != base.refine) in (1, 2)
+        assert r.cameras == base.cameras and r.models[0].demos == base.models[0].demos
+        diffs = [k for k in ABLATION_FIELDS if getattr(r.models[0].train, k) != getattr(base.models[0].train, k)]
+        diffs += ["step"] * (r.step != base.step) + ["refine"] * (r.refine != base.refine)
+        # the paper objective also sets antisymmetric; whole frames are focus off and no occluders
+        assert len(diffs) == 1 or set(diffs) in ({"objective", "antisymmetric"}, {"focus", "erase"}), diffs
+        changed |= set(diffs)
+    assert changed == set(ABLATION_FIELDS) | {"step", "refine"}
+    by_label = {e.label: plan.rows[e.row] for e in plan.tables["ablation"]}
+    whole = by_label["whole frames (--focus off --erase 0)"].models[0].train.cli_args()
+    assert whole[whole.index("--focus") + 1] == "off" and whole[whole.index("--erase") + 1] == "0"
+    peak = by_label["no goal peak (--goal-peak 0)"].models[0].train.cli_args()
+    assert peak[peak.index("--goal-peak") + 1] == "0" and "--focus" not in peak
+
+
+def test_cameras_table_compares_one_camera_with_two():
+    plan = build_plan(PlanSettings(tables=("cameras",)))
+    assert [(plan.rows[e.row].method, plan.rows[e.row].cameras) for e in plan.tables["cameras"]] == [
+        ("hand", ("main",)), ("hand", ("main", "left")), ("engineered", ("main",)), ("engineered", ("main", "left"))]
 
 
 def test_quick_plan_is_small():
     plan = build_plan(PlanSettings(**QUICK))
     assert len(plan.rows) <= 6 and len(plan.seeds) == 2 and all(m.count <= 3 for m in plan.models().values())
+    assert {r.task for r in plan.rows.values()} == {"stack_blocks"} and len(plan.models()) <= 4
+    assert {ds.seed for ds, _, _ in plan.demo_needs().values()} == {0}  # one draw
 
 
-@pytest.mark.parametrize("field,value", [("tables", ("IV",)), ("tasks", ("juggle",)), ("variations", ("fog",)),
-                                               ("trials", 0), ("demo_counts", (0,))], ids=str)
+def test_estimate_counts_cameras_and_draws(tmp_path):
+    from tools.eval.artifacts import estimate_s
+
+    def est(**kw):
+        s = dict(tables=("III",), tasks=("stack_blocks",), demo_counts=(11,), draws=1)
+        return estimate_s(build_plan(PlanSettings(**{**s, **kw})), tmp_path, 1)
+
+    one = est()
+    three = est(draws=3)
+    assert three["demos_s"] == pytest.approx(3 * one["demos_s"]) and three["train_s"] == pytest.approx(3 * one["train_s"])
+    plan = build_plan(PlanSettings(tables=("cameras",), methods=("hand",)))
+    by_cams = {plan.rows[e.row].cameras: plan.rows[e.row] for e in plan.tables["cameras"] if plan.rows[e.row].models}
+    single = plan.model_copy(update={"rows": {"x": by_cams[("main",)]}})
+    double = plan.model_copy(update={"rows": {"x": by_cams[("main", "left")]}})
+    e1, e2 = estimate_s(single, tmp_path, 1), estimate_s(double, tmp_path, 1)
+    assert e2["demos_s"] == pytest.approx(2 * e1["demos_s"]) and e2["train_s"] == pytest.approx(2 * e1["train_s"])
+    assert e2["trials_s"] > 1.8 * e1["trials_s"]
+
+
+@pytest.mark.parametrize("field,value", [("tables", ("IV",)), ("tables", ("carriers",)), ("tasks", ("juggle",)),
+                                         ("variations", ("fog",)), ("trials", 0), ("demo_counts", (0,))], ids=str)
 def test_bad_settings_name_the_value(field, value):
     with pytest.raises(ValidationError) as e:
         PlanSettings(**{field: value})
@@ -61,8 +209,6 @@ def test_bad_settings_name_the_value(field, value):
 
 
 def test_ablation_rows_reach_the_trainer_and_the_controller():
-    from pathlib import Path
-
     from tools.eval.runner import service_commands
 
     plan = build_plan(PlanSettings(tables=("ablation",)))
@@ -70,27 +216,13 @@ def test_ablation_rows_reach_the_trainer_and_the_controller():
     change = by_label["the paper's input: T(ds) of the state change"]
     args = change.models[0].train.cli_args()
     assert args[args.index("--input") + 1] == "change"
+    models = {"main": Path("m.safetensors"), "left": Path("l.safetensors")}
     fixed = by_label["no refine (fixed trust region)"]
-    ctl = service_commands(fixed, {"main": Path("m.safetensors")}, seed=0)["controller"]
+    ctl = service_commands(fixed, models, seed=0)["controller"]
     assert ctl[ctl.index("--refine") + 1] == "off"
-    default = service_commands(by_label["default (all improvements)"], {"main": Path("m.safetensors")}, seed=0)
+    default = service_commands(by_label["default (all improvements)"], models, seed=0)
     assert "--refine" not in default["controller"]  # the controller's own default (on for learned)
-
-
-def test_carriers_table_pairs_each_carrier_with_and_without_focus():
-    plan = build_plan(PlanSettings(tables=("carriers",), demos=60))
-    rows = [plan.rows[e.row] for e in plan.tables["carriers"]]
-    assert [(r.models[0].demos.carrier, r.cameras, r.models[0].train.focus) for r in rows] == [
-        ("hand", ("main", "side"), "off"), ("hand", ("main", "left"), "auto"),
-        ("gripper-tool", ("main", "side"), "off"), ("gripper-tool", ("main", "left"), "auto")]
-    args = rows[1].models[1].train.cli_args()
-    assert args[args.index("--focus") + 1] == "auto" and args[args.index("--erase") + 1] == "2"
-    whole = rows[0].models[0].train.cli_args()  # explicit, since train's defaults follow the demos' sidecars
-    assert whole[whole.index("--focus") + 1] == "off" and whole[whole.index("--erase") + 1] == "0"
-    tool = rows[3].models[0].train.cli_args()
-    assert tool[tool.index("--erase") + 1] == "0"  # occluders cost the tool precision
-    needs = {ds.carrier: cams for ds, _, cams in plan.demo_needs().values()}
-    assert needs == {"hand": ("main", "left", "side"), "gripper-tool": ("main", "left", "side")}
+    assert {"camera-main", "camera-left"} <= set(default)
 
 
 def test_a_carrier_hidden_model_gets_a_camera_that_hides_the_robot(tmp_path):
@@ -98,13 +230,13 @@ def test_a_carrier_hidden_model_gets_a_camera_that_hides_the_robot(tmp_path):
 
     from tools.eval.runner import service_commands
 
-    plan = build_plan(PlanSettings(tables=("ablation",)))
-    row = next(plan.rows[e.row] for e in plan.tables["ablation"] if e.label == "default (all improvements)")
-    assert row.controller == "learned"
+    plan = build_plan(PlanSettings(tables=("I",), tasks=("plug_in",), methods=("hand",)))
+    [row] = plan.rows.values()
+    assert row.controller == "learned" and row.models[0].demos.hide_carrier
     hidden, shown = tmp_path / "h.safetensors", tmp_path / "s.safetensors"
     for path, flag in ((hidden, True), (shown, False)):
         path.write_bytes(b"")
         (tmp_path / f"{path.name}.json").write_text(json.dumps({"input": {"carrier_hidden": flag}}))
-    cams = {c: service_commands(row, {c: m for c in row.cameras}, seed=0)[f"camera-{row.cameras[0]}"]
-            for c, m in (("hidden", hidden), ("shown", shown))}
-    assert "--hide-carrier" in cams["hidden"] and "--hide-carrier" not in cams["shown"]
+    for model, want in ((hidden, True), (shown, False)):
+        cmds = service_commands(row, {c: model for c in row.cameras}, seed=0)
+        assert all(("--hide-carrier" in cmds[f"camera-{c}"]) == want for c in row.cameras)

@@ -53,3 +53,91 @@ def test_field_blocks_set_each_rows_field_beside_its_success(tmp_path):
     img = cv2.imread(str(png))
     assert img is not None and img.shape[0] > 200 and img.std() > 5  # a drawn plot, not a blank image
     assert field_blocks({"trials": [], "plan": {"rows": {}}}, figs, tmp_path) == []
+
+
+def test_draw_stats_over_draws_leave_out_draws_without_trials():
+    from tools.eval.stats import draw_stats
+
+    draws = [row_stats([trial(4.0, 1.5)] * 3 + [trial(50.0, 5.0)]), row_stats([trial(4.0, 5.0)] * 1 + [trial(50.0, 1.5)] * 3),
+             row_stats([])]
+    ds = draw_stats(draws)
+    assert (ds.draws, ds.n, ds.px_mean, ds.px_std, ds.px_worst) == (2, 4, 2.0, 1.0, 1)
+    assert (ds.cm2_mean, ds.cm2_std, ds.cm2_worst) == (3.0, 0.0, 3)
+    assert draw_stats([row_stats([])]) is None
+
+
+def synthetic_results(successes: dict[str, tuple[int, int]], **settings) -> dict:
+    """results.json of a real plan whose rows (by table label) end with (pixel, 2 cm) successes of 10."""
+    from tools.eval.pipeline import plan_json
+    from tools.eval.plan import PlanSettings, build_plan
+
+    s = PlanSettings(**{**dict(tables=("I", "II", "III"), tasks=("plug_in", "stack_blocks"),
+                               variations=("change_target1",), methods=("hand", "engineered"), extra_demos=None),
+                        **settings})
+    plan = plan_json(build_plan(s))
+    rows = {e["label"]: e["row"] for es in plan["tables"].values() for e in es}
+    trials = []
+    for label, (px, cm2) in successes.items():
+        trials += [dict(trial(4.0 if i < px else 50.0, 1.5 if i < cm2 else 5.0), row=rows[label], moves=8)
+                   for i in range(10)]
+    return {"plan": plan, "trials": trials, "models": {}, "settings": s.model_dump(mode="json")}
+
+
+# stack_blocks 11 demos: 2 cm successes 9, 7, 8 over the draws (mean 8: met); plug_in 11 demos: pixel
+# successes 6, 7, 5 (mean 6 of the 7 needed); plug_in grows with the count, stack_blocks falls
+RUN = {"stack_blocks: hand, 11 demos, draw 0": (9, 9), "stack_blocks: hand, 11 demos, draw 1": (8, 7),
+       "stack_blocks: hand, 11 demos, draw 2": (8, 8),
+       "stack_blocks: hand, 5 demos, draw 0": (9, 9), "stack_blocks: hand, 5 demos, draw 1": (9, 9),
+       "stack_blocks: hand, 5 demos, draw 2": (9, 9),
+       "plug_in: hand, 11 demos, draw 0": (6, 2), "plug_in: hand, 11 demos, draw 1": (7, 2),
+       "plug_in: hand, 11 demos, draw 2": (5, 2),
+       "plug_in: hand, 1 demos, draw 0": (1, 0), "plug_in: hand, 1 demos, draw 1": (0, 0),
+       "plug_in: hand, 1 demos, draw 2": (2, 0),
+       "change_target1: hand": (6, 3), "change_target1: engineered": (2, 2)}
+
+
+def test_table_iii_summary_is_mean_std_and_worst_over_draws():
+    from tools.eval.report import build_tables
+
+    tables = {t.key: t for t in build_tables(synthetic_results(RUN))}
+    assert list(tables)[list(tables).index("III") + 1] == "III-draws"  # beside the per-row table
+    summary = {r[0]: dict(zip(tables["III-draws"].header, r, strict=True)) for r in tables["III-draws"].rows}
+    stack = summary["stack_blocks: hand, 11 demos"]
+    assert (stack["draws"], stack["3D<2cm"], stack["worst draw 3D<2cm"]) == ("3", "8.0±0.8/10", "7/10")
+    assert (stack["success px<20"], stack["worst draw px<20"], stack["paper: successes"]) == ("8.3±0.5/10", "8/10", "")
+    plug = summary["plug_in: hand, 11 demos"]
+    assert (plug["success px<20"], plug["worst draw px<20"], plug["paper: successes"]) == ("6.0±0.8/10", "5/10", "6/10")
+    assert summary["plug_in: hand, 1 demos"]["paper: successes"] == "1/10"
+    assert summary["stack_blocks: hand, 1 demos"]["draws"] == "-"  # not run: no numbers, not zeros
+    per_row = {r[0]: r for r in tables["III"].rows}
+    assert per_row["plug_in: hand, 5 demos, draw 1"][-2] == "2/10"  # the paper's count beside each plug_in draw
+    assert per_row["stack_blocks: hand, 5 demos, draw 1"][-2] == ""
+
+
+def test_targets_state_the_measured_number_and_met_or_not():
+    from tools.eval.report import misses, targets
+
+    results = synthetic_results(RUN)
+    lines = targets(results)
+    assert ("- stack_blocks, hand, 11 demos, 2 cameras: 8.0/10 within 2 cm (mean over 3 Table III draws; "
+            "target at least 8/10): met") in lines
+    assert ("- plug_in, hand, 11 demos, 2 cameras: 6.0/10 within 20 px (mean over 3 Table III draws; "
+            "target at least 7/10): not met") in lines
+    assert "- Table II change_target1 (hand): 6/10 within 20 px (paper 5/10), 3/10 within 2 cm: met" in lines
+    grow = {line.split(":")[0]: line for line in lines if line.startswith("- Table III")}
+    assert grow["- Table III plug_in"].endswith(": met") and "1 demos 1.0/10, 11 demos 6.0/10" in grow["- Table III plug_in"]
+    # stack_blocks: 9 within 2 cm with 5 demos, 8 with 11 (its 1-demo rows were not run: left out)
+    assert grow["- Table III stack_blocks"].endswith("not met")
+    assert misses(results) == ["- plug_in, hand, 11 demos, 2 cameras: 1.0 of 10 trials short",
+                               "- Table III stack_blocks: successes grow with the demo count: falls by 1.0 from 5 to 11 demos"]
+
+
+def test_targets_of_a_partial_run_skip_what_it_did_not_run():
+    from tools.eval.report import misses, targets
+
+    # Table I only: the recipe targets read Table I's row; plug_in was planned but not run
+    results = synthetic_results({"stack_blocks: hand": (9, 7)}, tables=("I",))
+    assert targets(results) == ["- stack_blocks, hand, 11 demos, 2 cameras: 7.0/10 within 2 cm (Table I; target at "
+                                "least 8/10): not met"]
+    assert misses(results) == ["- stack_blocks, hand, 11 demos, 2 cameras: 1.0 of 10 trials short"]
+    assert targets(synthetic_results({}, tables=("I",))) == []
