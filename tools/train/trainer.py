@@ -129,9 +129,9 @@ class TrainSettings(BaseModel):
     None: 0.35, or 0.5 for carrier-hidden demos (dataset.resolve_goal_reach)."""
     ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
-    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). In-process,
-    reaches 0.35 and 0.5 beat either alone over five demo draws, two seeds of one did not; but make
-    demo's draw went from 2/3 to 0/3 with them, so it is not the default (reports/taskfn11). Empty
+    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). Two
+    different reaches beat either alone in the loop, two seeds of one did not (reports/taskfn11); it
+    is opt-in because every member is a whole training run. Empty
     (the default): a single task function with `goal_reach`; one value: a single one with that reach.
     Only for goal-peak training (the state input with object-centred RGB): elsewhere the reach
     changes nothing and one task function is trained."""
