@@ -151,8 +151,10 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
 
 
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
-COST_DEMO_S_PER_FRAME = 0.08  # one camera, 580 px, no shadows, incl. video encoding
-COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking)
+COST_DEMO_S_PER_FRAME = 0.045  # one camera, 580 px, no shadows, incl. video encoding
+COST_HIDDEN_DEMO_FACTOR = 1.6  # --hide-carrier renders a segmentation pass per frame as well
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking), 1 thread
+DEMO_FRAMES = 90  # a rendered demo's typical length: demos end when the task is done, before max_frames
 COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # per trial, 60 servo steps, one camera (cameras multiply it)
 COST_ROW_START_S = 8.0
 
@@ -165,9 +167,10 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
         info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
         if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
             rendered = {"main"} | set(cams) | set(info["cameras"])  # ensure_demos always renders main
-            demos += max(n, info["count"]) * len(rendered) * ds.max_frames * COST_DEMO_S_PER_FRAME
+            demos += (max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
+                      * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier else 1.0))
     # one model per camera (plan.models), each trained on its own camera's videos
-    train = sum(m.count * m.demos.max_frames * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
+    train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())
