@@ -50,6 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "input settings) instead of training this tag's: R and the goal gap averaged over the members")
     p.add_argument("--table", action="store_true",
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
+    p.add_argument("--task", default=None,
+                   help="--by-start: the task of the runs, for starts their trials did not record (default stack_blocks)")
+    p.add_argument("--by-start", action="store_true",
+                   help="like --table, but per draw and seeded start over all the runs given: how far out the start "
+                        "is, how many runs succeeded from it, and where and why the others stopped")
 
 
 def _model_path(out: Path, draw: Path, cam: str) -> Path:
@@ -130,7 +135,7 @@ def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: 
             rig.close()
         e = res.end
         rows.append({"seed": seed, "stop": res.stop_reason, "moves": res.moves, "j0_moves": res.j0_moves,
-                     "px": e.pixel_error, "cm": e.error_3d_m * 100})
+                     "px": e.pixel_error, "cm": e.error_3d_m * 100, "start_cm": res.start.error_3d_m * 100})
     return rows
 
 
@@ -171,7 +176,55 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def start_distances_cm(robot: str, task: str, seeds) -> dict[int, float]:
+    """How far each seeded start puts the object from its goal (results from before trials kept it)."""
+    from services.scene import SceneSpec, World
+
+    return {s: World(SceneSpec(robot=robot, task=task, seed=s)).errors().metric_m * 100 for s in seeds}
+
+
+def by_start(results: list[dict], start_cm: dict[int, float] | None = None) -> str:
+    """Markdown: per draw and seeded start, over every run given, successes within 2 cm, then the
+    failures' stop reasons and median end, and whether they ended further out than they started.
+    `start_cm`: seed -> start distance, for trials that did not record theirs."""
+    cells: dict[tuple[str, int], list[dict]] = {}
+    for res in results:
+        for d in res["draws"]:
+            for t in d.get("trials", []):
+                cells.setdefault((Path(d["draw"]).name, t["seed"]), []).append(t)
+    lines = ["| draw | start | start distance | within 2 cm | failures: stops | failures: median end | failures ending further out |",
+             "|---|---|---|---|---|---|---|"]
+    further = failed = 0
+    for (draw, seed), ts in sorted(cells.items()):
+        start = ts[0].get("start_cm", (start_cm or {}).get(seed))
+        ok = [judge(t["px"], t["cm"] / 100)["success_3d_2cm"] for t in ts]
+        bad = [t for t, o in zip(ts, ok, strict=True) if not o]
+        stops: dict[str, int] = {}
+        for t in bad:
+            stops[t["stop"]] = stops.get(t["stop"], 0) + 1
+        out = sum(t["cm"] > start for t in bad) if start is not None else None
+        failed += len(bad)
+        further += out or 0
+        where = f"{np.median([t['cm'] for t in bad]):.1f} cm" if bad else "-"
+        start_text = "-" if start is None else f"{start:.1f} cm"
+        out_text = "-" if out is None or not bad else f"{out}/{len(bad)}"
+        stop_text = ", ".join(f"{k} {v}" for k, v in sorted(stops.items())) or "-"
+        lines.append(f"| {draw} | {seed} | {start_text} | {sum(ok)}/{len(ts)} | {stop_text} | {where} | {out_text} |")
+    lines.append(f"\nFailures that ended further from the goal than they started: {further} of {failed}.")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.by_start:
+        results = [json.loads(Path(p).read_text()) for p in args.draws]
+        seeds = {t["seed"] for r in results for d in r["draws"] for t in d.get("trials", []) if "start_cm" not in t}
+        robots = {r.get("robot", "arm6") for r in results}
+        if len(robots) > 1:
+            print(f"eyehand lab: --by-start compares starts of one robot, got {sorted(robots)}", file=sys.stderr)
+            return 2
+        task = args.task or "stack_blocks"
+        print(by_start(results, start_distances_cm(robots.pop(), task, sorted(seeds)) if seeds else None))
+        return 0
     if args.table:
         print(table([json.loads(Path(p).read_text()) for p in args.draws]))
         return 0

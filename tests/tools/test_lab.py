@@ -1,6 +1,6 @@
 import argparse
 
-from tools.lab import summarise, table
+from tools.lab import by_start, start_distances_cm, summarise, table
 
 
 def _draw(name, cm2, field_cm):
@@ -17,6 +17,22 @@ def test_summary_and_table_give_mean_and_worst_draw():
     md = table([{"tag": "r", "draws": draws, "summary": s}])
     assert "| r | a | 9/10 | 9/10 | 9/10 | 1.0 cm | 40 | 2 (1) | 0.0 cm | 1.0% | 0.90 |" in md
     assert "| r | mean (worst) | 7.5 (6) |" in md
+
+
+def test_by_start_pools_runs_per_draw_and_start_and_says_where_failures_went():
+    def run(ends):  # one draw "a", starts 0 and 1 from 12 cm; failures past 2 cm
+        return {"draws": [{"draw": "/x/a", "trials": [
+            {"seed": s, "cm": cm, "px": 5.0 if cm < 2 else 90.0, "stop": "converged" if cm < 2 else "local_optimum",
+             "start_cm": 12.0} for s, cm in enumerate(ends)]}]}
+    md = by_start([run([1.0, 20.0]), run([1.5, 8.0])])
+    assert "| a | 0 | 12.0 cm | 2/2 | - | - | - |" in md
+    assert "| a | 1 | 12.0 cm | 0/2 | local_optimum 2 | 14.0 cm | 1/2 |" in md
+    assert md.endswith("Failures that ended further from the goal than they started: 1 of 2.")
+
+
+def test_start_distances_come_from_the_seeded_scene():
+    far = start_distances_cm("arm6", "stack_blocks", [0, 4])
+    assert 5 < far[0] < far[4] < 25  # seeded starts lie 9-17 cm out; seed 4 is the farther
 
 
 def test_servo_args_reach_the_servo_on_top_of_the_controllers_defaults():
