@@ -56,7 +56,7 @@ def test_bad_train_or_servo_options_are_named_before_any_training():
     from tools.lab import check_options
 
     assert check_options(["--time-budget", "0"], ["--goal-tolerance", "0.3"], 60) is None
-    assert "goal_reach" in check_options(["--goal-reach", "0.6"], [], 60)
+    assert "goal_reach" in check_options(["--goal-reach", "1.5"], [], 60)
     assert check_options([], ["--goal-tolerance", "2"], 60).startswith("--servo-args")
     assert check_options(["--no-such"], [], 60).startswith("--train-args")
 

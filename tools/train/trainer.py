@@ -124,10 +124,11 @@ class TrainSettings(BaseModel):
     the last frames of each demo with the object moved out of its goal score lower."""
     goal_frames: int = Field(3, ge=1, le=30)
     """How many of each demo's last frames show the object at its goal (demos end there)."""
-    goal_reach: float | None = Field(None, gt=0, le=0.5)
-    """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near).
-    None: 0.35, or 0.5 for carrier-hidden demos (dataset.resolve_goal_reach)."""
-    ensemble: tuple[Annotated[float, Field(gt=0, le=0.5)], ...] = Field((), max_length=4)
+    goal_reach: float | None = Field(None, gt=0, le=1.0)
+    """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near);
+    past about a half, far copies carry the object out of the input, ranked below the nearer copy still
+    in it. None: 0.35, or 0.5 for carrier-hidden demos (dataset.resolve_goal_reach)."""
+    ensemble: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] = Field((), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
     them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). Two
     different reaches beat either alone in the loop, two seeds of one did not (reports/taskfn11); it

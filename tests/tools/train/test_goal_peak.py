@@ -33,6 +33,15 @@ def test_displace_moves_the_object_and_fills_its_old_place():
     assert (up[:, 20:24, 14:24] == f[0][:, 12:16, 14:24]).all()  # moved down over the target
 
 
+def test_a_move_past_the_edge_carries_the_object_out_of_the_input():
+    """Reaches past about half the side: the far copy shows the object cut by the edge, or not at all."""
+    f = _scene()
+    m = torch.from_numpy(object_masks(f, (RED, BLUE)))
+    part, gone = (displace(torch.from_numpy(f), m, np.array([[0, dx]]))[0].numpy()[None] for dx in (20, 40))
+    assert 0 < object_masks(part, (RED, BLUE))[0].sum() < m.sum()
+    assert object_masks(gone, (RED, BLUE))[0].sum() == 0 and (gone[0][:, 20:30, 10:30] == f[0][:, 20:30, 10:30]).all()
+
+
 def test_displace_scales_the_object_about_its_centre():
     f = _scene()
     m = torch.from_numpy(object_masks(f, (RED, BLUE)))
