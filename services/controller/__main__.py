@@ -56,9 +56,6 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")
     g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
                    help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
-    g.add_argument("--gap-step", choices=["on", "off"], default="on" if UVSSettings.model_fields["gap_step"].default else "off",
-                   help="learned, models with a goal level: size each step by what J predicts it takes to gain the "
-                        "goal gap left, within the trust region (default %(default)s: every step the trust region long)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -70,8 +67,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
                        use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach,
-                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps,
-                       gap_step=args.gap_step == "on")
+                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

@@ -226,11 +226,6 @@ class UVSSettings(BaseModel):
     """Servo steps that leave a view (``unseen``), each undone like a bad step, before the servo returns
     to the best pose and stops lost_view; near the goal a step past it can sink the block behind the
     target in one view, which the next, shorter step corrects."""
-    gap_step: bool = False
-    """Reward target with goal gaps: a step is only as long as J predicts it takes to gain what the goal
-    gap says is left (the views' mean gap over J's mean reward per unit move along the step), within
-    the trust region and at least its smallest scale. Near the goal a full-length step overshoots it;
-    far out the gap is saturated and every step is the trust region long, as without it."""
     reprobe_after: int = Field(1, ge=1, le=100)
     """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
@@ -714,21 +709,8 @@ class UVS:
         if self.settings.target == "reward":
             # R_max = ones asks for more change than any move gives, and a learned (saturating) R's
             # J holds direction, not size: every step is the trust region long; bad steps shrink it.
-            return dq * (self._gap_length(dq / norm, bound) / norm)
+            return dq * (bound / norm)
         return dq * (bound / norm) if norm > bound else dq
-
-    def _gap_length(self, unit: np.ndarray, bound: float) -> float:
-        """Reward target: the step length along ``unit``: the trust region, or with ``gap_step`` what J
-        predicts it takes to gain the views' mean goal gap (where the gap is off tanh's flat end, so
-        it measures what is left), never under the smallest trust region."""
-        s = self.settings
-        if not s.gap_step or self._gap is None:
-            return bound
-        left = float(self._gap.mean())
-        gain = float((self.J @ unit).mean())  # predicted mean reward per unit move
-        if left >= _GAP_SATURATED or gain <= 0:
-            return bound
-        return min(bound, max(left / gain, s.min_scale * s.max_step))
 
     def _next_servo_move(self) -> Move | None:
         s = self.settings

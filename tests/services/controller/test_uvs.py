@@ -661,47 +661,6 @@ def test_a_goal_gap_stops_converged_within_its_tolerance_and_sooner():
     assert np.median(with_gap) < np.median(without), (with_gap, without)
 
 
-def _first_step(settings: UVSSettings, A: np.ndarray, gap: float) -> np.ndarray:
-    uvs = UVS(settings, n_joints=3, d=3)
-    uvs.set_goal_gap(np.full(3, gap))
-    while True:
-        m = uvs.next_move()
-        if m.kind == "step":
-            return m.dq
-        uvs.observe(m.dq, A @ m.dq, np.full(3, gap))
-
-
-def test_a_gap_step_is_as_long_as_j_predicts_it_takes_to_gain_the_gap():
-    A = 20.0 * np.eye(3)  # mean reward 20/sqrt(3) per unit move along the gradient step (1, 1, 1)/sqrt(3)
-    on = UVSSettings(gap_step=True)
-    dq = _first_step(on, A, 0.3)
-    gain = float((A @ (dq / np.linalg.norm(dq))).mean())
-    assert np.linalg.norm(dq) == pytest.approx(0.3 / gain) and np.linalg.norm(dq) < on.max_step
-    # far out (the gap on tanh's flat end) and without the switch: the trust region, as before
-    assert np.linalg.norm(_first_step(on, A, 0.995)) == pytest.approx(on.max_step)
-    assert np.linalg.norm(_first_step(UVSSettings(), A, 0.3)) == pytest.approx(on.max_step)
-    # never shorter than the smallest trust region, never longer than the trust region
-    assert np.linalg.norm(_first_step(on, 10 * A, 0.25)) == pytest.approx(on.min_scale * on.max_step)
-    assert np.linalg.norm(_first_step(on, 0.1 * A, 0.9)) == pytest.approx(on.max_step)
-
-
-def test_gap_steps_converge_at_the_goal_without_overshooting_it():
-    """On the saturating plant a full-length step near the goal overshoots (a bad step: undo and
-    re-probe); sized by the gap, the runs converge in no more moves and with fewer undos."""
-    moves, undos = {}, {}
-    for flag in (False, True):
-        for q0 in starts(6, seed=3):
-            s = UVSSettings(refine=True, max_steps=60, patience=60, min_scale=0.05, gap_step=flag)
-            uvs = UVS(s, n_joints=3, d=3)
-            trace = closed_loop(uvs, q0, saturating_plant, to_goal=goal_gap)
-            assert uvs.stop_reason == "converged"
-            assert_bounded(trace, s.max_step)
-            moves.setdefault(flag, []).append(len(trace.moves))
-            undos.setdefault(flag, []).append(sum(m.kind == "return" for m in trace.moves))
-    assert np.median(moves[True]) <= np.median(moves[False]), moves
-    assert sum(undos[True]) < sum(undos[False]), undos
-
-
 Q_FALSE = Q_GOAL + np.array([0.12, 0.0, 0.0])  # the base turned: the gripper about 8 cm off
 X_FALSE = fk(Q_FALSE)
 
