@@ -51,10 +51,6 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="SHARE", help="learned: a move that leaves a view showing under this share of the object's "
                    "pixels at the goal (where the models know them) is undone, and --unseen-steps of those stop "
                    "lost_view at the best pose (e.g. 0.25; default %(default)s: off)")
-    g.add_argument("--gone-share", type=float, default=UVSSettings.model_fields["gone_share"].default, metavar="SHARE",
-                   help="learned: a move after which every camera shows under this share of the object's pixels at "
-                        "the goal (where the models know them) took the object out of all views: back to the best "
-                        "pose, stop lost_view (default %(default)s; 0: never)")
     g.add_argument("--unseen-steps", type=int, default=UVSSettings.model_fields["unseen_steps"].default, metavar="N",
                    help="learned: servo steps that leave a view (under --min-object-share), each undone like a bad "
                    "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")
@@ -71,8 +67,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
                        use_goal_gap=args.goal_gap == "auto", escapes=args.escapes, escape_reach=args.escape_reach,
-                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps,
-                       gone_share=args.gone_share)
+                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

@@ -108,17 +108,6 @@ def check_in_view(rig: Rig, min_share: float) -> None:
                                   for c, v in low.items()))
 
 
-class GoneFromViews(Exception):
-    """No camera's task-function input shows the object any more: the rewards mean nothing there."""
-
-
-def gone_from_views(rig: Rig, share: float) -> bool:
-    """Every view of the last reward showed under `share` of the object's goal pixels (False where a
-    view cannot tell, or with share 0)."""
-    shares = list((getattr(rig, "last_object_share", None) or {}).values())
-    return share > 0 and bool(shares) and all(v is not None and v < share for v in shares)
-
-
 class LearnedTaskFunction:
     """The learned reward: r = R(a -> b) from the reward service."""
 
@@ -312,13 +301,11 @@ def run_servo(
         applied = settled.q[idx] - q0[idx]
         try:
             r = task_function.observe(rig, a, b)
-            if gone_from_views(rig, settings.gone_share):
-                raise GoneFromViews(f"every camera shows under {100 * settings.gone_share:.0f}% of the object")
             check_in_view(rig, settings.min_object_share)
             gap = to_goal(rig)
             t4 = time.perf_counter()
             desired = task_function.desired(b)
-        except (FeatureError, GoneFromViews) as exc:  # blobs lost (engineered), or the object left every view
+        except FeatureError as exc:  # the engineered baseline lost its blobs (occlusion, out of view)
             log.warning("object out of view (%s): back to the best pose, then stop", exc)
             uvs.lost_view(applied)
             r, gap, desired, t4 = np.zeros(uvs.d), None, None, time.perf_counter()

@@ -222,11 +222,6 @@ class UVSSettings(BaseModel):
     that near the goal; a block half behind a finger keeps more. 0 (the default): never checked, as
     with 0.25 trials that leave a view on their way (escape excursions, long detours) and succeed
     without the check stopped lost_view (reports/taskfn11)."""
-    gone_share: float = Field(0.02, ge=0.0, le=1.0)
-    """Reward target: a move after which every view shows under this share of the object's pixels at the
-    goal (where the reward service can tell) took the object out of all the views: the rewards mean
-    nothing there (a model's input without the object scored near its goal level, closer than a far
-    pose that shows it), so the servo returns to the best pose and stops lost_view. 0: never checked."""
     unseen_steps: int = Field(3, ge=0, le=100)
     """Servo steps that leave a view (``unseen``), each undone like a bad step, before the servo returns
     to the best pose and stops lost_view; near the goal a step past it can sink the block behind the

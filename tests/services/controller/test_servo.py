@@ -148,27 +148,8 @@ def test_when_the_object_leaves_a_models_input_the_learned_servo_returns_and_say
 
     on = UVSSettings(refine=True, max_steps=60, min_object_share=0.25)
     assert run_servo(Unknown(), LearnedTaskFunction(), on).stop_reason == "converged"
-    off = UVSSettings(refine=True, max_steps=60, gone_share=0)  # neither check
+    off = UVSSettings(refine=True, max_steps=60)  # the default: not checked
     assert run_servo(CroppedPotentialRig(), LearnedTaskFunction(), off).stop_reason == "converged"
-
-
-def test_a_move_that_takes_the_object_out_of_every_view_stops_lost_view_at_the_best_pose():
-    """The default check: with no view showing the object the rewards mean nothing, so the servo goes
-    back to the best pose it saw (where the object was in view) and says why it stopped."""
-    from services.controller.servo import LearnedTaskFunction
-
-    rig = CroppedPotentialRig()
-    res = run_servo(rig, LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60))
-    assert res.stop_reason == "lost_view" and res.records[-1].kind == "return"
-    assert rig.f(rig.qv)[0] <= rig.EDGE_PX  # back where the object is seen
-    # one view still showing it is no loss of every view: its reward still leads
-    class OneSees(CroppedPotentialRig):
-        def reward(self, a, b):
-            r = super().reward(a, b)
-            self.last_object_share = {**self.last_object_share, "left": 1.0}
-            return r
-
-    assert run_servo(OneSees(), LearnedTaskFunction(), UVSSettings(refine=True, max_steps=60)).stop_reason == "converged"
 
 
 def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
