@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "input settings) instead of training this tag's: R and the goal gap averaged over the members")
     p.add_argument("--table", action="store_true",
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
-    p.add_argument("--task", default=None,
+    p.add_argument("--task", default="stack_blocks",
                    help="--by-start: the task of the runs, for starts their trials did not record (default stack_blocks)")
     p.add_argument("--by-start", action="store_true",
                    help="like --table, but per draw and seeded start over all the runs given: how far out the start "
@@ -222,8 +222,7 @@ def run(args: argparse.Namespace) -> int:
         if len(robots) > 1:
             print(f"eyehand lab: --by-start compares starts of one robot, got {sorted(robots)}", file=sys.stderr)
             return 2
-        task = args.task or "stack_blocks"
-        print(by_start(results, start_distances_cm(robots.pop(), task, sorted(seeds)) if seeds else None))
+        print(by_start(results, start_distances_cm(robots.pop(), args.task, sorted(seeds)) if seeds else None))
         return 0
     if args.table:
         print(table([json.loads(Path(p).read_text()) for p in args.draws]))

@@ -48,9 +48,7 @@ def _train_s(results: dict, row: dict) -> float | None:
 
 
 def build_tables(results: dict) -> list[Table]:
-    by_row: dict[str, list[dict]] = {}
-    for t in results["trials"]:
-        by_row.setdefault(t["row"], []).append(t)
+    by_row = _by_row(results)
     out = []
     for key, entries in results["plan"]["tables"].items():
         header = ["row", "success px<20", "3D<1cm", "3D<2cm", "px error (successes)", "px error (all)", "3D error cm",
@@ -190,15 +188,13 @@ TABLE_III_MEASURE = {"stack_blocks": "cm2", "plug_in": "px"}
 """What Table III's growth is judged on, per task: its recipe target's measure (else pixels)."""
 
 
-def _recipe_successes(results: dict, by_row: dict, task: str, attr: str) -> tuple[float, int, str] | None:
-    """The hand recipe row's successes at the run's demos per model: the mean over Table III's draws,
-    else Table I's row; None when neither has trials."""
+def _recipe_successes(results: dict, by_row: dict, draws: dict, task: str, attr: str) -> tuple[float, int, str] | None:
+    """The hand recipe row's successes at the run's demos per model: the mean over Table III's draws
+    (`draws`: (task, method, count) -> DrawStats), else Table I's row; None when neither has trials."""
     demos = results.get("settings", {}).get("demos")
-    for (t, method, count), g in draw_groups(results, by_row).items():
-        ds = draw_stats(g["draws"])
-        if (t, method, count) == (task, "hand", demos) and ds is not None:
-            mean = ds.px_mean if attr == "px" else ds.cm2_mean
-            return mean, ds.n, f"mean over {ds.draws} Table III draw{'s' if ds.draws > 1 else ''}"
+    ds = draws.get((task, "hand", demos))
+    if ds is not None:
+        return getattr(ds, f"{attr}_mean"), ds.n, f"mean over {ds.draws} Table III draw{'s' if ds.draws > 1 else ''}"
     for _e, st in _find(results, "I", lambda r, e: r["task"] == task and r["method"] == "hand"
                         and _count(r) == demos and len(r["cameras"]) == 2, by_row):
         if st.n:
@@ -209,10 +205,11 @@ def _recipe_successes(results: dict, by_row: dict, task: str, attr: str) -> tupl
 def check_targets(results: dict) -> list[TargetCheck]:
     """The issue's targets, checked on the measured numbers; rows a partial run lacks are skipped."""
     by_row = _by_row(results)
+    draws = {k: ds for k, g in draw_groups(results, by_row).items() if (ds := draw_stats(g["draws"])) is not None}
     demos = results.get("settings", {}).get("demos")
     checks = []
     for task, attr, share in RECIPE_TARGETS:
-        got = _recipe_successes(results, by_row, task, attr)
+        got = _recipe_successes(results, by_row, draws, task, attr)
         if got is None:
             continue
         mean, n, source = got
@@ -230,16 +227,14 @@ def check_targets(results: dict) -> list[TargetCheck]:
                                   f"{st.px}/{st.n} within 20 px (paper {p[1]}/10), {st.cm2}/{st.n} within 2 cm",
                                   st.px >= need - 1e-9, f"{need - st.px:g} pixel successes short of the paper's"))
     by_task: dict[str, list[tuple[int, DrawStats]]] = {}
-    for (task, _method, count), g in draw_groups(results, by_row).items():
-        ds = draw_stats(g["draws"])
-        if ds is not None:
-            by_task.setdefault(task, []).append((count, ds))
+    for (task, _method, count), ds in draws.items():
+        by_task.setdefault(task, []).append((count, ds))
     for task, got in by_task.items():
         if len(got) < 2:
             continue
         got.sort(key=lambda x: x[0])
         attr = TABLE_III_MEASURE.get(task, "px")
-        means = [(c, ds.px_mean if attr == "px" else ds.cm2_mean, ds.n) for c, ds in got]
+        means = [(c, getattr(ds, f"{attr}_mean"), ds.n) for c, ds in got]
         drops = [(a, b, ma - mb) for (a, ma, _), (b, mb, _) in zip(means, means[1:], strict=False) if mb < ma - 1e-9]
         grows = not drops and means[-1][1] > means[0][1] + 1e-9
         short = ("; ".join(f"falls by {d:.1f} from {a} to {b} demos" for a, b, d in drops) if drops
@@ -408,9 +403,7 @@ def field_blocks(results: dict, figs: Path, out: Path) -> list[Block]:
     fields = results.get("fields") or {}
     if not fields:
         return []
-    by_row: dict[str, list[dict]] = {}
-    for t in results["trials"]:
-        by_row.setdefault(t["row"], []).append(t)
+    by_row = _by_row(results)
     rows, keys, points = [], [], []
     for rk, f in fields.items():
         st = row_stats(by_row.get(rk, []))

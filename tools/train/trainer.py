@@ -580,6 +580,12 @@ def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[
     return None if check is None else _diagnostic("field check", *check, model, pre, task, sizes, notes, level)
 
 
+def _runner_field_check(runner, s: TrainSettings, notes: list[str]) -> dict | None:
+    """The field check of a finished runner (an ensemble, or a member taken as the model)."""
+    check = _field_run(runner.metadata.get("task"), runner.metadata.get("camera"), s, notes)
+    return None if check is None else _run_diagnostic("field check", *check, runner, notes)
+
+
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
     s = settings or TrainSettings()
@@ -866,8 +872,7 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
                                                            "final_cost", "format", "format_version", "torch_version")}
     meta["ensemble_reaches"] = list(s.ensemble)
     notes = [n for r in results for n in r.notes]
-    check = _field_run(first.get("task"), first.get("camera"), s, notes)
-    field = None if check is None else _run_diagnostic("field check", *check, EnsembleRunner(members, meta), notes)
+    field = _runner_field_check(EnsembleRunner(members, meta), s, notes)
     meta["metrics"] = {} if field is None else {"field": field}  # where a single model's sidecar keeps it
     meta["notes"] = notes
     save_ensemble(out_path, [(m.model, m.metadata) for m in members], meta)
@@ -889,8 +894,7 @@ def _single(result: TrainResult, out_path: Path, s: TrainSettings) -> TrainResul
 
     runner = TaskFunctionRunner.from_file(result.model_path, device="cpu")
     meta = runner.metadata
-    check = _field_run(meta.get("task"), meta.get("camera"), s, meta["notes"])
-    field = None if check is None else _run_diagnostic("field check", *check, runner, meta["notes"])
+    field = _runner_field_check(runner, s, meta["notes"])
     if field is not None:
         meta["metrics"]["field"] = result.metrics["field"] = field
     save_model(out_path, runner.model, meta)
