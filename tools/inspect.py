@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_field(args: argparse.Namespace, first, task: str) -> int:
     from services.reward.model import ModelFileError, open_runner
-    from tools.train.field import FieldGrid, field_check, format_field, plot_field
+    from tools.train.field import FieldGrid, field_cache_dir, field_check, format_field, plot_field
 
     paths = [args.model, *args.more]
     try:
@@ -142,7 +142,8 @@ def _run_field(args: argparse.Namespace, first, task: str) -> int:
         print(f"eyehand inspect: --grid {args.grid} is out of range: use 3..31", file=sys.stderr)
         return 2
     grid = FieldGrid(half_m=args.half, points=args.grid)
-    res = field_check(dict(zip(cams, runners, strict=True)), task, robot=args.robot, grid=grid, keep_grid=True)
+    res = field_check(dict(zip(cams, runners, strict=True)), task, robot=args.robot, grid=grid, keep_grid=True,
+                      cache_dir=field_cache_dir())
     out = args.out or paths[0].with_name(f"{paths[0].stem}.field.png")
     plot_field(res, out, f"{task}, {'+'.join(cams)}: " + format_field(res).split(": ", 1)[1])
     print(format_field(res))

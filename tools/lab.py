@@ -229,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from services.reward.model import EnsembleRunner, open_runner
     from tools.eval.pipeline import code_version
-    from tools.train.field import field_check, format_field
+    from tools.train.field import field_cache_dir, field_check, format_field
 
     code = code_version()  # at the start: the code this run is, even if it outlives a commit
     cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
@@ -257,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
             models = _train_pair(draw, cams, out, extra, reuse=args.reuse)
             runners = {c: open_runner(p, device="cpu") for c, p in models.items()}
         t_train = time.perf_counter() - t0
-        field = field_check(runners, robot=args.robot)
+        field = field_check(runners, robot=args.robot, cache_dir=field_cache_dir())
         print(f"[{args.tag}] {draw.name}: {format_field(field)}", file=sys.stderr)
         row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) if not members else [str(x) for x in p]
                                                                              for c, p in models.items()}}

@@ -8,8 +8,6 @@ its `done.json` is written, so an interrupted run never leaves a half set that l
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import json
 import os
 import subprocess
@@ -19,7 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tools.eval.plan import DemoSet, ModelSpec, Plan
-from tools.processes import ROOT, run_cli
+from tools.processes import run_cli
+from tools.provenance import code_hash
 
 
 class ArtifactError(RuntimeError):
@@ -30,17 +29,6 @@ class ArtifactError(RuntimeError):
 # improving training, say) must not be answered from a stale cache.
 SCENE_CODE = ("services/scene",)
 TRAIN_CODE = ("tools/train", "services/reward/model.py", "services/reward/preprocess.py")
-
-
-@functools.cache
-def code_hash(parts: tuple[str, ...]) -> str:
-    h = hashlib.sha256()
-    for part in parts:
-        base = ROOT / part
-        for f in sorted([base] if base.is_file() else base.rglob("*.py")):
-            h.update(f.relative_to(ROOT).as_posix().encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:8]
 
 
 def default_cache_dir() -> Path:

@@ -40,7 +40,9 @@ def plan_json(plan: Plan) -> dict:
 
 def code_version() -> dict:
     """Which code made the numbers: the commit, whether the tree had local changes, and the hashes the cache uses."""
-    from tools.eval.artifacts import ROOT, SCENE_CODE, TRAIN_CODE, code_hash
+    from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE
+    from tools.processes import ROOT
+    from tools.provenance import code_hash
 
     def git(*a: str) -> str:
         try:
@@ -62,7 +64,8 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
     """The field check (tools.train.field) of every learned row's models, together over its cameras, on its
     scene; cached by the models and the scene, so reruns cost nothing."""
     from services.reward.model import open_runner
-    from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE, code_hash
+    from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE
+    from tools.provenance import code_hash
     from tools.train.field import field_check
 
     out = {}
@@ -75,7 +78,7 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
             out[key] = json.loads(path.read_text())
             continue
         runners = {m.camera: open_runner(model_paths[m.key()], device="cpu") for m in row.models}
-        out[key] = field_check(runners, row.task, variation=row.variation)
+        out[key] = field_check(runners, row.task, variation=row.variation, cache_dir=cache / "field-views")
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out[key]))
     return out

@@ -20,9 +20,12 @@ Closed-loop success decides; this check says *why* a loop stops where it stops, 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -48,20 +51,153 @@ class FieldGrid:
         return 2 * self.half_m / (self.points - 1)
 
 
+@dataclass
+class FieldViews:
+    """What the field check scores: every camera's prepared frame of the robot-carried object at the
+    goal, at each reachable place (``offsets`` from the goal, metres), and at each seeded start with
+    a step toward the goal and one away (``a``, ``fwd``, ``back``; starts whose steps the IK reached)."""
+
+    offsets: np.ndarray
+    goal: dict[str, np.ndarray]
+    views: dict[str, np.ndarray]
+    a: dict[str, np.ndarray]
+    fwd: dict[str, np.ndarray]
+    back: dict[str, np.ndarray]
+
+
+def field_cache_dir() -> Path:
+    """Where rendered field views are kept ($EYEHAND_CACHE/field or ~/.cache/eyehand/field)."""
+    env = os.environ.get("EYEHAND_CACHE")
+    return (Path(env) if env else Path.home() / ".cache" / "eyehand") / "field"
+
+
 def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", grid: FieldGrid | None = None,
                 starts: int = 10, step_m: float = 0.01, seed: int = 0, keep_grid: bool = False,
-                variation: str | None = None) -> dict:
+                variation: str | None = None, cache_dir: Path | None = None) -> dict:
     """Field figures of one task function per camera (``runners``: camera name -> TaskFunctionRunner).
 
     Returns a JSON-ready dict; with keep_grid also the offsets and scores of every place
-    (``grid_offsets_m``, ``grid_scores``) for plotting."""
-    from services.scene import CAMERAS, IKError, Renderer, SceneSpec, World
-
+    (``grid_offsets_m``, ``grid_scores``) for plotting. With ``cache_dir`` the rendered views are
+    kept there: they depend on the scene and the models' input settings, not on the weights, so
+    every later model with the same input is checked without rendering (most of the check's time)."""
     if not runners:
         raise ValueError("field_check needs at least one camera's task function")
     grid = grid or FieldGrid()
     first = next(iter(runners.values()))
     task = task or first.metadata.get("task", "stack_blocks")
+    cams = list(runners)
+    v = field_views(runners, task, robot, grid, starts, step_m, seed, variation, cache_dir)
+
+    def score(frm: dict[str, np.ndarray], to: dict[str, np.ndarray]) -> np.ndarray:
+        total = 0.0
+        for c in cams:
+            total = total + runners[c].rewards_prepped(frm[c], to[c]).mean(1)
+        return np.asarray(total)
+
+    offsets = v.offsets
+    scores = score({c: np.repeat(v.goal[c][None], len(offsets), 0) for c in cams}, v.views)
+    best = int(np.argmax(scores))
+    # The goal itself scores exactly 0 (R(a -> a) = 0): it wins unless some place scores above it.
+    at_goal = scores[best] <= 0
+    best_off = np.zeros(3) if at_goal else offsets[best]
+
+    # The goal gap R(x -> goal) (models with a goal level): near 0 for the robot at the goal, and
+    # no place 2 cm or more away may come as near, or the servo's `converged` is not the goal's.
+    gap = None
+    if all(getattr(r, "goal_level", None) is not None for r in runners.values()):
+        gap_here = {c: float(runners[c].to_goal_prepped(v.goal[c][None]).mean()) for c in cams}
+        view_gaps = np.max([runners[c].to_goal_prepped(v.views[c]).mean(1) for c in cams], axis=0)
+        far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
+        gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
+
+    n = len(v.a[cams[0]])
+    moves = []
+    if n:
+        r = score({c: np.concatenate([v.a[c], v.a[c]]) for c in cams},
+                  {c: np.concatenate([v.fwd[c], v.back[c]]) for c in cams})
+        moves = [[float(r[i]), float(r[n + i])] for i in range(n)]
+    toward_wins = [f > b for f, b in moves]
+    out = {
+        "task": task,
+        "robot": robot,
+        "cameras": cams,
+        "grid": {"half_cm": grid.half_m * 100, "spacing_cm": grid.spacing_m * 100, "ray_cm": grid.ray_m * 100,
+                 "places": len(offsets)},
+        "max_offset_cm": float(np.linalg.norm(best_off) * 100),
+        "max_at_cm": [float(x * 100) for x in best_off],
+        "max_score": float(max(scores[best], 0.0)),
+        "above_goal_share": float(np.mean(scores > 0)),
+        "toward_share": float(np.mean(toward_wins)) if toward_wins else None,
+        "starts": len(toward_wins),
+        "step_cm": step_m * 100,
+        "goal_gap": gap,
+    }
+    if keep_grid:
+        out["grid_offsets_m"] = offsets.tolist()
+        out["grid_scores"] = scores.tolist()
+        out["moves"] = moves
+    return out
+
+
+def field_views(runners: Mapping, task: str, robot: str, grid: FieldGrid, starts: int, step_m: float, seed: int,
+                variation: str | None, cache_dir: Path | None = None) -> FieldViews:
+    """The prepared views the check scores, from ``cache_dir`` where an earlier check rendered them."""
+    cams = list(runners)
+    files = {c: _cache_file(cache_dir, runners, c, task, robot, grid, starts, step_m, seed, variation)
+             for c in cams} if cache_dir else {}
+    if files and all(f is not None and f.exists() for f in files.values()):
+        try:
+            return _load_views(files)
+        except (OSError, ValueError, KeyError, EOFError):  # a damaged file is rendered again
+            pass
+    v = _render_views(runners, task, robot, grid, starts, step_m, seed, variation)
+    for c, f in files.items():
+        if f is not None:
+            _save_view(f, v, c)
+    return v
+
+
+def _cache_file(cache_dir: Path, runners: Mapping, cam: str, task, robot, grid: FieldGrid, starts, step_m, seed,
+                variation) -> Path | None:
+    """One camera's views: keyed by the scene, the grid, every camera of the check (the places along
+    each camera's ray) and this camera's input settings; None for an input that is not a model's
+    own preprocess (an oracle's prep, say), which settings do not describe."""
+    from services.reward.preprocess import Preprocess
+    from tools.provenance import code_hash
+
+    r = runners[cam]
+    if not isinstance(getattr(r, "preprocess", None), Preprocess):
+        return None
+    ident = json.dumps({"task": task, "robot": robot, "variation": variation, "grid": [grid.half_m, grid.points, grid.ray_m],
+                        "starts": starts, "step_m": step_m, "seed": seed, "cameras": list(runners), "camera": cam,
+                        "source": list(r.metadata.get("source_size") or (580, 580)),
+                        "input": r.settings.model_dump(mode="json"),
+                        "code": code_hash(("services/scene", "services/reward/preprocess.py", "tools/train/field.py"))},
+                       sort_keys=True)
+    return Path(cache_dir) / f"{hashlib.sha256(ident.encode()).hexdigest()[:20]}.npz"
+
+
+def _save_view(path: Path, v: FieldViews, cam: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez_compressed(tmp, offsets=v.offsets, goal=v.goal[cam], views=v.views[cam], a=v.a[cam], fwd=v.fwd[cam],
+                        back=v.back[cam])
+    os.replace(tmp, path)  # whole or not at all, with checks running side by side
+
+
+def _load_views(files: Mapping[str, Path]) -> FieldViews:
+    parts = {c: np.load(f) for c, f in files.items()}
+    offsets = next(iter(parts.values()))["offsets"]
+    if any(p["offsets"].shape != offsets.shape for p in parts.values()):
+        raise ValueError("field views of the cameras disagree")
+    return FieldViews(offsets, *({c: p[k] for c, p in parts.items()} for k in ("goal", "views", "a", "fwd", "back")))
+
+
+def _render_views(runners: Mapping, task: str, robot: str, grid: FieldGrid, starts: int, step_m: float, seed: int,
+                  variation: str | None) -> FieldViews:
+    from services.scene import CAMERAS, IKError, Renderer, SceneSpec, World
+
+    first = next(iter(runners.values()))
     src = first.metadata.get("source_size") or (580, 580)
     spec = SceneSpec(robot=robot, task=task, seed=seed, variation=variation)
     world = World(spec)
@@ -82,12 +218,6 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
                 return None
             return {c: prepped(c) for c in cams}
 
-        def score(frm: dict[str, list[np.ndarray]], to: dict[str, list[np.ndarray]]) -> np.ndarray:
-            total = 0.0
-            for c in cams:
-                total = total + runners[c].rewards_prepped(np.stack(frm[c]), np.stack(to[c])).mean(1)
-            return np.asarray(total)
-
         goal_q = world.goal_q
         world.teleport(goal_q)
         goal_pos = world.object_pos.copy()
@@ -107,23 +237,7 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
             offsets.append(off)
             for c in cams:
                 views[c].append(v[c])
-        offsets = np.asarray(offsets)
-        scores = score({c: [goal_view[c]] * len(offsets) for c in cams}, views)
-        best = int(np.argmax(scores))
-        # The goal itself scores exactly 0 (R(a -> a) = 0): it wins unless some place scores above it.
-        at_goal = scores[best] <= 0
-        best_off = np.zeros(3) if at_goal else offsets[best]
-
-        # The goal gap R(x -> goal) (models with a goal level): near 0 for the robot at the goal, and
-        # no place 2 cm or more away may come as near, or the servo's `converged` is not the goal's.
-        gap = None
-        if all(getattr(r, "goal_level", None) is not None for r in runners.values()):
-            gap_here = {c: float(runners[c].to_goal_prepped(goal_view[c][None]).mean()) for c in cams}
-            view_gaps = np.max([runners[c].to_goal_prepped(np.stack(views[c])).mean(1) for c in cams], axis=0)
-            far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
-            gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
-
-        toward_wins, moves = [], []
+        at = {k: {c: [] for c in cams} for k in ("a", "fwd", "back")}
         for i in range(starts):
             q0 = world.reset(seed + i)
             start = world.object_pos.copy()
@@ -133,32 +247,19 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
             world.teleport(q0)
             if fwd is None or back is None:
                 continue
-            r = score({c: [a[c], a[c]] for c in cams}, {c: [fwd[c], back[c]] for c in cams})
-            toward_wins.append(bool(r[0] > r[1]))
-            moves.append([float(r[0]), float(r[1])])
+            for k, got in (("a", a), ("fwd", fwd), ("back", back)):
+                for c in cams:
+                    at[k][c].append(got[c])
     finally:
         for r in renderers.values():
             r.close()
-    out = {
-        "task": task,
-        "robot": robot,
-        "cameras": cams,
-        "grid": {"half_cm": grid.half_m * 100, "spacing_cm": grid.spacing_m * 100, "ray_cm": grid.ray_m * 100,
-                 "places": len(offsets)},
-        "max_offset_cm": float(np.linalg.norm(best_off) * 100),
-        "max_at_cm": [float(v * 100) for v in best_off],
-        "max_score": float(max(scores[best], 0.0)),
-        "above_goal_share": float(np.mean(scores > 0)),
-        "toward_share": float(np.mean(toward_wins)) if toward_wins else None,
-        "starts": len(toward_wins),
-        "step_cm": step_m * 100,
-        "goal_gap": gap,
-    }
-    if keep_grid:
-        out["grid_offsets_m"] = offsets.tolist()
-        out["grid_scores"] = scores.tolist()
-        out["moves"] = moves
-    return out
+
+    def stack(frames: list[np.ndarray], like: np.ndarray) -> np.ndarray:
+        return np.stack(frames) if frames else np.zeros((0, *like.shape), like.dtype)
+
+    return FieldViews(np.asarray(offsets).reshape(-1, 3), goal_view,
+                      {c: stack(views[c], goal_view[c]) for c in cams},
+                      *({c: stack(at[k][c], goal_view[c]) for c in cams} for k in ("a", "fwd", "back")))
 
 
 def format_field(f: dict) -> str:

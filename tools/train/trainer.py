@@ -570,9 +570,9 @@ def _field_run(task, camera, s: TrainSettings, notes: list[str]):
     if task not in TASKS or camera not in CAMERAS:
         notes.append(f"field check: skipped (task {task!r} or camera {camera!r} is not a simulated one)")
         return None
-    from tools.train.field import field_check, format_field
+    from tools.train.field import field_cache_dir, field_check, format_field
 
-    return (lambda r: field_check({camera: r}, task, seed=s.seed)), format_field
+    return (lambda r: field_check({camera: r}, task, seed=s.seed, cache_dir=field_cache_dir())), format_field
 
 
 def _field_check(model, pre, task, camera, sizes, s: TrainSettings, notes: list[str], level=None) -> dict | None:

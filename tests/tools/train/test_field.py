@@ -61,3 +61,36 @@ def test_field_check_finds_the_optimum_of_a_known_field():
     assert off["max_offset_cm"] >= 2.0 and off["above_goal_share"] > 0.0, off
     g = off["goal_gap"]  # the goal is no longer where nothing is left: places 2 cm or more out have less
     assert min(g["at_goal"].values()) > 0.1 and g["min_2cm_out"] < min(g["at_goal"].values()), g
+
+
+def _model_runner(seed: int, size: int = 32):
+    import torch
+
+    from services.reward.model import TaskFunction, TaskFunctionRunner
+
+    torch.manual_seed(seed)
+    meta = {"task": "stack_blocks", "input": PreprocessSettings(size=size).model_dump(mode="json"),
+            "goal_level": [0.1, 0.0, -0.1]}
+    return TaskFunctionRunner(TaskFunction(3, 3, size, input="state"), meta, device="cpu")
+
+
+@pytest.mark.slow
+def test_cached_views_give_the_same_figures_and_follow_the_input(tmp_path):
+    grid = FieldGrid(half_m=0.03, points=3, ray_m=0.03)
+    one, other = {"main": _model_runner(0)}, {"main": _model_runner(1)}
+    fresh = field_check(one, grid=grid, starts=2, keep_grid=True)
+    first = field_check(one, grid=grid, starts=2, keep_grid=True, cache_dir=tmp_path)
+    assert first == fresh and len(list(tmp_path.glob("*.npz"))) == 1
+    # other weights, same input: answered from the cache (nothing new rendered) with their own scores
+    again = field_check(other, grid=grid, starts=2, keep_grid=True, cache_dir=tmp_path)
+    assert again == field_check(other, grid=grid, starts=2, keep_grid=True)
+    assert again["grid_scores"] != first["grid_scores"] and len(list(tmp_path.glob("*.npz"))) == 1
+    # another input size, another camera set or a variation is rendered anew, not read from a stale view
+    field_check({"main": _model_runner(0, size=40)}, grid=grid, starts=2, cache_dir=tmp_path)
+    field_check({"main": _model_runner(0), "left": _model_runner(2)}, grid=grid, starts=2, cache_dir=tmp_path)
+    field_check(one, grid=grid, starts=2, cache_dir=tmp_path, variation="background1")
+    assert len(list(tmp_path.glob("*.npz"))) == 1 + 1 + 2 + 1
+    # a damaged file is rendered again, not trusted
+    for f in tmp_path.glob("*.npz"):
+        f.write_bytes(b"not a zip")
+    assert field_check(one, grid=grid, starts=2, keep_grid=True, cache_dir=tmp_path) == fresh
