@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from tools.eval.artifacts import default_cache_dir, estimate_s
-    from tools.eval.pipeline import PipelineError, command_line, execute
+    from tools.eval.pipeline import PipelineError, code_version, command_line, execute
     from tools.eval.plan import PlanError, build_plan
     from tools.eval.report import dump_results, load_results, write_report
 
@@ -139,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
             for e in entries:
                 print(f"  {t:9s} {e.label:55s} row {e.row}")
         return 0
-
+    if code_version()["local_changes"]:
+        print("eyehand eval: WARNING: the tree has local changes; the report will say so at its top, and no commit "
+              "holds the code behind its figures (commit or stash them first for a report you can cite)", file=sys.stderr)
     try:
         results = execute(plan, cache, out, jobs=args.jobs, progress=args.progress, trial_timeout_s=args.trial_timeout,
                           command=command_line("eval"), quick=args.quick, estimate_s=est,

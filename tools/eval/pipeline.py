@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import shlex
 import subprocess
 import sys
@@ -52,6 +53,18 @@ def code_version() -> dict:
 
     return {"commit": git("rev-parse", "HEAD"), "local_changes": bool(git("status", "--porcelain", "--untracked-files=no")),
             "scene_code": code_hash(SCENE_CODE), "train_code": code_hash(SCENE_CODE + TRAIN_CODE)}
+
+
+def machine(jobs: int) -> dict:
+    """What ran it: cores, the CPU's model name, the system and Python (timings are this machine's)."""
+    cpu = platform.processor()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name")) or cpu
+    except (OSError, StopIteration):
+        pass
+    return {"cpus": os.cpu_count(), "jobs": jobs, "cpu": cpu, "system": platform.platform(),
+            "python": platform.python_version()}
 
 
 def command_line(name: str) -> str:
@@ -126,7 +139,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
             t.frames[k] = Path(p).resolve().relative_to(out.resolve()).as_posix()
     results = {
         **meta, "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep,
-        "machine": {"cpus": os.cpu_count(), "jobs": jobs}, "plan": plan_json(plan),
+        "machine": machine(jobs), "plan": plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
         "fields": fields,
         "service_logs": str(cache / "logs" / run_id), "code": code,

@@ -141,3 +141,19 @@ def test_targets_of_a_partial_run_skip_what_it_did_not_run():
                                 "least 8/10): not met"]
     assert misses(results) == ["- stack_blocks, hand, 11 demos, 2 cameras: 1.0 of 10 trials short"]
     assert targets(synthetic_results({}, tables=("I",))) == []
+
+
+def test_intro_names_the_machine_and_warns_first_about_local_changes():
+    from tools.eval.pipeline import machine
+    from tools.eval.report import eval_intro
+
+    results = synthetic_results({"stack_blocks: hand": (9, 7)}, tables=("I",))
+    results["machine"] = machine(2)
+    results["code"] = {"commit": "0123456789abcdef", "local_changes": False, "scene_code": "s", "train_code": "t"}
+    clean = eval_intro(results)
+    assert results["machine"]["system"] in clean[0] and "2 CPU cores" in clean[0]
+    assert not any("Warning" in p for p in clean) and "commit 0123456789 (" in clean[-1]
+    results["code"]["local_changes"] = True
+    dirty = eval_intro(results)
+    assert dirty[0].startswith("**Warning: made from a tree with local changes to commit 0123456789")
+    assert "with local changes" in dirty[-1]
