@@ -73,6 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="demos, models and service logs (default $EYEHAND_CACHE/eval or ~/.cache/eyehand/eval)")
     parser.add_argument("--trial-timeout", type=float, default=600.0, help="seconds one trial may take (default 600)")
+    parser.add_argument("--rerun", action="store_true",
+                        help="run every row's trials again, also those an earlier run of the same code finished "
+                             "(by default such rows, e.g. of an interrupted run, are taken from the cache)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and a time estimate; run nothing")
     parser.add_argument("--report-only", action="store_true", help="rebuild the report from OUT/results.json")
     parser.add_argument("--note", action="append", default=[], metavar="TEXT",
@@ -144,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
               "holds the code behind its figures (commit or stash them first for a report you can cite)", file=sys.stderr)
     try:
         results = execute(plan, cache, out, jobs=args.jobs, progress=args.progress, trial_timeout_s=args.trial_timeout,
-                          command=command_line("eval"), quick=args.quick, estimate_s=est,
+                          rerun=args.rerun, command=command_line("eval"), quick=args.quick, estimate_s=est,
                           settings=settings.model_dump(mode="json"), notes=list(args.note))
     except PipelineError as e:
         print(f"eyehand eval: {e}", file=sys.stderr)

@@ -98,13 +98,14 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
 
 
 def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool = True, trial_timeout_s: float = 600.0,
-            **meta) -> dict:
+            rerun: bool = False, **meta) -> dict:
     """Make the plan's demos and models (cached), run its trials, write OUT/results.json; the results.
 
-    `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
+    Rows an earlier run of the same code finished (an interrupted run, say) are taken from the cache
+    unless `rerun`. `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
     from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare
     from tools.eval.report import dump_results
-    from tools.eval.runner import EvalError, run_plan
+    from tools.eval.runner import EvalError, RowCache, run_plan
 
     started = datetime.now(UTC).isoformat(timespec="seconds")
     code = code_version()  # at the start: a run that outlives a commit is still the code it started with
@@ -128,9 +129,10 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         for f in frames_dir.glob("*.jpg"):
             f.unlink()
     run_id = time.strftime("%Y%m%d-%H%M%S")
+    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s)
     try:
         trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=jobs, progress=progress,
-                          trial_timeout_s=trial_timeout_s, goal_images=goal_images)
+                          trial_timeout_s=trial_timeout_s, goal_images=goal_images, row_cache=None if rerun else rows)
     except EvalError as e:
         raise PipelineError(str(e)) from e
     wall = time.perf_counter() - t0
@@ -141,7 +143,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         **meta, "started": started, "wall_s": wall, "prepare_s": t_prep, "trials_s": wall - t_prep,
         "machine": machine(jobs), "plan": plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
-        "fields": fields,
+        "fields": fields, "reused_rows": len(rows.reused),
         "service_logs": str(cache / "logs" / run_id), "code": code,
         "trials": [t.to_json() for t in trials],
     }

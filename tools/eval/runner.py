@@ -307,10 +307,76 @@ def run_row(row: RowSpec, models: dict[str, Path], seeds: list[int], log_dir: Pa
     return results
 
 
+# The code a row's trials run: the services and their CLI, and this harness. A change there must not
+# be answered from rows an earlier run finished (the models' keys carry the training code).
+TRIAL_CODE = ("services", "schemas", "tools/eval/runner.py", "tools/processes.py", "tools/run.py", "tools/cli.py")
+
+
+class RowCache:
+    """Finished rows by what decides their trials (the row, its models, the seeds, the trial timeout,
+    the code), so an interrupted evaluation goes on where it stopped. Only rows whose services all ran
+    are kept: a row with a service error is run again."""
+
+    def __init__(self, root: Path, seeds: list[int], trial_timeout_s: float):
+        self.root, self.seeds, self.timeout = root, list(seeds), trial_timeout_s
+        self.reused: list[str] = []
+        """Keys of the rows taken from the cache in this run."""
+
+    def folder(self, row: RowSpec) -> Path:
+        import hashlib
+        import json
+
+        from tools.provenance import code_hash
+
+        ident = json.dumps({"row": row.model_dump(mode="json"), "models": [m.key() for m in row.models],
+                            "seeds": self.seeds, "timeout": self.timeout, "code": code_hash(TRIAL_CODE)}, sort_keys=True)
+        return self.root / f"{row.key()}-{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
+
+    def load(self, row: RowSpec, frames_dir: Path | None) -> list[TrialResult] | None:
+        """The row's trials from an earlier run (their thumbnails copied into frames_dir), or None."""
+        import json
+        import shutil
+
+        path = self.folder(row) / "trials.json"
+        try:
+            trials = [TrialResult(**t) for t in json.loads(path.read_text())]
+        except (OSError, ValueError, TypeError):
+            return None
+        for t in trials:
+            for k, name in list(t.frames.items()):
+                if frames_dir is None:
+                    t.frames.pop(k)
+                    continue
+                frames_dir.mkdir(parents=True, exist_ok=True)
+                t.frames[k] = shutil.copy(path.parent / name, frames_dir / name)
+        self.reused.append(row.key())
+        return trials
+
+    def save(self, row: RowSpec, trials: list[TrialResult]) -> None:
+        import json
+        import shutil
+
+        if any(t.stop_reason == "service_error" for t in trials):
+            return
+        folder = self.folder(row)
+        folder.mkdir(parents=True, exist_ok=True)
+        out = []
+        for t in trials:
+            d = t.to_json()
+            for k, p in d["frames"].items():
+                d["frames"][k] = Path(shutil.copy(p, folder / Path(p).name)).name
+            out.append(d)
+        tmp = folder / "trials.json.tmp"
+        tmp.write_text(json.dumps(out))
+        tmp.replace(folder / "trials.json")  # whole or not at all
+
+
 def run_plan(plan: Plan, model_paths: dict[str, Path], log_dir: Path, frames_dir: Path | None, jobs: int = 1,
              progress: bool = True, trial_timeout_s: float = 600.0,
-             goal_images: Callable[[RowSpec], list[Path]] = lambda r: []) -> list[TrialResult]:
-    """Every row's trials, `jobs` rows at a time (each its own services and bus)."""
+             goal_images: Callable[[RowSpec], list[Path]] = lambda r: [],
+             row_cache: RowCache | None = None) -> list[TrialResult]:
+    """Every row's trials, `jobs` rows at a time (each its own services and bus); with `row_cache`, rows
+    an earlier run of the same code finished are taken from it (its ``reused`` names them)."""
     from tqdm import tqdm
 
     todo: queue.Queue[RowSpec] = queue.Queue()
@@ -339,9 +405,16 @@ def run_plan(plan: Plan, model_paths: dict[str, Path], log_dir: Path, frames_dir
             except queue.Empty:
                 return
             try:
+                done = row_cache.load(row, frames_dir) if row_cache is not None else None
+                if done is not None:
+                    for res in done:
+                        on_trial(res)
+                    continue
                 models = {m.camera: model_paths[m.key()] for m in row.models}
-                run_row(row, models, plan.seeds, log_dir / row.key(), frames_dir, on_trial, trial_timeout_s,
-                        goal_images(row))
+                trials = run_row(row, models, plan.seeds, log_dir / row.key(), frames_dir, on_trial, trial_timeout_s,
+                                 goal_images(row))
+                if row_cache is not None:
+                    row_cache.save(row, trials)
             except BaseException as exc:  # noqa: BLE001 - surfaced after the other worker finishes
                 errors.append(exc)
                 return

@@ -68,6 +68,23 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
                            timeout=60)
     assert again.returncode == 0, again.stderr
     assert (out / "report.md").read_text() == md
+    assert res["reused_rows"] == 0
+
+    # run again on the same cache: both rows come from the first run (an interrupted run resumes so),
+    # their trials and thumbnails as they were; --rerun runs them anew
+    out2 = tmp_path / "rep2"
+    resumed = subprocess.run([*eyehand_cmd, "eval", *TINY, "--out", str(out2), "--cache-dir", str(cache)],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    res2 = json.loads((out2 / "results.json").read_text())
+    assert res2["reused_rows"] == 2 and res2["trials"] == trials
+    assert all((out2 / p).is_file() for t in res2["trials"] for p in t["frames"].values())
+    assert "2 rows taken as an earlier run of the same code finished them" in (out2 / "report.md").read_text()
+    fresh = subprocess.run([*eyehand_cmd, "eval", *TINY, "--out", str(out2), "--cache-dir", str(cache), "--rerun"],
+                           capture_output=True, text=True, timeout=300)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    res3 = json.loads((out2 / "results.json").read_text())
+    assert res3["reused_rows"] == 0 and [t["seed"] for t in res3["trials"]] == [t["seed"] for t in trials]
 
 
 def test_dry_run_prints_the_plan_and_an_estimate(eyehand_cmd, tmp_path):
