@@ -268,6 +268,7 @@ class ServoSummary(BaseModel):
     wall_s: float = Field(ge=0)
     j0_source: Name = "probes"  # probes, or the warm start of an earlier run
     move_kinds: dict[Name, int] = Field(default_factory=dict, max_length=16)  # probe, step, return
+    probe_kinds: dict[Name, int] = Field(default_factory=dict, max_length=16)  # probes by purpose: j0, reprobe, check, ...
     robot_time_s: float = Field(0.0, ge=0)
     time_to_success_s: float | None = Field(None, ge=0)  # robot time until under schemas.tasks.SUCCESS_PX for good
     start_pixel_error: float | None = Field(None, ge=0)

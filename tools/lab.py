@@ -135,6 +135,7 @@ def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: 
             rig.close()
         e = res.end
         rows.append({"seed": seed, "stop": res.stop_reason, "moves": res.moves, "j0_moves": res.j0_moves,
+                     "probe_kinds": res.probe_kinds,
                      "px": e.pixel_error, "cm": e.error_3d_m * 100, "start_cm": res.start.error_3d_m * 100})
     return rows
 

@@ -173,6 +173,8 @@ class ServoResult:
     end: Truth | None = None
     wall_s: float = 0.0
     j0_source: str = "probes"
+    probe_kinds: dict[str, int] = field(default_factory=dict)
+    """Probe moves by purpose (UVS.probe_kinds): where the J0 robot time went."""
     warm_start: WarmStart | None = None
     """The J the servo started servoing with, to warm-start the next run; None unless it converged."""
 
@@ -200,7 +202,7 @@ class ServoResult:
         return ServoSummary(
             stop_reason=self.stop_reason, steps=self.steps, moves=self.moves, j0_moves=self.j0_moves,
             j0_time_s=self.j0_time_s, reestimates=self.reestimates, wall_s=self.wall_s,
-            j0_source=self.j0_source, move_kinds=self.move_kinds(),
+            j0_source=self.j0_source, move_kinds=self.move_kinds(), probe_kinds=self.probe_kinds,
             robot_time_s=self.records[-1].robot_time_s if self.records else 0.0,
             time_to_success_s=self.time_to_success_s(),
             start_pixel_error=None if self.start is None else self.start.pixel_error,
@@ -344,6 +346,6 @@ def run_servo(
     return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
                        timings=timer.summary(), start=start, end=rig.truth(), wall_s=time.perf_counter() - t_wall,
-                       j0_source=uvs.j0_source,
+                       j0_source=uvs.j0_source, probe_kinds=dict(uvs.probe_kinds),
                        # Only a run that reached its goal by its own evidence hands its J0 on.
                        warm_start=None if j0 is None or uvs.stop_reason != "converged" else WarmStart(key, j0))

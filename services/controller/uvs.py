@@ -348,6 +348,11 @@ class UVS:
         self.stop_reason: StopReason | None = None
         self.j0_moves = 0
         """Probe moves executed (J0 estimates, warm-start check, convergence checks)."""
+        self.probe_kinds: dict[str, int] = {}
+        """Probe moves by what they measured: j0 (the first J0), reprobe (later J0s: refine after a bad
+        step, a singular J, an escape's new start), warm (a warm start's check), check (convergence
+        checks), escape (excursions from a local optimum)."""
+        self._j0_plans = 0
         self.reestimates = 0
         """Checks and J0 re-probes after the first estimate."""
         self.escapes_used = 0
@@ -473,6 +478,9 @@ class UVS:
         plan = self._plan
         if move.kind == "probe":
             self.j0_moves += 1
+            if plan is not None:
+                kind = "reprobe" if plan.purpose == "j0" and self._j0_plans > 1 else plan.purpose
+                self.probe_kinds[kind] = self.probe_kinds.get(kind, 0) + 1
         if self._blind(move, dq, r):
             self._lose_view()
             return
@@ -537,6 +545,7 @@ class UVS:
             "j0_moves": self.j0_moves,
             "j0_time_s": self.j0_time_s,
             "j0_source": self.j0_source,
+            "probe_kinds": dict(self.probe_kinds),
             "reestimates": self.reestimates,
             "J": self.J.tolist(),
             "last_reward": [] if self.last_reward is None else self.last_reward.tolist(),
@@ -599,6 +608,7 @@ class UVS:
         self._scale = scale
         self.j0_source = "probes"
         central = scheme != "one_sided"
+        self._j0_plans += 1
         self._set_plan([(m, "probe") for m in moves], "j0",
                        lambda a, o: self._j0_done(a, o, central), anchor_score=self.accumulated_reward)
 

@@ -16,7 +16,15 @@ from pathlib import Path
 from schemas.tasks import ERROR_IMAGE_SIZE, SUCCESS_3D_LOOSE_M, SUCCESS_3D_M, SUCCESS_PX
 from tools.eval import paper
 from tools.eval.document import Block, Figure, Image, Table, render_html, render_markdown
-from tools.eval.stats import DrawStats, RowStats, draw_stats, failure_kinds, row_stats, servo_cost
+from tools.eval.stats import (
+    DrawStats,
+    RowStats,
+    draw_stats,
+    failure_kinds,
+    probe_split,
+    row_stats,
+    servo_cost,
+)
 
 TABLE_TITLES = {
     "I": "Table I: tasks (paper: 11 demos each)",
@@ -104,12 +112,14 @@ def build_tables(results: dict) -> list[Table]:
                          for i in info if i.get("rank_share") is not None) or "-"
         rows.append([label, ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
                      ", ".join(f"{k}: {v}" for k, v in failure_kinds(mine).items()) or "-",
-                     f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", *servo_cost(mine), f"{st.wall_s:.1f}", rank,
+                     f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", *servo_cost(mine), probe_split(mine),
+                     f"{st.wall_s:.1f}", rank,
                      row["step"]])
         keys.append(rk)
     out.append(Table("details", "Details per row: how trials ended and what limited them", [
         "row", "stop reasons", "short of success (px and 1 cm)", "avg moves", "median moves (successes)",
-        "median probes", "median J0 s", "converged (false: >= 20 px)", "wall s/trial", "training rank share (epochs)",
+        "median probes", "median J0 s", "converged (false: >= 20 px)", "probes per trial by purpose", "wall s/trial",
+        "training rank share (epochs)",
         "step"], rows, keys))
     return out
 

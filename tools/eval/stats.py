@@ -106,6 +106,23 @@ def row_stats(trials: list[dict]) -> RowStats:
                     stop_reasons=reasons)
 
 
+PROBE_ORDER = ("j0", "warm", "reprobe", "check", "escape")
+
+
+def probe_split(trials: list[dict]) -> str:
+    """Mean probe moves per trial by purpose (j0, warm, reprobe, check, escape): where J0 time goes.
+    '-' for trials recorded before the controller reported them."""
+    kinds = [t.get("probe_kinds") for t in trials]
+    if not trials or not any(kinds):
+        return "-"
+    total: dict[str, int] = {}
+    for k in kinds:
+        for name, n in (k or {}).items():
+            total[name] = total.get(name, 0) + n
+    order = sorted(total, key=lambda k: (PROBE_ORDER.index(k) if k in PROBE_ORDER else len(PROBE_ORDER), k))
+    return ", ".join(f"{k} {total[k] / len(trials):.1f}" for k in order)
+
+
 def servo_cost(trials: list[dict]) -> list[str]:
     """What a row's servo cost and claimed: median robot moves of the successes, median probes and J0
     robot time, and the `converged` stops (how many of them ended 20 px or more from the goal)."""

@@ -157,6 +157,7 @@ def test_converged_on_the_fake_rig_is_within_tolerance_of_the_truth():
     res = run_servo(rig, PointFeatures(), UVSSettings(tolerance=1.0))
     assert res.stop_reason == "converged" and res.end.pixel_error <= 1.0
     assert res.move_kinds() == {"probe": 4, "step": res.steps, "return": 0}
+    assert res.probe_kinds == {"j0": 4} and res.summary().probe_kinds == {"j0": 4}  # where J0 time went
     assert res.time_to_success_s(20.0) is not None and res.time_to_success_s(20.0) <= 0.5 * res.moves
 
 

@@ -321,6 +321,8 @@ def test_bad_steps_down_to_min_scale_return_to_the_best_pose_and_check_it(refine
         uvs.observe(m.dq, np.full(3, np.abs(x).sum() - np.abs(x + m.dq).sum()))
         x = x + m.dq
     assert [m.kind for m in check] == ["probe"] * 9  # central, full amplitude: resolvable
+    split = {"j0": 4, "check": 9} | ({"reprobe": 4 * (len(probe_scales) - 1)} if len(probe_scales) > 1 else {})
+    assert uvs.probe_kinds == split and sum(split.values()) == uvs.j0_moves
     assert np.linalg.norm(check[0].dq) == pytest.approx(p)
     assert uvs.stop_reason == "converged" and uvs.next_move() is None
     np.testing.assert_allclose(uvs.offset, uvs.best_offset, atol=1e-12)

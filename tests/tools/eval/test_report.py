@@ -157,3 +157,11 @@ def test_intro_names_the_machine_and_warns_first_about_local_changes():
     dirty = eval_intro(results)
     assert dirty[0].startswith("**Warning: made from a tree with local changes to commit 0123456789")
     assert "with local changes" in dirty[-1]
+
+
+def test_probe_split_is_the_mean_per_trial_by_purpose():
+    from tools.eval.stats import probe_split
+
+    trials = [dict(trial(4.0, 0.5), probe_kinds={"j0": 4, "reprobe": 8}), dict(trial(4.0, 0.5), probe_kinds={"j0": 4, "check": 9})]
+    assert probe_split(trials) == "j0 4.0, reprobe 4.0, check 4.5"
+    assert probe_split([trial(4.0, 0.5)]) == "-"  # trials from before the controller reported them
