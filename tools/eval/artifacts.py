@@ -147,6 +147,16 @@ COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # per trial, 60 servo steps,
 COST_ROW_START_S = 8.0
 
 
+def _members(train_args: tuple[str, ...]) -> int:
+    """Models one `eyehand train` trains: an ensemble's members (--ensemble R1,R2 or --ensemble=R1,R2), else 1."""
+    for i, a in enumerate(train_args):
+        value = a.split("=", 1)[1] if a.startswith("--ensemble=") else (
+            train_args[i + 1] if a == "--ensemble" and i + 1 < len(train_args) else None)
+        if value is not None and value != "off":
+            return len(value.split(","))
+    return 1
+
+
 def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
     """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
     demos = 0.0
@@ -159,7 +169,8 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
                       * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier else 1.0))
     # one model per camera (plan.models), each trained on its own camera's videos
     train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
-                for m in plan.models().values() if not (model_path(cache, m).parent / "done.json").exists())
+                * _members(m.train.extra) for m in plan.models().values()
+                if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())
     par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x

@@ -4,6 +4,7 @@ today's recipe beside the paper's method as written."""
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -70,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="few trials, stack_blocks only, hand and engineered methods, one demo draw, small demo "
                              "sets, short training (given options still win)")
+    parser.add_argument("--train-args", type=shlex.split, default=None, metavar="ARGS",
+                        help="more `eyehand train` options for the rows of today's recipe (hand, tool and the tables "
+                             "built on them; not the paper's rows), e.g. --train-args=\"--ensemble 0.35,0.8\" (with '='): a recipe "
+                             "change measured through the services (its own models and cache keys)")
+    parser.add_argument("--servo-args", type=shlex.split, default=None, metavar="ARGS",
+                        help="more `eyehand run controller` options for the same rows, e.g. --servo-args=\"--reprobe-after 2\"")
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="demos, models and service logs (default $EYEHAND_CACHE/eval or ~/.cache/eyehand/eval)")
     parser.add_argument("--trial-timeout", type=float, default=600.0, help="seconds one trial may take (default 600)")
@@ -90,7 +97,9 @@ def settings_from_args(args: argparse.Namespace):
     fields = dict(QUICK) if args.quick else {}
     given = dict(tables=args.tables, tasks=args.tasks, variations=args.variations, methods=args.methods,
                  trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
-                 max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec, draws=args.draws)
+                 max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec, draws=args.draws,
+                 train_args=None if args.train_args is None else tuple(args.train_args),
+                 servo_args=None if args.servo_args is None else tuple(args.servo_args))
     fields.update({k: v for k, v in given.items() if v is not None})
     if args.extra_demos is not None:
         fields["extra_demos"] = args.extra_demos or None
@@ -129,6 +138,12 @@ def run(args: argparse.Namespace) -> int:
         plan = build_plan(settings)
     except (ValidationError, PlanError) as e:
         print(f"eyehand eval: invalid settings: {e}", file=sys.stderr)
+        return 2
+    from tools.lab import check_options
+
+    bad = check_options(list(settings.train_args), list(settings.servo_args), settings.max_steps)
+    if bad:  # before hours of demos and training, not when the first model or row fails
+        print(f"eyehand eval: {bad}", file=sys.stderr)
         return 2
     cache = args.cache_dir or default_cache_dir()
     est = estimate_s(plan, cache, args.jobs)

@@ -92,6 +92,8 @@ class TrainOptions(BaseModel):
     epochs: int | None = Field(None, ge=1, le=1000, description="None: the trainer's default")
     time_budget_s: float = Field(0.0, ge=0, description="0: none, so the epochs done do not depend on the machine's load")
     seed: int = 0
+    extra: tuple[str, ...] = ()
+    """More `eyehand train` arguments (eval --train-args), after the ones above."""
 
     def cli_args(self) -> list[str]:
         out = ["--objective", self.objective, "--colour", self.colour, "--size", str(self.size),
@@ -110,7 +112,7 @@ class TrainOptions(BaseModel):
             out += ["--erase", str(self.erase)]
         if self.goal_peak is not None:
             out += ["--goal-peak", f"{self.goal_peak:g}"]
-        return out
+        return out + list(self.extra)
 
 
 class ModelSpec(BaseModel):
@@ -143,6 +145,8 @@ class RowSpec(BaseModel):
     max_steps: int = Field(60, ge=1, le=10_000)
     refine: bool | None = None
     """Learned: the controller's --refine (None: its default, on)."""
+    servo_args: tuple[str, ...] = ()
+    """More `eyehand run controller` arguments (eval --servo-args), after the ones the row sets."""
 
     def key(self) -> str:
         return _hash(self)
@@ -231,6 +235,11 @@ class PlanSettings(BaseModel):
     max_steps: int = Field(60, ge=1, le=10_000)
     methods: tuple[str, ...] = METHODS
     codec: Literal["mp4", "lossless"] = Field("mp4", description="demo videos (lossless: no codec noise)")
+    train_args: tuple[str, ...] = ()
+    """More `eyehand train` arguments for every row of today's recipe (hand, tool and the tables built on
+    them, not the paper's rows): a recipe change measured through the services."""
+    servo_args: tuple[str, ...] = ()
+    """More controller arguments for the same rows."""
 
     @field_validator("tables", "tasks", "variations", "methods")
     @classmethod
@@ -294,12 +303,12 @@ def build_plan(s: PlanSettings) -> Plan:
             recipe = learned_recipe(task)
             cams = cameras or recipe.cameras
             demos = demo_set(task, "gripper-tool" if method == "tool" else "hand", draw, recipe.hide_carrier)
-            train = train or TrainOptions(epochs=s.epochs)
+            train = train or TrainOptions(epochs=s.epochs, extra=s.train_args)
         models = tuple(ModelSpec(demos=demos, count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
                        for c in cams)
         r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cams,
                     step=step or ("pinv" if method == "paper" else "transpose"), models=models,
-                    max_steps=s.max_steps, refine=refine)
+                    max_steps=s.max_steps, refine=refine, servo_args=() if method == "paper" else s.servo_args)
         rows.setdefault(r.key(), r)
         return r
 
@@ -334,7 +343,7 @@ def build_plan(s: PlanSettings) -> Plan:
         # the recipe with one change from the paper switched back per row (from the paper's method
         # itself there is nothing to switch back)
         abl = ref if ref != "paper" else "hand"
-        base = TrainOptions(epochs=s.epochs)
+        base = TrainOptions(epochs=s.epochs, extra=s.train_args)
 
         def switched(**update) -> TrainOptions:
             return base.model_copy(update=update)

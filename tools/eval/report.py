@@ -329,6 +329,10 @@ def eval_intro(results: dict) -> list[str]:
         f"camera rows is hand when run. Table III runs each demo count on {s.get('draws', 1)} independent demo "
         f"draw{'s' if s.get('draws', 1) != 1 else ''}.",
     ]
+    extra = [f"{what} `{' '.join(s[k])}`" for what, k in (("train", "train_args"), ("controller", "servo_args")) if s.get(k)]
+    if extra:
+        intro.append("The rows of today's recipe (not the paper's) ran with these options beyond the defaults: "
+                     + "; ".join(extra) + ".")
     code = results.get("code")
     if code:
         intro.append(code_line(code))

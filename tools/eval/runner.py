@@ -108,6 +108,7 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
         cmds["controller"] += [a for g in goal_images for a in ("--goal-image", str(g))]
     if row.refine is not None:
         cmds["controller"] += ["--refine", "on" if row.refine else "off"]
+    cmds["controller"] += list(row.servo_args)
     return cmds
 
 

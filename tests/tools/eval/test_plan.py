@@ -240,3 +240,31 @@ def test_a_carrier_hidden_model_gets_a_camera_that_hides_the_robot(tmp_path):
     for model, want in ((hidden, True), (shown, False)):
         cmds = service_commands(row, {c: model for c in row.cameras}, seed=0)
         assert all(("--hide-carrier" in cmds[f"camera-{c}"]) == want for c in row.cameras)
+
+
+def test_train_and_servo_args_reach_the_recipe_rows_but_not_the_papers():
+    from tools.eval.runner import service_commands
+
+    plain = build_plan(PlanSettings(tables=("I",), tasks=("stack_blocks",), extra_demos=None))
+    s = PlanSettings(tables=("I",), tasks=("stack_blocks",), extra_demos=None, train_args=("--ensemble", "0.35,0.8"),
+                     servo_args=("--reprobe-after", "2"))
+    plan = build_plan(s)
+    by_method = {r.method: r for r in plan.rows.values()}
+    hand, paper = by_method["hand"], by_method["paper"]
+    assert all(m.train.cli_args()[-2:] == ["--ensemble", "0.35,0.8"] for m in hand.models)
+    assert "--ensemble" not in paper.models[0].train.cli_args() and paper.servo_args == ()
+    # other options, other models and rows: nothing is answered from the plain recipe's cache
+    assert not set(plan.models()) & {m.key() for r in plain.rows.values() if r.method != "paper" for m in r.models}
+    cmds = service_commands(hand, {c: Path(f"/m/{c}.safetensors") for c in hand.cameras}, seed=0)
+    assert cmds["controller"][-2:] == ["--reprobe-after", "2"]
+
+
+def test_eval_refuses_bad_train_or_servo_args_before_any_work(eyehand_cmd, tmp_path):
+    import subprocess
+
+    for flag, value, said in (("--train-args", "--no-such-option", "unrecognized"),
+                              ("--servo-args", "--reprobe-after 0", "reprobe_after")):
+        done = subprocess.run([*eyehand_cmd, "eval", "--quick", f"{flag}={value}", "--cache-dir", str(tmp_path)],
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and said in done.stderr, done.stderr
+        assert not any(tmp_path.iterdir())  # nothing rendered or trained
