@@ -23,6 +23,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--probe", type=float, default=0.02, help="J0 exploration amplitude (rad or m)")
     g.add_argument("--j0", choices=["one_sided", "central", "random"], default="one_sided",
                    help="J0 probes: one_sided staircase, n + 1 moves (default); central -p/+2p/-p per joint, 3n moves")
+    g.add_argument("--j0-return", choices=["on", "off"], default="on",
+                   help="one_sided: end the staircase with a move back to its start (on, n + 1 moves) or servo on "
+                        "from its end (off, n moves: one probe move less per J0 and re-probe)")
     g.add_argument("--max-steps", type=int, default=60, help="servo steps before stopping")
     g.add_argument("--patience", type=int, default=15, help="steps without improvement before stopping")
     g.add_argument("--max-reestimates", type=int, default=3, help="cap on convergence checks and J0 re-probes")
@@ -62,7 +65,8 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
 
 def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
     refine = args.refine == "on" or (args.refine == "auto" and getattr(args, "task_function", "learned") == "learned")
-    return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, max_steps=args.max_steps,
+    return UVSSettings(step_rule=args.step, max_step=args.max_step, probe=args.probe, j0_scheme=args.j0, j0_return=args.j0_return == "on",
+                       max_steps=args.max_steps,
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,

@@ -168,6 +168,10 @@ class UVSSettings(BaseModel):
     """Exploration amplitude p of the probes; a central probe's middle move is 2p long."""
     j0_scheme: Literal["one_sided", "central", "random"] = "one_sided"
     """J0 probes: one_sided staircase (n + 1 moves), central along the axes or a random basis (3n)."""
+    j0_return: bool = True
+    """one_sided: end the staircase with a move back to where it started (n + 1 moves); False: servo
+    on from where it ends (n moves). The move back is only there to measure J at the start, and a
+    re-probe after each bad step pays it every time."""
     seed: int = Field(0, ge=0)
     """Seed of the random probe basis."""
     gain: float = Field(1.0, gt=0, le=10.0)
@@ -279,9 +283,11 @@ def fit_jacobian(moves: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return Jt.T
 
 
-def one_sided_probes(basis: np.ndarray, p: float, max_step: float) -> list[np.ndarray]:
-    """+p along each column of ``basis`` in turn, then back to the start in moves within ``max_step``."""
+def one_sided_probes(basis: np.ndarray, p: float, max_step: float, back_to_start: bool = True) -> list[np.ndarray]:
+    """+p along each column of ``basis`` in turn, then (``back_to_start``) back to the start in moves within ``max_step``."""
     moves = [p * u for u in basis.T]
+    if not back_to_start:
+        return moves
     back = -np.sum(moves, axis=0)
     n = max(1, math.ceil(float(np.linalg.norm(back)) / max_step - 1e-9))
     return moves + [back / n] * n
@@ -601,8 +607,9 @@ class UVS:
         """Probe J0 where the robot stands, at the probe amplitude times ``scale`` (and step at it)."""
         p = self.settings.probe * scale
         basis = self._basis(scheme)
+        back = scheme != "one_sided" or self.settings.j0_return  # central probes end where they began
         if scheme == "one_sided":
-            moves = one_sided_probes(basis, p, self.settings.max_step)
+            moves = one_sided_probes(basis, p, self.settings.max_step, back)
         else:
             moves = central_probes(basis, p)
         self._scale = scale
@@ -610,7 +617,9 @@ class UVS:
         central = scheme != "one_sided"
         self._j0_plans += 1
         self._set_plan([(m, "probe") for m in moves], "j0",
-                       lambda a, o: self._j0_done(a, o, central), anchor_score=self.accumulated_reward)
+                       lambda a, o: self._j0_done(a, o, central),
+                       # back where it began: that pose's score; ending elsewhere, the probes' rewards add up
+                       anchor_score=self.accumulated_reward if back else None)
 
     def _j0_done(self, applied: list[np.ndarray], obs: list[np.ndarray], central: bool) -> None:
         self.J = fit_jacobian(np.array(applied), np.array(obs))

@@ -724,3 +724,36 @@ def test_goal_gaps_are_checked_like_observations():
     err = UVS(UVSSettings(target="error"), n_joints=3, d=4)
     with pytest.raises(ProtocolError):
         err.set_goal_gap([0.0] * 4)
+
+
+def test_a_staircase_without_its_return_probes_less_and_ends_as_near():
+    """j0_return off: each one-sided J0 (the first and every re-probe) is n moves, the servo going on from
+    the staircase's end; every run still ends converged within the gap's tolerance, with fewer probes."""
+    tol = 0.2
+    radius = float(np.sqrt(np.arctanh(tol) / SHARPNESS))
+    probes = {True: 0, False: 0}
+    for q0 in starts(8, seed=5):
+        for back in (True, False):
+            s = UVSSettings(refine=True, j0_return=back, max_steps=60, patience=60, min_scale=0.05, goal_tolerance=tol)
+            uvs = UVS(s, n_joints=3, d=3)
+            trace = closed_loop(uvs, q0, saturating_plant, to_goal=goal_gap)
+            assert uvs.stop_reason == "converged" and np.linalg.norm(fk(trace.q[-1]) - X_GOAL) <= radius + 1e-9
+            assert_bounded(trace, s.max_step)
+            first = [m.kind for m in trace.moves[:4]]
+            assert first == (["probe"] * 4 if back else ["probe"] * 3 + ["step"])
+            probes[back] += sum(m.kind == "probe" for m in trace.moves)
+    assert probes[False] < probes[True], probes
+
+
+def test_the_staircase_without_return_measures_the_same_j_on_a_linear_map():
+    A = np.array([[1.0, 0.5, 0.0], [0.0, 2.0, -1.0], [0.3, 0.0, 1.5]])
+    uvs = UVS(UVSSettings(target="error", j0_return=False), n_joints=3, d=3)
+    uvs.set_desired(np.ones(3))
+    moves = []
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        moves.append(m)
+        uvs.observe(m.dq, A @ m.dq)
+    assert len(moves) == 3 and all(m.kind == "probe" for m in moves)
+    np.testing.assert_allclose(uvs.J, A, atol=1e-9)
+    np.testing.assert_allclose(uvs.offset, 0.02 * np.ones(3))  # it stays where the staircase ended
