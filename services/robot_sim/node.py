@@ -8,6 +8,7 @@ machine allows); `realtime` steps physics at wall speed and publishes at fixed r
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -24,6 +25,17 @@ from services.robot_sim.safety import CommandGate, CommandRejected
 log = logging.getLogger("eyehand.robot_sim")
 SETTLE_TOL = 2e-4
 SETTLE_VEL = 5e-3
+
+
+def pixel_truth(err) -> dict:
+    """The ground-truth fields of a WorldState from the scene's task errors. A point behind the main
+    camera has no pixel position (scene.project gives NaN): the state then carries no pixel fields
+    (pixel_error None, which every judge counts as a miss) instead of failing validation, which took
+    the whole service down when a servo swung the object behind the camera."""
+    px = [*err.object_px, *err.goal_px, err.pixel]
+    seen = all(math.isfinite(x) for x in px)
+    return {"object_px": list(err.object_px) if seen else [], "goal_px": list(err.goal_px) if seen else [],
+            "pixel_error": err.pixel if seen else None, "error_3d_m": err.metric_m if math.isfinite(err.metric_m) else None}
 
 
 class RobotSimNode:
@@ -100,8 +112,7 @@ class RobotSimNode:
         err = self.world.errors()
         msg = WorldState(scene=SceneRef(robot=self.s.robot, task=self.s.task, variation=self.s.variation, seed=self.s.seed),
                          sim_time=max(snap["time"], 0.0), qpos=snap["qpos"], mocap_pos=[x for p in snap["mocap_pos"] for x in p],
-                         mocap_quat=[x for p in snap["mocap_quat"] for x in p], object_px=list(err.object_px),
-                         goal_px=list(err.goal_px), pixel_error=err.pixel, error_3d_m=err.metric_m)
+                         mocap_quat=[x for p in snap["mocap_quat"] for x in p], **pixel_truth(err))
         self.world_seq = self.pub_world.put(msg).seq
 
     def _state_msg(self) -> JointState:

@@ -29,7 +29,7 @@ import numpy as np
 from schemas import ControllerStatus, Frame, JointState, ServoGoal, ServoSummary, SimReset, WorldState
 from schemas import keys as K
 from schemas.tasks import judge
-from services.bus import Bus, BusSettings, QueryTimeout, RemoteError, free_loopback_port
+from services.bus import Bus, BusError, BusSettings, QueryTimeout, RemoteError, free_loopback_port
 from services.runtime import wait_until
 from tools.eval.plan import Plan, RowSpec
 from tools.processes import Processes
@@ -284,29 +284,58 @@ def save_thumbnail(img: np.ndarray, path: Path, side: int = 200) -> str:
     return str(path)
 
 
+ROW_RESTARTS = 1
+"""A row whose services fail mid-row is started afresh this many times (each failure costs one trial)."""
+
+
 def run_row(row: RowSpec, models: dict[str, Path], seeds: list[int], log_dir: Path, frames_dir: Path | None,
             on_trial: Callable[[TrialResult], None] = lambda r: None, trial_timeout_s: float = 600.0,
             goal_images: list[Path] = ()) -> list[TrialResult]:
-    """All trials of one row in one set of services; thumbnails of the first success and failure."""
+    """All trials of one row in one set of services; thumbnails of the first success and failure.
+
+    A service that fails (a crash, no reply) costs the trial it failed in, recorded as a service_error
+    with what went wrong; the row's services then start afresh for the trials left (each start's logs
+    in their own folder), and after ROW_RESTARTS such restarts the rest are recorded as errors too.
+    Never an exception: one row's failure does not end the other rows."""
     results: list[TrialResult] = []
     examples: set[bool] = set()
-    try:
-        with RowRig(row, models, log_dir, seed=seeds[0], goal_images=goal_images) as rr:
-            for i, seed in enumerate(seeds):
-                res, a, b = rr.trial(i, seed, trial_timeout_s)
-                if frames_dir is not None and res.success_px not in examples and a is not None and b is not None:
-                    examples.add(res.success_px)
-                    stem = f"{row.key()}_t{i}"
-                    res.frames = {"start": save_thumbnail(a, frames_dir / f"{stem}_start.jpg"),
-                                  "end": save_thumbnail(b, frames_dir / f"{stem}_end.jpg")}
-                results.append(res)
-                on_trial(res)
-    except EvalError as exc:  # the row's services failed: its remaining trials are recorded as errors
-        log.error("row %s: %s", row.label(), exc)
-        for i, seed in list(enumerate(seeds))[len(results):]:
-            res = TrialResult(row=row.key(), trial=i, seed=seed, stop_reason="service_error", ok=False, message=str(exc)[:2000])
-            results.append(res)
-            on_trial(res)
+    todo = list(enumerate(seeds))
+
+    def failed(i: int, seed: int, exc: BaseException) -> None:
+        res = TrialResult(row=row.key(), trial=i, seed=seed, stop_reason="service_error", ok=False,
+                          message=f"{type(exc).__name__}: {exc}"[:2000])
+        results.append(res)
+        on_trial(res)
+
+    for start in range(ROW_RESTARTS + 1):
+        logs = log_dir if start == 0 else log_dir / f"restart{start}"
+        try:
+            with RowRig(row, models, logs, seed=seeds[0], goal_images=goal_images) as rr:
+                while todo:
+                    i, seed = todo[0]
+                    try:
+                        res, a, b = rr.trial(i, seed, trial_timeout_s)
+                    except (EvalError, BusError) as exc:  # this trial is lost; the services start afresh
+                        todo.pop(0)
+                        log.error("row %s, trial %d: %s", row.label(), i, exc)
+                        failed(i, seed, exc)
+                        break
+                    todo.pop(0)
+                    if frames_dir is not None and res.success_px not in examples and a is not None and b is not None:
+                        examples.add(res.success_px)
+                        stem = f"{row.key()}_t{i}"
+                        res.frames = {"start": save_thumbnail(a, frames_dir / f"{stem}_start.jpg"),
+                                      "end": save_thumbnail(b, frames_dir / f"{stem}_end.jpg")}
+                    results.append(res)
+                    on_trial(res)
+        except (EvalError, BusError) as exc:  # the services did not come up
+            log.error("row %s: %s", row.label(), exc)
+            while todo:
+                failed(*todo.pop(0), exc)
+        if not todo:
+            break
+    while todo:  # out of restarts
+        failed(*todo.pop(0), EvalError(f"the row's services failed {ROW_RESTARTS + 1} times (logs: {log_dir})"))
     return results
 
 

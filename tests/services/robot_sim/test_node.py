@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from procs import wait_for
 
-from schemas import JointCommand, JointState, RobotInfo, SimReset, WorldState, encode
+from schemas import JointCommand, JointState, RobotInfo, SceneRef, SimReset, WorldState, encode
 from schemas import keys as K
 from services.bus import Bus, BusSettings
 
@@ -208,3 +208,18 @@ def test_repeats_keep_a_long_move_going_and_their_end_holds_it(procs):
         assert wait_for(lambda: w.last().holding, 3), procs.log("robot")
         held_after = time.monotonic() - t_dead
         assert held_after < 1.0 and 0.0 < start[0] + 0.6 - w.last().q[0] < 0.6  # held part way, within 1 s
+
+
+def test_an_object_behind_the_main_camera_gives_a_state_without_pixels_not_a_crash():
+    """scene.project gives NaN behind the camera; that once failed WorldState's validation and took the
+    robot service down mid-evaluation. The state now says there is no pixel truth (a miss for every judge)."""
+    from services.robot_sim.node import pixel_truth
+    from services.scene.scene import Errors
+
+    nan = float("nan")
+    behind = Errors(pixel=nan, metric_m=0.31, object_px=(nan, nan), goal_px=(290.0, 301.0), angle_deg=0.0)
+    scene = SceneRef(robot="arm6", task="stack_blocks", seed=0)
+    w = WorldState(scene=scene, sim_time=0.0, qpos=[0.0] * 6, **pixel_truth(behind))
+    assert w.pixel_error is None and w.object_px == [] and w.goal_px == [] and w.error_3d_m == pytest.approx(0.31)
+    seen = Errors(pixel=12.5, metric_m=0.02, object_px=(280.0, 300.0), goal_px=(290.0, 301.0), angle_deg=0.0)
+    assert WorldState(scene=scene, sim_time=0.0, qpos=[0.0] * 6, **pixel_truth(seen)).pixel_error == 12.5
