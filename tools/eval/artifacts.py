@@ -8,6 +8,7 @@ its `done.json` is written, so an interrupted run never leaves a half set that l
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -16,7 +17,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from tools.eval.plan import DemoSet, ModelSpec, Plan
+from tools.eval.plan import DemoSet, ModelSpec, Plan, RowSpec
 from tools.processes import run_cli
 from tools.provenance import code_hash
 
@@ -106,6 +107,12 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
     return path
 
 
+def row_field_path(cache: Path, row: RowSpec) -> Path:
+    """Where a learned row's field check (over its cameras, on its scene) is kept."""
+    ident = json.dumps([[m.key() for m in row.models], row.task, row.variation, code_hash(SCENE_CODE + TRAIN_CODE)])
+    return cache / "fields" / f"{hashlib.sha256(ident.encode()).hexdigest()[:16]}.json"
+
+
 def model_info(path: Path) -> dict:
     """Training time, epochs, samples and held-in diagnostics from the model's sidecar."""
     side = json.loads(Path(str(path) + ".json").read_text())
@@ -145,6 +152,7 @@ COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progr
 DEMO_FRAMES = 90  # a rendered demo's typical length: demos end when the task is done, before max_frames
 COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # per trial, 60 servo steps, one camera (cameras multiply it)
 COST_ROW_START_S = 8.0
+COST_FIELD_ROW_S = 20.0  # a learned row's field check (two cameras, views rendered); serial, before the trials
 
 
 def _members(train_args: tuple[str, ...]) -> int:
@@ -174,4 +182,6 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())
     par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
-    return {"demos_s": demos / par, "train_s": train / par, "trials_s": trials / par}
+    fields = COST_FIELD_ROW_S * sum(r.controller == "learned" and bool(r.models) and not row_field_path(cache, r).exists()
+                                    for r in plan.rows.values())
+    return {"demos_s": demos / par, "train_s": train / par, "fields_s": fields, "trials_s": trials / par}

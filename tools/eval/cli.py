@@ -150,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     n_trials = len(plan.rows) * len(plan.seeds)
     print(f"plan: {len(plan.rows)} rows x {len(plan.seeds)} trials = {n_trials} trials, {len(plan.models())} models, "
           f"{len(plan.demo_needs())} demo sets; estimate {sum(est.values()) / 60:.0f} min "
-          f"(demos {est['demos_s'] / 60:.0f}, training {est['train_s'] / 60:.0f}, trials {est['trials_s'] / 60:.0f}) "
+          f"(demos {est['demos_s'] / 60:.0f}, training {est['train_s'] / 60:.0f}, field checks {est['fields_s'] / 60:.0f}, "
+          f"trials {est['trials_s'] / 60:.0f}) "
           f"with --jobs {args.jobs}", file=sys.stderr)
     if args.dry_run:
         for t, entries in plan.tables.items():

@@ -7,7 +7,6 @@ run in the same harness.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -77,16 +76,13 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
     """The field check (tools.train.field) of every learned row's models, together over its cameras, on its
     scene; cached by the models and the scene, so reruns cost nothing."""
     from services.reward.model import open_runner
-    from tools.eval.artifacts import SCENE_CODE, TRAIN_CODE
-    from tools.provenance import code_hash
+    from tools.eval.artifacts import row_field_path
     from tools.train.field import field_check
 
     out = {}
     learned = [(k, r) for k, r in plan.rows.items() if r.controller == "learned" and r.models]
     for key, row in tqdm(learned, desc="field checks", unit="row", disable=not progress or not learned):
-        ident = json.dumps([[m.key() for m in row.models], row.task, row.variation,
-                            code_hash(SCENE_CODE + TRAIN_CODE)])
-        path = cache / "fields" / f"{hashlib.sha256(ident.encode()).hexdigest()[:16]}.json"
+        path = row_field_path(cache, row)
         if path.exists():
             out[key] = json.loads(path.read_text())
             continue

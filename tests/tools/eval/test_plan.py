@@ -191,6 +191,7 @@ def test_estimate_counts_cameras_and_draws(tmp_path):
     one = est()
     three = est(draws=3)
     assert three["demos_s"] == pytest.approx(3 * one["demos_s"]) and three["train_s"] == pytest.approx(3 * one["train_s"])
+    assert one["fields_s"] > 0 and three["fields_s"] == pytest.approx(3 * one["fields_s"])  # one per learned row
     plan = build_plan(PlanSettings(tables=("cameras",), methods=("hand",)))
     by_cams = {plan.rows[e.row].cameras: plan.rows[e.row] for e in plan.tables["cameras"] if plan.rows[e.row].models}
     single = plan.model_copy(update={"rows": {"x": by_cams[("main",)]}})
