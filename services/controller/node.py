@@ -431,6 +431,13 @@ class ControllerNode:
                     return 1
                 self.goal = "hold"
                 continue
+            except Exception as exc:  # noqa: BLE001 - a bug in one run must not take the controller down
+                log.exception("servo failed unexpectedly")
+                self.publish("error", robot=rid, message=f"{type(exc).__name__}: {exc}")
+                if self.s.once:
+                    return 1
+                self.goal = "hold"
+                continue
             if self.s.once:
                 return 0
             self.goal = "hold"

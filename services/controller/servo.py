@@ -260,7 +260,14 @@ def run_servo(
     desc = rig.robot()
     idx = desc.task_index
     a = rig.capture(task_function.needs_images)
-    d = task_function.start(rig, a)
+    try:
+        d = task_function.start(rig, a)
+        desired = task_function.desired(a)
+    except FeatureError as exc:  # the engineered baseline sees no object at the start: nothing to servo on
+        log.warning("object out of view at the start (%s): no move made", exc)
+        start = rig.truth()
+        return ServoResult(stop_reason="lost_view", steps=0, moves=0, j0_moves=0, j0_time_s=0.0, reestimates=0,
+                           start=start, end=start, wall_s=time.perf_counter() - t_wall)
     settings = settings.model_copy(update={"target": task_function.target})
     clock = RobotClock()
     key = warm_key(desc, task_function.target, d)
@@ -272,7 +279,6 @@ def run_servo(
               else None)
     uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock, views=len(a.seqs) if d % len(a.seqs) == 0 else 1,
               warm_J=warm_J)
-    desired = task_function.desired(a)
     if desired is not None:
         uvs.set_desired(desired, valid=getattr(task_function, "goal_valid", True))
     to_goal = getattr(task_function, "to_goal", None) if settings.use_goal_gap else None

@@ -260,3 +260,20 @@ def test_every_engineered_converged_in_the_simulator_is_at_the_goal():
     assert all(end < start for _, end, start, _ in ends), ends
     assert sum(reason == "converged" for reason, *_ in ends) >= 4, ends  # measured: 5/5
     assert np.median([m for *_, m in ends]) <= 30, ends  # measured: 10
+
+
+def test_no_object_in_view_at_the_start_stops_lost_view_without_moving():
+    """It once escaped run_servo and ended the controller process mid-evaluation (plug_in_6dof)."""
+
+    class StartsBlind(PointFeatures):
+        def start(self, rig, first):
+            self.rig = rig
+            self._f(rig, first)  # the engineered baseline measures its features first
+            return 2
+
+    rig = LineRig(view_radius_px=1e-6)
+    rig.qv = np.array([0.1, 0.0, 0.0])  # the point 30 px from F0: out of this rig's view
+    res = run_servo(rig, StartsBlind(), UVSSettings(tolerance=1.0))
+    assert res.stop_reason == "lost_view" and res.moves == 0 and res.records == []
+    np.testing.assert_allclose(rig.q(), [0.1, 0.0, 0.0])  # never moved
+    assert res.summary().stop_reason == "lost_view"
