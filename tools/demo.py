@@ -95,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
             "cameras": list(args.cameras), "focus": args.focus, "erase": args.erase, "step": args.step,
             "max_steps": args.max_steps}
     try:
+        # rerun: the demo shows the loop running each time; only demos and models come from the cache
         results = execute(plan, args.cache_dir, out, jobs=1, progress=args.progress, command=command_line("demo"),
-                          settings=meta)
+                          settings=meta, rerun=True)
     except PipelineError as e:
         print(f"eyehand demo: {e}", file=sys.stderr)
         return 1

@@ -43,6 +43,23 @@ def test_demo_runs_the_whole_pipeline(eyehand_cmd, tmp_path):
     assert (report.parent / "report.html").read_text().count("<table>") == 3
     assert set(res["fields"]) == {k for k, r in rows.items() if r["controller"] == "learned"}
     assert "Field check against the closed loop" in report.read_text()
+    assert res["reused_rows"] == 0
     for png in (report.parent / "figures").glob("exec_*.png"):  # execution curves drawn, not a blank canvas
         assert_picture(png, 300, 100)
     assert len(list((report.parent / "figures").glob("exec_*.png"))) == 2
+
+
+@pytest.mark.slow
+def test_a_second_demo_runs_its_trials_again(eyehand_cmd, tmp_path):
+    """Demos and models come from the cache; the trials do not (the demo shows the loop each time)."""
+    cache = tmp_path / "cache"
+    args = [*eyehand_cmd, "demo", "--demos", "2", "--trials", "1", "--train-budget", "10", "--max-steps", "3",
+            "--cache-dir", str(cache), "--out", str(tmp_path / "runs"), "--no-progress"]
+    for _ in range(2):
+        out = subprocess.run(args, capture_output=True, text=True, timeout=900)
+        assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    runs = sorted((tmp_path / "runs").glob("*/results.json"))
+    assert len(runs) == 2
+    second = json.loads(runs[-1].read_text())
+    assert second["reused_rows"] == 0 and all(t["wall_s"] > 0 and t["moves"] > 0 for t in second["trials"])
+
