@@ -8,7 +8,6 @@ its `done.json` is written, so an interrupted run never leaves a half set that l
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -19,7 +18,7 @@ from pathlib import Path
 
 from tools.eval.plan import DemoSet, ModelSpec, Plan, RowSpec
 from tools.processes import run_cli
-from tools.provenance import code_hash
+from tools.provenance import code_hash, digest
 
 
 class ArtifactError(RuntimeError):
@@ -109,8 +108,8 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
 
 def row_field_path(cache: Path, row: RowSpec) -> Path:
     """Where a learned row's field check (over its cameras, on its scene) is kept."""
-    ident = json.dumps([[m.key() for m in row.models], row.task, row.variation, code_hash(SCENE_CODE + TRAIN_CODE)])
-    return cache / "fields" / f"{hashlib.sha256(ident.encode()).hexdigest()[:16]}.json"
+    ident = [[m.key() for m in row.models], row.task, row.variation, code_hash(SCENE_CODE + TRAIN_CODE)]
+    return cache / "fields" / f"{digest(ident, 16)}.json"
 
 
 def model_info(path: Path) -> dict:

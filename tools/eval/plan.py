@@ -22,14 +22,13 @@ cameras table (one camera against two).
 
 from __future__ import annotations
 
-import hashlib
-import json
 from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from schemas.tasks import TASKS as CATALOGUE_TASKS
 from schemas.tasks import VARIATIONS as CATALOGUE_VARIATIONS
+from tools.provenance import digest
 
 TASKS = tuple(CATALOGUE_TASKS)
 VARIATIONS = tuple(CATALOGUE_VARIATIONS)
@@ -48,7 +47,7 @@ class PlanError(ValueError):
 
 
 def _hash(obj: BaseModel) -> str:
-    return hashlib.sha256(json.dumps(obj.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:12]
+    return digest(obj.model_dump(mode="json"), 12)
 
 
 class DemoSet(BaseModel):

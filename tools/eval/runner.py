@@ -15,8 +15,10 @@ taken it), and ends on the controller's summary, an error, `holding` (robot lost
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
+import shutil
 import sys
 import threading
 import time
@@ -33,6 +35,7 @@ from services.bus import Bus, BusError, BusSettings, QueryTimeout, RemoteError, 
 from services.runtime import wait_until
 from tools.eval.plan import Plan, RowSpec
 from tools.processes import Processes
+from tools.provenance import code_hash, digest
 
 log = logging.getLogger("eyehand.eval")
 ROBOT = "arm6"
@@ -312,15 +315,13 @@ def run_row(row: RowSpec, models: dict[str, Path], seeds: list[int], log_dir: Pa
         try:
             with RowRig(row, models, logs, seed=seeds[0], goal_images=goal_images) as rr:
                 while todo:
-                    i, seed = todo[0]
+                    i, seed = todo.pop(0)
                     try:
                         res, a, b = rr.trial(i, seed, trial_timeout_s)
                     except (EvalError, BusError) as exc:  # this trial is lost; the services start afresh
-                        todo.pop(0)
                         log.error("row %s, trial %d: %s", row.label(), i, exc)
                         failed(i, seed, exc)
                         break
-                    todo.pop(0)
                     if frames_dir is not None and res.success_px not in examples and a is not None and b is not None:
                         examples.add(res.success_px)
                         stem = f"{row.key()}_t{i}"
@@ -355,20 +356,12 @@ class RowCache:
         """Keys of the rows taken from the cache in this run."""
 
     def folder(self, row: RowSpec) -> Path:
-        import hashlib
-        import json
-
-        from tools.provenance import code_hash
-
-        ident = json.dumps({"row": row.model_dump(mode="json"), "models": [m.key() for m in row.models],
-                            "seeds": self.seeds, "timeout": self.timeout, "code": code_hash(TRIAL_CODE)}, sort_keys=True)
-        return self.root / f"{row.key()}-{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
+        ident = {"row": row.model_dump(mode="json"), "models": [m.key() for m in row.models], "seeds": self.seeds,
+                 "timeout": self.timeout, "code": code_hash(TRIAL_CODE)}
+        return self.root / f"{row.key()}-{digest(ident, 12)}"
 
     def load(self, row: RowSpec, frames_dir: Path | None) -> list[TrialResult] | None:
         """The row's trials from an earlier run (their thumbnails copied into frames_dir), or None."""
-        import json
-        import shutil
-
         path = self.folder(row) / "trials.json"
         try:
             trials = [TrialResult(**t) for t in json.loads(path.read_text())]
@@ -385,9 +378,6 @@ class RowCache:
         return trials
 
     def save(self, row: RowSpec, trials: list[TrialResult]) -> None:
-        import json
-        import shutil
-
         if any(t.stop_reason == "service_error" for t in trials):
             return
         folder = self.folder(row)

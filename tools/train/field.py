@@ -20,8 +20,6 @@ Closed-loop success decides; this check says *why* a loop stops where it stops, 
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -163,18 +161,16 @@ def _cache_file(cache_dir: Path, runners: Mapping, cam: str, task, robot, grid: 
     each camera's ray) and this camera's input settings; None for an input that is not a model's
     own preprocess (an oracle's prep, say), which settings do not describe."""
     from services.reward.preprocess import Preprocess
-    from tools.provenance import code_hash
+    from tools.provenance import code_hash, digest
 
     r = runners[cam]
     if not isinstance(getattr(r, "preprocess", None), Preprocess):
         return None
-    ident = json.dumps({"task": task, "robot": robot, "variation": variation, "grid": [grid.half_m, grid.points, grid.ray_m],
-                        "starts": starts, "step_m": step_m, "seed": seed, "cameras": list(runners), "camera": cam,
-                        "source": list(r.metadata.get("source_size") or (580, 580)),
-                        "input": r.settings.model_dump(mode="json"),
-                        "code": code_hash(("services/scene", "services/reward/preprocess.py", "tools/train/field.py"))},
-                       sort_keys=True)
-    return Path(cache_dir) / f"{hashlib.sha256(ident.encode()).hexdigest()[:20]}.npz"
+    ident = {"task": task, "robot": robot, "variation": variation, "grid": [grid.half_m, grid.points, grid.ray_m],
+             "starts": starts, "step_m": step_m, "seed": seed, "cameras": list(runners), "camera": cam,
+             "source": list(r.metadata.get("source_size") or (580, 580)), "input": r.settings.model_dump(mode="json"),
+             "code": code_hash(("services/scene", "services/reward/preprocess.py", "tools/train/field.py"))}
+    return Path(cache_dir) / f"{digest(ident, 20)}.npz"
 
 
 def _save_view(path: Path, v: FieldViews, cam: str) -> None:
