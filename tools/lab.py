@@ -135,7 +135,7 @@ def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: 
             rig.close()
         e = res.end
         rows.append({"seed": seed, "stop": res.stop_reason, "moves": res.moves, "j0_moves": res.j0_moves,
-                     "probe_kinds": res.probe_kinds,
+                     "probe_kinds": res.probe_kinds, "j0_time_s": res.j0_time_s,
                      "px": e.pixel_error, "cm": e.error_3d_m * 100, "start_cm": res.start.error_3d_m * 100})
     return rows
 
@@ -153,9 +153,9 @@ def summarise(per_draw: list[dict]) -> dict:
 def table(results: list[dict]) -> str:
     """Markdown: a row per recipe and draw (success counts, median end, field figures), then each recipe's
     mean and worst draw."""
-    lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | converged (false) | field max | "
-             "above goal | toward |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| recipe | draw | < 20 px | < 1 cm | < 2 cm | median end | median moves | median probes | median J0 robot s "
+             "| converged (false) | field max | above goal | toward |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for res in results:
         label = res["tag"] + (f" `{res['servo_args']}`" if res.get("servo_args") else "")
         for d in res["draws"]:
@@ -163,16 +163,19 @@ def table(results: list[dict]) -> str:
             n = c["n"] if c else 0
             cnt = [f"{c[k]}/{n}" for k in ("px20", "cm1", "cm2")] if c else ["-"] * 3
             med = (f"{np.median([x['cm'] for x in t]):.1f} cm", f"{np.median([x['moves'] for x in t]):.0f}") if t else ("-", "-")
+            probes = f"{np.median([x['j0_moves'] for x in t]):.0f}" if t else "-"
+            j0_s = [x["j0_time_s"] for x in t if "j0_time_s" in x]  # results of older runs lack it
+            j0_cell = f"{np.median(j0_s):.1f}" if j0_s else "-"
             toward = "-" if f["toward_share"] is None else f"{f['toward_share']:.2f}"
             conv = [x for x in t if x.get("stop") == "converged"]
             false = sum(not judge(x["px"], x["cm"] / 100)["success_3d_2cm"] for x in conv)
             conv_cell = f"{len(conv)} ({false})" if t else "-"
-            lines.append(f"| {label} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | {conv_cell} | "
+            lines.append(f"| {label} | {Path(d['draw']).name} | {' | '.join(cnt)} | {med[0]} | {med[1]} | {probes} | {j0_cell} | {conv_cell} | "
                          f"{f['max_offset_cm']:.1f} cm | {f['above_goal_share'] * 100:.1f}% | {toward} |")
         s = res["summary"]
         if len(res["draws"]) > 1 and "cm2" in s:
             lines.append(f"| {label} | mean (worst) | {s['px20']['mean']:.1f} ({s['px20']['worst']}) | "
-                         f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | | "
+                         f"{s['cm1']['mean']:.1f} ({s['cm1']['worst']}) | {s['cm2']['mean']:.1f} ({s['cm2']['worst']}) | | | | | | "
                          f"{s['field_max_cm']['mean']:.1f} ({s['field_max_cm']['worst']:.1f}) cm | | |")
     return "\n".join(lines)
 

@@ -58,7 +58,8 @@ the evidence allows:
 
 Servo step (bounded by the trust region ``max_step`` on ||dq||, times the scale; for the reward
 target the step is always that long, as R_max = ones asks for more change than any move gives and
-a saturating learned R's J holds a direction, not a size):
+a saturating learned R's J holds a direction, not a size; with ``step_to_gap`` and a goal gap off
+tanh's flat end, the desired change is the gap instead, so steps shorten near the goal):
 
 - ``"pinv"``: dq = gain * J^+ desired with a damped pseudo-inverse (damped least squares, damping
   relative to the largest singular value, so a singular or tiny J gives no giant step): the
@@ -199,6 +200,11 @@ class UVSSettings(BaseModel):
     use_goal_gap: bool = True
     """Reward target: take the goal gap where the task function gives one (run_servo); False: servo on
     the probes alone, as models without a goal level do (an ablation switch)."""
+    step_to_gap: bool = False
+    """Reward target with goal gaps: size each step by what is left to gain, the step whose predicted
+    reward J dq best matches each view's goal gap R(here -> goal) (shorter than the trust region near
+    the goal), instead of always the trust region's length (R_max = ones). A fixed-length step
+    overshoots the goal, and every bad step costs an undo and (refine) a re-probe."""
     goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
     """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
     most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""
@@ -715,6 +721,11 @@ class UVS:
                 return gap < self._best_gap - eps
         return self._score() > self._best_score + eps
 
+    def _gap_sized(self) -> bool:
+        # On tanh's flat end the gap no longer says how far the goal is (a few cm out it rounds to 1),
+        # and J dq = 1 asks for a probe-size step: there the trust region sizes the step.
+        return self.settings.step_to_gap and self._gap is not None and float(self._gap.max()) < _GAP_SATURATED
+
     def _view_errors(self) -> np.ndarray:
         assert self._desired is not None
         return np.linalg.norm(self._desired.reshape(self.views, -1), axis=1)
@@ -725,6 +736,13 @@ class UVS:
         if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
             return None
         bound = self.settings.max_step * self._scale
+        if self.settings.target == "reward" and self._gap_sized():
+            # J dq = gap: the model's own estimate of the move to its goal level; never past the trust region.
+            dq = self.step_direction(np.repeat(self._gap, self.d // self.views))
+            norm = float(np.linalg.norm(dq))
+            if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
+                return None
+            return dq * (bound / norm) if norm > bound else dq
         if self.settings.target == "reward":
             # R_max = ones asks for more change than any move gives, and a learned (saturating) R's
             # J holds direction, not size: every step is the trust region long; bad steps shrink it.

@@ -5,6 +5,7 @@ from tools.lab import by_start, start_distances_cm, summarise, table
 
 def _draw(name, cm2, field_cm):
     trials = [{"cm": 1.0 if i < cm2 else 9.0, "px": 5.0 if i < cm2 else 60.0, "moves": 40,
+               "j0_moves": 12, "j0_time_s": 6.0 + i,
                "stop": "converged" if i in (0, 9) else "no_progress"} for i in range(10)]  # the last: a false one
     return {"draw": f"/x/{name}", "field": {"max_offset_cm": field_cm, "above_goal_share": 0.01, "toward_share": 0.9},
             "trials": trials, "counts": {"px20": cm2, "cm1": cm2, "cm2": cm2, "n": 10}}
@@ -15,7 +16,7 @@ def test_summary_and_table_give_mean_and_worst_draw():
     s = summarise(draws)
     assert s["cm2"] == {"mean": 7.5, "worst": 6} and s["field_max_cm"]["worst"] == 3.0
     md = table([{"tag": "r", "draws": draws, "summary": s}])
-    assert "| r | a | 9/10 | 9/10 | 9/10 | 1.0 cm | 40 | 2 (1) | 0.0 cm | 1.0% | 0.90 |" in md
+    assert "| r | a | 9/10 | 9/10 | 9/10 | 1.0 cm | 40 | 12 | 10.5 | 2 (1) | 0.0 cm | 1.0% | 0.90 |" in md
     assert "| r | mean (worst) | 7.5 (6) |" in md
 
 

@@ -757,3 +757,38 @@ def test_the_staircase_without_return_measures_the_same_j_on_a_linear_map():
     assert len(moves) == 3 and all(m.kind == "probe" for m in moves)
     np.testing.assert_allclose(uvs.J, A, atol=1e-9)
     np.testing.assert_allclose(uvs.offset, 0.02 * np.ones(3))  # it stays where the staircase ended
+
+
+def test_steps_sized_by_the_goal_gap_end_converged_with_fewer_moves():
+    """step_to_gap: near the goal (gap off tanh's flat end) a step is the move whose predicted reward
+    matches the gap, shorter than the trust region, so it overshoots less; every run still ends
+    converged within the gap's tolerance, in fewer moves over the starts than fixed-length steps."""
+    tol = 0.2
+    radius = float(np.sqrt(np.arctanh(tol) / SHARPNESS))
+    moves = {True: 0, False: 0}
+    short_steps = 0
+    for q0 in starts(12, seed=5):
+        for sized in (True, False):
+            s = UVSSettings(refine=True, step_to_gap=sized, max_steps=60, patience=60, goal_tolerance=tol)
+            uvs = UVS(s, n_joints=3, d=3)
+            trace = closed_loop(uvs, q0, saturating_plant, to_goal=goal_gap)
+            assert uvs.stop_reason == "converged" and np.linalg.norm(fk(trace.q[-1]) - X_GOAL) <= radius + 1e-9
+            assert_bounded(trace, s.max_step)
+            moves[sized] += len(trace.moves)
+            if sized:  # steps under every scale's trust region happen only when sized by the gap
+                short_steps += sum(m.kind == "step" and np.linalg.norm(m.dq) < s.max_step * s.min_scale * 0.99
+                                   for m in trace.moves)
+    assert short_steps > 0
+    assert moves[True] < moves[False], moves
+
+
+def test_a_saturated_goal_gap_leaves_the_step_at_the_trust_region():
+    """Far out the gap rounds to 1 and says nothing of the distance: the step is the trust region's length."""
+    A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) * 50.0
+    for gap, longest in ((1.0, True), (0.3, False)):
+        uvs = UVS(UVSSettings(step_to_gap=True), n_joints=3, d=3)
+        uvs.set_goal_gap(np.full(3, gap))
+        while (m := uvs.next_move()).kind == "probe":
+            uvs.observe(m.dq, A @ m.dq, to_goal=np.full(3, gap))
+        assert m.kind == "step"
+        assert np.isclose(np.linalg.norm(m.dq), uvs.settings.max_step) == longest
