@@ -99,6 +99,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-reach", type=float, default=None, metavar="SHARE",
                    help="goal-peak moves reach this share of the input side, out to where the servo starts "
                         "(default 0.35; 0.5 for carrier-hidden demos)")
+    o.add_argument("--goal-reach-far", type=float, default=None, metavar="SHARE",
+                   help="half the goal-peak moves reach this share instead of --goal-reach (one task function on "
+                        "both reaches; default off)")
     o.add_argument("--ensemble", type=_floats, default=None, metavar="REACH,REACH|off",
                    help="train one task function per goal reach listed (each a whole training run) and write them "
                         "as one model file, served as their mean, e.g. 0.35,0.5 (default off: one task function; a "
@@ -169,7 +172,7 @@ def settings_from_args(args: argparse.Namespace):
         task=args.task, d=args.d, size=args.size, colour=args.colour, crop=args.crop, crop_box=args.crop_box, focus=args.focus,
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
-        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_scale=args.goal_scale,
+        goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_reach_far=args.goal_reach_far, goal_scale=args.goal_scale,
         goal_ratio=args.goal_ratio, goal_gone=args.goal_gone,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,

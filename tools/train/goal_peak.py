@@ -70,7 +70,7 @@ def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
     return out
 
 
-def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Generator, min_ratio: float = 2.0):
+def sample_moves(n: int, reach_px: float | np.ndarray, max_scale: float, rng: np.random.Generator, min_ratio: float = 2.0):
     """(near, far) moves: offsets (n, 2) in pixels and scales (n,). A random direction and size change;
     the far move reaches up to `reach_px` and scales by up to `max_scale`, the near one is the same
     move shortened by a ratio: 2 (half as far, the square root of the scale), or with min_ratio < 2 a
@@ -78,7 +78,7 @@ def sample_moves(n: int, reach_px: float, max_scale: float, rng: np.random.Gener
     from the goal, where the servo starts. Along every way out of the goal the far copy lies beyond
     the near one."""
     angle = rng.uniform(0, 2 * np.pi, n)
-    r = rng.uniform(0.0, max(reach_px / 2, 1.0), n)
+    r = rng.uniform(0.0, np.maximum(np.asarray(reach_px, float) / 2, 1.0), n)  # reach_px: one, or one per move
     log_k = rng.uniform(-0.5, 0.5, n) * np.log(max_scale)
     unit = np.stack([np.sin(angle), np.cos(angle)], 1)
     tiny = (r < 1.0) & (np.abs(log_k) < 0.03)  # a move of under a pixel is scored against itself: make it 1 px

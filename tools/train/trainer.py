@@ -128,6 +128,9 @@ class TrainSettings(BaseModel):
     """Goal-peak displacements reach this share of the input side (near: up to half of it, far: twice near);
     past about a half, far copies carry the object out of the input, ranked below the nearer copy still
     in it. None: 0.35, or 0.5 for carrier-hidden demos (dataset.resolve_goal_reach)."""
+    goal_reach_far: float | None = Field(None, gt=0, le=1.0)
+    """Half the goal-peak samples (drawn per sample) reach this share instead of `goal_reach`: one task
+    function trained on both reaches, where an ensemble trains a whole model per reach. None: off."""
     ensemble: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] = Field((), max_length=4)
     """Train one member per goal reach listed here (each a whole training run, else alike) and write
     them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). Two
@@ -479,8 +482,10 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     pick = rng.integers(0, len(pool.goal_idx), n)
     goal = pool.frames[torch.as_tensor(pool.goal_idx[pick])]
     masks = pool.goal_masks[torch.as_tensor(pick)]
-    near_m, far_m = goal_peak.sample_moves(n, s.goal_reach * goal.shape[-1], s.goal_scale, rng,
-                                            s.goal_ratio)
+    reach = s.goal_reach * goal.shape[-1]
+    if s.goal_reach_far is not None:  # drawn only when set, so other runs keep their random stream
+        reach = np.where(rng.random(n) < 0.5, s.goal_reach_far * goal.shape[-1], reach)
+    near_m, far_m = goal_peak.sample_moves(n, reach, s.goal_scale, rng, s.goal_ratio)
     near, far = goal_peak.displace(goal, masks, *near_m), goal_peak.displace(goal, masks, *far_m)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
@@ -633,8 +638,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "progress": prev.get("progress"), "progress_gaps": prev.get("progress_gaps"),
                  "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
-                 "goal_reach": prev.get("goal_reach"), "goal_scale": prev.get("goal_scale"),
-                 "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone")}
+                 "goal_reach": prev.get("goal_reach"), "goal_reach_far": prev.get("goal_reach_far"),
+                 "goal_scale": prev.get("goal_scale"), "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -788,6 +793,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_peak": s.goal_peak if len(pool.goal_idx) else 0.0,
             "goal_frames": s.goal_frames,
             "goal_reach": s.goal_reach,
+            "goal_reach_far": s.goal_reach_far,
             "goal_scale": s.goal_scale,
             "goal_ratio": s.goal_ratio,
             "goal_gone": s.goal_gone,

@@ -86,3 +86,12 @@ def test_colour_masks_find_the_object_in_a_whole_frame():
     m = colour_masks(f, RED)[0]
     assert m[12:20, 14:24].all() and m.sum() == 80  # the object only, not the target or the scene
     assert colour_masks(f[:0], RED).shape == (0, 40, 40)
+
+
+def test_moves_reach_per_move_when_given_one_reach_each():
+    """--goal-reach-far: each move draws within its own reach (far copies up to that reach, never past it)."""
+    reach = np.where(np.arange(2000) % 2 == 0, 20.0, 80.0)
+    (near, _), (far, _) = sample_moves(2000, reach, 1.0, np.random.default_rng(4))
+    dist = np.linalg.norm(far, axis=1)
+    assert dist[reach == 20.0].max() <= 20.0 + 1 and dist[reach == 80.0].max() > 60.0
+    assert np.all(np.linalg.norm(near, axis=1) <= dist + 1e-9)
