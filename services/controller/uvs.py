@@ -731,19 +731,14 @@ class UVS:
         return np.linalg.norm(self._desired.reshape(self.views, -1), axis=1)
 
     def _bounded_step(self) -> np.ndarray | None:
-        dq = self.step_direction()
+        sized = self._gap_sized()
+        # J dq = gap: the model's own estimate of the move to its goal level; never past the trust region.
+        dq = self.step_direction(np.repeat(self._gap, self.d // self.views) if sized else None)
         norm = float(np.linalg.norm(dq))
         if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
             return None
         bound = self.settings.max_step * self._scale
-        if self.settings.target == "reward" and self._gap_sized():
-            # J dq = gap: the model's own estimate of the move to its goal level; never past the trust region.
-            dq = self.step_direction(np.repeat(self._gap, self.d // self.views))
-            norm = float(np.linalg.norm(dq))
-            if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
-                return None
-            return dq * (bound / norm) if norm > bound else dq
-        if self.settings.target == "reward":
+        if self.settings.target == "reward" and not sized:
             # R_max = ones asks for more change than any move gives, and a learned (saturating) R's
             # J holds direction, not size: every step is the trust region long; bad steps shrink it.
             return dq * (bound / norm)
