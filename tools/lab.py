@@ -62,6 +62,13 @@ def _model_path(out: Path, draw: Path, cam: str) -> Path:
     return out / f"{draw.name}_{cam}.safetensors"
 
 
+def train_argv(videos: list[Path], path: Path, extra: list[str]) -> list[str]:
+    """`eyehand train` options of one camera's model: as `eyehand eval` trains (every demo of the
+    draw, none held out; the lab runs its own field check over the cameras), then `extra`."""
+    return [*map(str, videos), "--out", str(path), "--holdout", "0", "--no-probe", "--no-field",
+            "--no-progress-bar", *extra]
+
+
 def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse: bool = False) -> dict[str, Path]:
     from tools.train.cli import add_arguments as train_arguments
     from tools.train.cli import settings_from_args
@@ -80,7 +87,7 @@ def _train_pair(draw: Path, cams: list[str], out: Path, extra: list[str], reuse:
             continue
         parser = argparse.ArgumentParser()
         train_arguments(parser)
-        args = parser.parse_args([*map(str, pick), "--out", str(path), "--no-progress-bar", *extra])
+        args = parser.parse_args(train_argv(pick, path, extra))
         train(args.demos, path, settings_from_args(args))
         models[cam] = path
     return models

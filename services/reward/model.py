@@ -29,6 +29,7 @@ metadata. Loading never unpickles anything.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -57,6 +58,36 @@ class ModelFileError(ValueError):
 
 
 INPUTS = ("change", "state")
+HEADS = ("flat", "keypoints")
+
+
+class SpatialSoftArgmax(nn.Module):
+    """Feature maps (N, C, H, W) -> (N, 3C): each channel's soft-argmax position (x, y in [-1, 1])
+    and its mean activation (how much of it there is: an object's size, 0 when it left the input).
+
+    Why: a flattened map feeds every image cell to its own weights, so where the demos never put the
+    object those weights are untrained and the far field is arbitrary; positions are a few numbers
+    whose function a small MLP learns from the demos and the goal-peak copies and extends smoothly
+    (Levine et al., "End-to-end training of deep visuomotor policies", 2016, use the same layer)."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        # Each map is scaled by its own contrast (peak over mean) before the softmax, so its sharpness
+        # does not depend on the activations' scale: a fresh network's maps differ by about 1% and a
+        # fixed temperature would read them as uniform (every position the centre, nothing to learn).
+        self.log_sharpness = nn.Parameter(torch.full((channels,), math.log(10.0)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, c, h, w = x.shape
+        flat = x.reshape(n, c, h * w)
+        peak, mean = flat.amax(-1, keepdim=True), flat.mean(-1, keepdim=True)
+        z = (flat - peak) / (peak - mean + 1e-4) * self.log_sharpness.exp()[None, :, None]
+        p = torch.softmax(z, dim=-1).reshape(n, c, h, w)
+        ys = torch.linspace(-1.0, 1.0, h, device=x.device, dtype=x.dtype)
+        xs = torch.linspace(-1.0, 1.0, w, device=x.device, dtype=x.dtype)
+        ex = (p.sum(2) * xs).sum(-1)
+        ey = (p.sum(3) * ys).sum(-1)
+        return torch.cat([ex, ey, flat.mean(-1)], dim=1)
 
 
 class TaskFunction(nn.Module):
@@ -73,11 +104,15 @@ class TaskFunction(nn.Module):
         dropout: float = 0.0,
         noise_floor: int = 0,
         input: str = "change",
+        head: str = "flat",
     ):
         super().__init__()
         if input not in INPUTS:
             raise ValueError(f"input {input!r} is invalid: use one of {INPUTS}")
+        if head not in HEADS:
+            raise ValueError(f"head {head!r} is invalid: use one of {HEADS}")
         self.input = input
+        self.head = head
         if not 1 <= d <= 64:
             raise ValueError(f"d {d} is out of range: use 1..64 task DOF")
         if in_channels not in (1, 3):
@@ -98,18 +133,19 @@ class TaskFunction(nn.Module):
         self.noise_floor = int(noise_floor)
         c1, c2, c3 = self.channels
         # A large stride-4 first layer (as in DQN) makes 128-160 px affordable on 2 CPU
-        # cores (~1,400 train samples/s at 128 px vs ~500 with stride 2).
+        # cores (~1,400 train samples/s at 128 px vs ~500 with stride 2). The keypoint head keeps
+        # the last map at the second's resolution (stride 1): a position needs cells to choose from.
         self.features = nn.Sequential(
             nn.Conv2d(in_channels, c1, 8, 4, 2),
             nn.ReLU(),
             nn.Conv2d(c1, c2, 4, 2, 1),
             nn.ReLU(),
-            nn.Conv2d(c2, c3, 3, 2, 1),
+            nn.Conv2d(c2, c3, 3, 2 if head == "flat" else 1, 1),
             nn.ReLU(),
-            nn.Flatten(),
         )
+        self.keypoints = SpatialSoftArgmax(c3) if head == "keypoints" else None
         with torch.no_grad():
-            n = self.features(torch.zeros(1, in_channels, size, size)).shape[1]
+            n = self.embed(torch.zeros(1, in_channels, size, size)).shape[1]
         self.fc1 = nn.Linear(n, self.hidden)
         self.drop = nn.Dropout(self.dropout)
         self.fc2 = nn.Linear(self.hidden, d)
@@ -125,11 +161,17 @@ class TaskFunction(nn.Module):
             "dropout": self.dropout,
             "noise_floor": self.noise_floor,
             "input": self.input,
+            "head": self.head,
         }
+
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """Float input in [0, 1] -> (N, n) what fc1 reads: the flattened map, or its keypoints."""
+        f = self.features(x)
+        return f.flatten(1) if self.keypoints is None else self.keypoints(f)
 
     def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
         """g(x): float input in [0, 1] -> (N, d) before tanh."""
-        return self.fc2(self.drop(torch.relu(self.fc1(self.features(x)))))
+        return self.fc2(self.drop(torch.relu(self.fc1(self.embed(x)))))
 
     @property
     def exactly_antisymmetric(self) -> bool:
@@ -143,7 +185,7 @@ class TaskFunction(nn.Module):
         self._check(a, "frame")
         self._check(b, "frame")
         n = a.shape[0]
-        h = torch.relu(self.fc1(self.features(torch.cat([a, b]).float().div_(255.0))))
+        h = torch.relu(self.fc1(self.embed(torch.cat([a, b]).float().div_(255.0))))
         # g(b) - g(a) = W2 (h(b) - h(a)): dropout on the difference gives both frames one mask (two
         # masks would add noise larger than the few-pixel change being scored); the bias cancels.
         return torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), self.fc2.weight))
@@ -155,7 +197,7 @@ class TaskFunction(nn.Module):
         if self.input != "state":
             raise TypeError("only a state-input task function scores a frame on its own")
         self._check(x, "frame")
-        h = torch.relu(self.fc1(self.features(x.float().div(255.0))))
+        h = torch.relu(self.fc1(self.embed(x.float().div(255.0))))
         return nn.functional.linear(self.drop(h), self.fc2.weight)
 
     def pair_and_goal(self, a: torch.Tensor, b: torch.Tensor,
@@ -164,7 +206,7 @@ class TaskFunction(nn.Module):
         self._check(a, "frame")
         self._check(b, "frame")
         n = a.shape[0]
-        h = torch.relu(self.fc1(self.features(torch.cat([a, b]).float().div_(255.0))))
+        h = torch.relu(self.fc1(self.embed(torch.cat([a, b]).float().div_(255.0))))
         w = self.fc2.weight
         r = torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), w))
         return r, torch.tanh(goal_level - nn.functional.linear(self.drop(h[n:]), w))

@@ -71,3 +71,18 @@ def test_an_ensemble_of_tags_without_their_models_is_refused_before_any_work(tmp
     draw.mkdir()
     assert run(p.parse_args([str(draw), "--ensemble", "x,y", "--out", str(tmp_path / "lab")])) == 2
     assert "--ensemble needs the models" in capsys.readouterr().err
+
+
+def test_the_lab_trains_on_every_demo_of_a_draw_as_eval_does(tmp_path):
+    """Lab figures stand for the services' rows only if the models see the same demos: eval trains
+    with none held out, and so must the lab (its own options still come last and win)."""
+    from tools.lab import train_argv
+    from tools.train.cli import add_arguments, settings_from_args
+
+    videos = [tmp_path / f"demo_{i:03d}.mp4" for i in range(11)]
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    s = settings_from_args(parser.parse_args(train_argv(videos, tmp_path / "m.safetensors", ["--head", "keypoints"])))
+    assert s.holdout == 0 and s.head == "keypoints" and not s.probe and not s.field
+    s = settings_from_args(parser.parse_args(train_argv(videos, tmp_path / "m.safetensors", ["--holdout", "3"])))
+    assert s.holdout == 3

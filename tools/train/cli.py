@@ -74,6 +74,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="state: T(a, b) = tanh(g(b) - g(a)) with g seeing whole frames, so the static target is in "
                         "view (default for ranking); change: T(ds), the paper's network on the state change "
                         "(default for --objective paper)")
+    g.add_argument("--head", choices=("flat", "keypoints"), default="flat",
+                   help="what the last layers read: flat, the whole feature map (the paper's network; default), or "
+                        "keypoints, each feature map's soft-argmax position and mass, so the reward is a function of "
+                        "where things are")
     o = parser.add_argument_group("objective")
     o.add_argument("--objective", choices=("paper", "ranking"), default="ranking",
                    help="ranking: -log sigmoid(D/tau) (default); paper: maximise D + D^2/(2 sigma0^2)")
@@ -173,7 +177,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_reach_far=args.goal_reach_far, goal_scale=args.goal_scale,
-        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone,
+        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, head=args.head,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

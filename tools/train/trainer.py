@@ -83,6 +83,9 @@ class TrainSettings(BaseModel):
     """change: the paper's T(ds) of the state change; state: T(a, b) = g(b) - g(a), g seeing whole
     frames, so the static target is in the input (services/reward/model.py). None: state for the
     ranking objective (measured better in the loop), change for the paper objective (its network)."""
+    head: Literal["flat", "keypoints"] = "flat"
+    """What the network's last layers read: the flattened feature map (the paper's), or each map's
+    soft-argmax position and mass (services/reward/model.py, SpatialSoftArgmax)."""
     objective: Literal["paper", "ranking"] = "ranking"
     antisymmetric: bool | None = None
     """None: on for ranking, off for the paper objective (the paper's network)."""
@@ -672,7 +675,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                 notes.append(f"only {len(demos)} demos: none held out, diagnostics are on training demos")
             train_demos, hold_demos = demos, []
         model = TaskFunction(s.d, pre.channels, pre.size, antisymmetric=s.use_antisymmetric, dropout=s.dropout,
-                             noise_floor=s.noise_floor, input=s.input_kind)
+                             noise_floor=s.noise_floor, input=s.input_kind, head=s.head)
         task = resolve_task(paths + eval_paths, s.task, notes)
     if not train_demos:
         raise TrainError("no training demos: pass demo videos or folders")

@@ -8,6 +8,7 @@ from torch import nn
 
 from services.reward.model import (
     ModelFileError,
+    SpatialSoftArgmax,
     TaskFunction,
     TaskFunctionRunner,
     load_model,
@@ -84,13 +85,47 @@ def test_state_input_reward_is_tanh_of_the_potential_difference():
     a, b, c = changes(seed=1), changes(seed=2), changes(seed=3)
 
     def g(x):  # the network on one frame, from its layers, bias included
-        return m.fc2(torch.relu(m.fc1(m.features(x.float().div(255.0)))))
+        return m.fc2(torch.relu(m.fc1(m.embed(x.float().div(255.0)))))
 
     with torch.no_grad():
         torch.testing.assert_close(m.pair(a, b), torch.tanh(g(b) - g(a)), atol=1e-6, rtol=0)
         assert (g(b) - g(a)).abs().max() > 1e-3  # frames the network tells apart
         ab, bc, ac = (torch.atanh(m.pair(x, y).double()) for x, y in ((a, b), (b, c), (a, c)))
     torch.testing.assert_close(ab + bc, ac, atol=1e-6, rtol=0)
+
+
+def test_soft_argmax_finds_where_a_blob_is_and_how_much_of_it():
+    """Each channel's position is its peak's place in [-1, 1] (x right, y down) and its mass the mean
+    activation: a blob at column 12, row 4 of a 17 x 17 map reads (0.5, -0.5), a bigger blob more mass."""
+    layer = SpatialSoftArgmax(2)
+    with torch.no_grad():
+        layer.log_sharpness.fill_(4.0)  # sharp: the position is the blob's, not the map's mean
+    x = torch.zeros(1, 2, 17, 17)
+    x[0, 0, 4, 12] = 5.0
+    x[0, 1, 10:13, 2:5] = 5.0  # 3 x 3 around row 11, column 3
+    with torch.no_grad():
+        out = layer(x)[0]
+    torch.testing.assert_close(out[[0, 2]], torch.tensor([0.5, -0.5]), atol=1e-3, rtol=0)
+    torch.testing.assert_close(out[[1, 3]], torch.tensor([-0.625, 0.375]), atol=1e-3, rtol=0)
+    assert out[5] == pytest.approx(9 * out[4].item())
+
+
+def test_keypoint_head_keeps_the_state_inputs_guarantees(tmp_path):
+    """The keypoint head changes what g reads, not what a pair is: T(a, a) = 0, T(b, a) = -T(a, b),
+    and the file round trip (old files, without a head, load as flat)."""
+    torch.manual_seed(6)
+    m = TaskFunction(3, 3, 64, input="state", head="keypoints").eval()
+    a, b = changes(size=64, seed=1), changes(size=64, seed=2)
+    with torch.no_grad():
+        assert torch.equal(m.pair(a, a), torch.zeros(6, 3))
+        torch.testing.assert_close(m.pair(b, a), -m.pair(a, b), atol=1e-6, rtol=0)
+        assert m.pair(a, b).abs().max() > 1e-4
+    path = save_model(tmp_path / "k.safetensors", m, _meta(size=64))
+    m2, meta = load_model(path)
+    assert meta["architecture"]["head"] == "keypoints"
+    assert torch.equal(m2.pair(a, b), m.pair(a, b))
+    with pytest.raises(ValueError, match="head"):
+        TaskFunction(3, 3, 64, head="pooled")
 
 
 def test_negate_change_matches_reverse_subtraction():
