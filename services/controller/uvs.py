@@ -82,7 +82,8 @@ best pose is the servo pose (start, steps, trusted checks) with the highest scor
 Stopping rules:
 
 - ``converged``: reward target with goal gaps (a task function that knows its goal level gives
-  R(here -> goal) with every observation): every view's gap is within ``goal_tolerance``; without
+  R(here -> goal) with every observation): every view's gap is within ``goal_tolerance`` (with
+  ``gap_check``, and a check around the pose then finds no better probe, or no check is left); without
   them, a check found no improving probe (above); error target: every
   view's point error ||e_view|| <= ``tolerance`` (pixels) while the desired features are valid
   (``set_desired(e, valid=False)`` says they are not yet, e.g. the target is occluded). A local
@@ -208,6 +209,11 @@ class UVSSettings(BaseModel):
     goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
     """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
     most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""
+    gap_check: bool = False
+    """Reward target with goal gaps: a gap within tolerance starts a check (central probes of the full
+    amplitude, as at min_scale) instead of stopping at once; converged only when no probe improves,
+    else the servo goes on with the J the probes measured (at most max_reestimates checks). A robot's
+    view of the goal need not score the demos' goal level, so a gap alone can stop centimetres short."""
     min_scale: float = Field(0.125, gt=0, le=1.0)
     """The trust-region scale never falls under this: a bad step there triggers a check (reward) or a re-probe (error)."""
     grow: float = Field(2.0, ge=1.0, le=4.0)
@@ -356,6 +362,7 @@ class UVS:
 
         self.J = np.zeros((d, n_joints))
         self.phase: Phase = "estimating"
+        self._gap_checked = False
         self.step = 0
         self.stop_reason: StopReason | None = None
         self.j0_moves = 0
@@ -749,7 +756,14 @@ class UVS:
         if self._stopping is not None:
             self._finish(self._stopping)
             return None
-        if self._gap is not None and float(self._gap.max()) <= s.goal_tolerance:
+        if self._gap is not None and float(self._gap.max()) <= s.goal_tolerance and not self._gap_checked:
+            if s.gap_check and self.reestimates < s.max_reestimates:
+                # The gap says done; the probes around here must agree. A check that finds a better
+                # probe leaves its J, and the servo steps on before the gap may stop it again.
+                self.reestimates += 1
+                self._gap_checked = True
+                self._start_check()
+                return self.next_move()
             self._finish("converged")  # every view: nothing left to gain here
             return None
         if s.target == "error":
@@ -794,6 +808,7 @@ class UVS:
     def _observe_step(self, dq: np.ndarray, r: np.ndarray, e_before: np.ndarray | None) -> None:
         s = self.settings
         self.step += 1
+        self._gap_checked = False
         progress = self._progress(r, e_before)
         self.last_progress = progress
         self._broyden(dq, r)  # a bad step tells where J is wrong too

@@ -663,6 +663,28 @@ def test_a_goal_gap_stops_converged_within_its_tolerance_and_sooner():
     assert np.median(with_gap) < np.median(without), (with_gap, without)
 
 
+def test_a_gap_within_tolerance_is_checked_by_probes_before_converged():
+    """A robot's view of the goal need not score the demos' goal level: here the gap reaches the
+    tolerance 4 cm out. Alone it stops the servo there; with the gap check the probes around that
+    pose still improve, so the servo goes on and claims converged nearer the reward's optimum."""
+    tol = 0.2
+
+    def wide_gap(q):  # 4 times wider than saturating_plant's peak
+        return np.full(3, np.tanh(SHARPNESS / 16 * float(np.sum((fk(q) - X_GOAL) ** 2))))
+
+    ends = {True: [], False: []}
+    for q0 in starts(6, seed=3):
+        for check in (True, False):
+            s = UVSSettings(refine=True, gap_check=check, max_steps=60, patience=60, min_scale=0.05, goal_tolerance=tol)
+            uvs = UVS(s, n_joints=3, d=3)
+            trace = closed_loop(uvs, q0, saturating_plant, to_goal=wide_gap)
+            assert uvs.stop_reason == "converged"
+            assert_bounded(trace, s.max_step)
+            ends[check].append(float(np.linalg.norm(fk(trace.q[-1]) - X_GOAL)))
+    assert np.median(ends[False]) > 0.02, ends  # the gap alone: centimetres short
+    assert np.median(ends[True]) < 0.6 * np.median(ends[False]), ends
+
+
 Q_FALSE = Q_GOAL + np.array([0.12, 0.0, 0.0])  # the base turned: the gripper about 8 cm off
 X_FALSE = fk(Q_FALSE)
 
