@@ -49,6 +49,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--step-to-gap", choices=["on", "off"], default="on" if UVSSettings.model_fields["step_to_gap"].default
                    else "off", help="learned, models with a goal level: size each step so its predicted reward matches "
                    "the goal gap (shorter near the goal) instead of always the trust region's length")
+    g.add_argument("--backtrack", choices=["on", "off"], default="on" if UVSSettings.model_fields["backtrack"].default
+                   else "off", help="learned (refine): after a bad step try half the step along the same direction "
+                   "before re-probing J; a second bad step in a row re-probes")
     g.add_argument("--gap-check", choices=["on", "off"], default="on" if UVSSettings.model_fields["gap_check"].default
                    else "off", help="learned, models with a goal level: when every goal gap is within tolerance, probe "
                    "around the pose (a convergence check) and claim converged only if no probe improves; off: the gap "
@@ -78,7 +81,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
                        use_goal_gap=args.goal_gap == "auto", step_to_gap=args.step_to_gap == "on",
-                       gap_check=args.gap_check == "on", escapes=args.escapes, escape_reach=args.escape_reach,
+                       gap_check=args.gap_check == "on", backtrack=args.backtrack == "on", escapes=args.escapes, escape_reach=args.escape_reach,
                        min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)
 
 

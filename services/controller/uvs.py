@@ -209,6 +209,11 @@ class UVSSettings(BaseModel):
     goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
     """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
     most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""
+    backtrack: bool = False
+    """refine: the first bad step in a row is undone and tried again at half its length along the same
+    direction (J not corrected by it: a step past the optimum says the step was long, not that J points
+    wrong); a second bad step in a row re-probes J as without. Saves the re-probe's n + 1 moves
+    whenever the shorter step along the same line works."""
     gap_check: bool = False
     """Reward target with goal gaps: a gap within tolerance starts a check (central probes of the full
     amplitude, as at min_scale) instead of stopping at once; converged only when no probe improves,
@@ -333,6 +338,8 @@ class _Plan:
     started: float | None = None
     gaps: list[float | None] = field(default_factory=list)
     """Reward target: the mean goal gap after each of its moves, where the caller gave one."""
+    learn: bool = True
+    """Its observations correct J by Broyden's rule (undo and return plans); not a backtrack's undo."""
 
 
 class UVS:
@@ -508,7 +515,7 @@ class UVS:
             plan.applied.append(dq)
             plan.obs.append(r)
             plan.gaps.append(None if self._gap is None else float(self._gap.mean()))
-            if plan.purpose in ("undo", "return"):
+            if plan.purpose in ("undo", "return") and plan.learn:
                 self._broyden(dq, r)
             if not plan.moves:
                 self._plan = None
@@ -811,7 +818,9 @@ class UVS:
         self._gap_checked = False
         progress = self._progress(r, e_before)
         self.last_progress = progress
-        self._broyden(dq, r)  # a bad step tells where J is wrong too
+        backtrack = self._refining() and s.backtrack and progress <= s.r_thres and self._bad_run == 0
+        if not backtrack:
+            self._broyden(dq, r)  # a bad step tells where J is wrong too
         self._update_best()
         if progress > s.r_thres:
             self._bad_run = 0
@@ -821,12 +830,13 @@ class UVS:
         # A bad step: undo it, then go on with half the trust region, or check once it is too small.
         self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(),
                        anchor_score=self.accumulated_reward - float(r.mean()))
+        self._plan.learn = not backtrack  # the way back along the same line: J stays as it was
 
     def _after_bad(self) -> None:
         s = self.settings
         if self._scale / 2 >= s.min_scale - 1e-12:
             self._scale /= 2
-            if self._refining() and self._bad_run >= s.reprobe_after:
+            if self._refining() and self._bad_run >= max(s.reprobe_after, 2 if s.backtrack else 1):
                 # A saturating reward's J holds signs at the scale it was probed: re-measure it at
                 # the scale of the next step (one-sided: n + 1 moves).
                 self._start_j0(s.j0_scheme, self._scale)

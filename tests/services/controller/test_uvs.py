@@ -244,6 +244,28 @@ def test_a_bad_step_is_undone_and_halves_the_trust_region_without_probing():
     assert uvs.j0_moves == 4  # Broyden took the bad step's lesson: no probes
 
 
+def test_backtrack_retries_a_bad_step_at_half_length_along_the_same_line_then_reprobes():
+    """A step past the optimum says the step was long: with backtrack the retry is the same step
+    halved (J untouched, no probes); only a second bad step in a row re-probes J (refine)."""
+    A = np.eye(3)
+    uvs = UVS(UVSSettings(refine=True, backtrack=True), n_joints=3, d=3)
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        uvs.observe(m.dq, A @ m.dq)
+    probes = uvs.j0_moves
+    step = uvs.next_move()
+    uvs.observe(step.dq, -(A @ step.dq))  # bad
+    undo = uvs.next_move()
+    uvs.observe(undo.dq, -(A @ undo.dq))
+    retry = uvs.next_move()
+    assert retry.kind == "step" and uvs.j0_moves == probes
+    np.testing.assert_allclose(retry.dq, 0.5 * step.dq, atol=1e-12)
+    uvs.observe(retry.dq, -(A @ retry.dq))  # bad again
+    undo = uvs.next_move()
+    uvs.observe(undo.dq, -(A @ undo.dq))
+    assert uvs.next_move().kind == "probe"  # now J is re-measured at the halved scale
+
+
 def test_a_step_that_leaves_a_view_is_undone_shorter_and_too_many_stop_lost_view():
     A = np.eye(3)
     uvs = UVS(UVSSettings(max_reestimates=0, unseen_steps=2), n_joints=3, d=3)
