@@ -48,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ensemble", default="", metavar="TAG,TAG",
                    help="servo with the mean of the models these earlier tags left in OUT (same draws, cameras and "
                         "input settings) instead of training this tag's: R and the goal gap averaged over the members")
+    p.add_argument("--frames", type=Path, default=None, metavar="DIR",
+                   help="save each trial's start and end frames of every camera, and the end as its model saw it, "
+                        "as DIR/TAG/DRAW/seedS.png (the result rows get each camera's goal gap at the end too)")
     p.add_argument("--table", action="store_true",
                    help="print the Markdown table of earlier runs instead: the positionals are their result.json files")
     p.add_argument("--task", default="stack_blocks",
@@ -127,7 +130,8 @@ def servo_settings(max_steps: int, servo_args: list[str] = ()):
     return uvs_settings_from_args(ns)
 
 
-def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = ()) -> list[dict]:
+def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = (),
+            frames: Path | None = None) -> list[dict]:
     from services.controller.servo import LearnedTaskFunction, run_servo
     from tools.eval.simrig import SimRig
 
@@ -137,14 +141,42 @@ def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: 
     for seed in range(starts):
         rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(runners), runners=runners)
         try:
+            first = rig.capture(True)
             res = run_servo(rig, LearnedTaskFunction(), settings)
+            last = rig.capture(True)
+            rig.reward(last, last)  # leaves each camera's R(end -> goal) and object share in the rig
+            gaps, shares = rig.last_to_goal, dict(rig.last_object_share)
+            if frames is not None:
+                frames.mkdir(parents=True, exist_ok=True)
+                save_end_frames(frames / f"seed{seed}.png", runners, first.images, last.images)
         finally:
             rig.close()
         e = res.end
         rows.append({"seed": seed, "stop": res.stop_reason, "moves": res.moves, "j0_moves": res.j0_moves,
                      "probe_kinds": res.probe_kinds, "j0_time_s": res.j0_time_s,
-                     "px": e.pixel_error, "cm": e.error_3d_m * 100, "start_cm": res.start.error_3d_m * 100})
+                     "px": e.pixel_error, "cm": e.error_3d_m * 100, "start_cm": res.start.error_3d_m * 100,
+                     "end_gap": None if gaps is None else {c: float(g.mean()) for c, g in
+                                                           zip(runners, np.split(np.asarray(gaps), len(runners)), strict=True)},
+                     "end_object_share": shares})
     return rows
+
+
+def save_end_frames(path: Path, runners: dict, start: list[np.ndarray], end: list[np.ndarray]) -> None:
+    """One PNG per trial, a row per camera: the start and end frames as the camera saw them, and the
+    end as its model saw it (the prepared input, enlarged): where a trial stopped, and what the
+    model was shown there."""
+    import cv2
+
+    rows = []
+    for (cam, run), a, b in zip(runners.items(), start, end, strict=True):
+        side = a.shape[0]
+        prepared = np.moveaxis(run.prep(b), 0, -1)
+        prepared = np.repeat(prepared, 3, axis=2) if prepared.shape[2] == 1 else prepared
+        big = cv2.resize(prepared, (side, side), interpolation=cv2.INTER_NEAREST)
+        row = np.concatenate([a, b, big], axis=1)
+        cv2.putText(row, cam, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2)
+        rows.append(row)
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
 
 
 def summarise(per_draw: list[dict]) -> dict:
@@ -273,7 +305,8 @@ def run(args: argparse.Namespace) -> int:
         row = {"draw": str(draw), "train_s": t_train, "field": field, "models": {c: str(p) if not members else [str(x) for x in p]
                                                                              for c, p in models.items()}}
         if args.trials:
-            trials = _trials(runners, args.robot, args.starts, args.max_steps, shlex.split(args.servo_args))
+            trials = _trials(runners, args.robot, args.starts, args.max_steps, shlex.split(args.servo_args),
+                             frames=None if args.frames is None else args.frames / args.tag / draw.name)
             row["trials"] = trials
             ok = [judge(t["px"], t["cm"] / 100) for t in trials]
             row["counts"] = {"px20": sum(o["success_px"] for o in ok), "cm1": sum(o["success_3d"] for o in ok),

@@ -86,3 +86,20 @@ def test_the_lab_trains_on_every_demo_of_a_draw_as_eval_does(tmp_path):
     assert s.holdout == 0 and s.head == "keypoints" and not s.probe and not s.field
     s = settings_from_args(parser.parse_args(train_argv(videos, tmp_path / "m.safetensors", ["--holdout", "3"])))
     assert s.holdout == 3
+
+
+def test_end_frames_show_every_camera_as_seen_and_as_its_model_saw_it(tmp_path, model_file):
+    """A row per camera: start, end, and the end as the model's input (here a 32 px model, enlarged)."""
+    import cv2
+    import numpy as np
+
+    from services.reward.model import open_runner
+    from tools.lab import save_end_frames
+
+    run = open_runner(model_file, device="cpu")
+    rng = np.random.default_rng(0)
+    start, end = ([rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(2)] for _ in range(2))
+    save_end_frames(tmp_path / "seed0.png", {"main": run, "left": run}, start, end)
+    img = cv2.imread(str(tmp_path / "seed0.png"))
+    assert img.shape == (128, 192, 3)
+    np.testing.assert_array_equal(img[64 + 40:, 64 + 8:128, ::-1], end[1][40:, 8:])  # left's end, under its label
