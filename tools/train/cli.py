@@ -113,6 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")
+    o.add_argument("--goal-behind", type=float, default=0.0, metavar="SHARE",
+                   help="goal-peak: this share of the displaced copies is drawn behind the target (covered by it) "
+                        "and smaller, as a block beyond the target looks, so a block sunk behind the target is not "
+                        "taken for the goal (default 0: off)")
     o.add_argument("--goal-gone", type=float, default=0.0, metavar="WEIGHT",
                    help="goal-peak: the goal frames with the object taken out must score below every displaced copy, "
                         "so an object outside a camera's input is not taken for the goal (default 0: off)")
@@ -177,7 +181,7 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_reach_far=args.goal_reach_far, goal_scale=args.goal_scale,
-        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, head=args.head,
+        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, goal_behind=args.goal_behind, head=args.head,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

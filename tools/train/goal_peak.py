@@ -22,14 +22,15 @@ import cv2
 import numpy as np
 import torch
 
-from services.reward.preprocess import FOCUS_FILL
+from services.reward.preprocess import FOCUS_FILL, KEPT_MIN_DIFF
 
 
 def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
-             scales: np.ndarray | None = None) -> torch.Tensor:
+             scales: np.ndarray | None = None, behind: np.ndarray | None = None) -> torch.Tensor:
     """Frames (N, C, H, W) uint8 with their object (masks (N, H, W)) moved by offsets (N, 2) = (dy, dx)
     pixels and scaled by `scales` (N,) about its centre; the object's old place turns the focus fill,
-    the moved object covers what is there."""
+    the moved object covers what is there, or, where `behind` (N,) is true, is covered by it: the
+    object moved behind the target, as a camera sees it when the block passes beyond the target."""
     out = frames.clone()
     fill = torch.tensor(FOCUS_FILL, dtype=frames.dtype)
     for i, (dy, dx) in enumerate(np.asarray(offsets, float)):
@@ -40,6 +41,9 @@ def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
             moved_m, moved = _shift(m, int(dy), int(dx)), _shift(frames[i], int(dy), int(dx))
         else:
             moved_m, moved = _warp(m, frames[i], dy, dx, k)
+        if behind is not None and behind[i]:
+            fill_px = (base.to(torch.int16) - FOCUS_FILL).abs() <= KEPT_MIN_DIFF
+            moved_m = moved_m & fill_px.all(0)  # only where nothing else is kept (the target stays in front)
         out[i] = torch.where(moved_m, moved, base)
     return out
 

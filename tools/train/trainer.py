@@ -144,6 +144,11 @@ class TrainSettings(BaseModel):
     changes nothing and one task function is trained."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
+    goal_behind: float = Field(0.0, ge=0, le=1)
+    """Share of goal-peak copies drawn behind the target (the target covers them) and smaller, as a
+    block beyond the target looks (0: off). Every copy otherwise covers the target, and the occluders
+    teach that a covered object counts: a block sunk behind the target with its top peeking out
+    scored as the goal, and the servo stopped there, 2-4 cm beyond it."""
     goal_gone: float = Field(0.0, ge=0)
     """Weight of goal frames with the object taken out (its pixels the focus fill) ranked below every
     displaced copy (0: off): an object outside a camera's input is not the goal. Without it the
@@ -489,7 +494,12 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     if s.goal_reach_far is not None:  # drawn only when set, so other runs keep their random stream
         reach = np.where(rng.random(n) < 0.5, s.goal_reach_far * goal.shape[-1], reach)
     near_m, far_m = goal_peak.sample_moves(n, reach, s.goal_scale, rng, s.goal_ratio)
-    near, far = goal_peak.displace(goal, masks, *near_m), goal_peak.displace(goal, masks, *far_m)
+    behind = None
+    if s.goal_behind > 0:  # drawn only when set, so other runs keep their random stream
+        behind = rng.random(n) < s.goal_behind
+        # beyond the target is further from the camera: smaller
+        near_m, far_m = ((o, np.where(behind, np.minimum(k, 1 / k), k)) for o, k in (near_m, far_m))
+    near, far = goal_peak.displace(goal, masks, *near_m, behind), goal_peak.displace(goal, masks, *far_m, behind)
     shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
     if s.erase:
         shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
@@ -642,7 +652,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "progress_weight": prev.get("progress_weight"), "cross_demo": prev.get("cross_demo"),
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
                  "goal_reach": prev.get("goal_reach"), "goal_reach_far": prev.get("goal_reach_far"),
-                 "goal_scale": prev.get("goal_scale"), "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone")}
+                 "goal_scale": prev.get("goal_scale"), "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone"),
+                 "goal_behind": prev.get("goal_behind")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -800,6 +811,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_scale": s.goal_scale,
             "goal_ratio": s.goal_ratio,
             "goal_gone": s.goal_gone,
+            "goal_behind": s.goal_behind,
         },
         "training": {
             "goal_peak_used": bool(len(pool.goal_idx)),

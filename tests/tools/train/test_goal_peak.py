@@ -95,3 +95,16 @@ def test_moves_reach_per_move_when_given_one_reach_each():
     dist = np.linalg.norm(far, axis=1)
     assert dist[reach == 20.0].max() <= 20.0 + 1 and dist[reach == 80.0].max() > 60.0
     assert np.all(np.linalg.norm(near, axis=1) <= dist + 1e-9)
+
+
+def test_a_copy_behind_the_target_is_covered_by_it():
+    """--goal-behind: moved down into the target, the object in front covers the target's top rows;
+    behind it, the target covers the object, and only the object's rows above the target show."""
+    f = np.concatenate([_scene()] * 2)
+    m = torch.from_numpy(object_masks(f, (RED, BLUE)))
+    moves = np.array([[4, 0], [4, 0]])
+    front, back = displace(torch.from_numpy(f), m, moves, behind=np.array([False, True])).numpy()
+    assert (front[:, 20:24, 14:24] == f[0][:, 12:16, 14:24]).all()  # the object over the target
+    assert (back[:, 20:24, 14:24] == f[0][:, 20:24, 14:24]).all()  # the target over the object
+    assert (back[:, 16:20, 14:24] == f[0][:, 12:16, 14:24]).all()  # the object's top, above the target
+    assert object_masks(back[None], (RED, BLUE))[0].sum() == 4 * 10
