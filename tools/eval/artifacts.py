@@ -175,8 +175,10 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
             demos += (max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
                       * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier else 1.0))
     # one model per camera (plan.models), each trained on its own camera's videos
+    # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
     train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
-                * _members(m.train.extra) for m in plan.models().values()
+                * (_members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1)
+                for m in plan.models().values()
                 if not (model_path(cache, m).parent / "done.json").exists())
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values())

@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--focus", default=None, help="train's --focus (default: train's, auto for generated demos)")
     parser.add_argument("--erase", type=int, default=None, help="train's --erase (default: train's, 2 for bare-hand demos)")
     parser.add_argument("--colour", choices=("gray", "rgb"), default="rgb")
-    parser.add_argument("--epochs", type=int, default=10, help="epochs of the timed run (default 10, as train)")
+    parser.add_argument("--epochs", type=int, default=None,
+                        help="epochs of the timed run (default: train's, 10 shared among an ensemble's members)")
     parser.add_argument("--objective", choices=("paper", "ranking"), default="ranking")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="auto")

@@ -107,9 +107,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="half the goal-peak moves reach this share instead of --goal-reach (one task function on "
                         "both reaches; default off)")
     o.add_argument("--ensemble", type=_floats, default=None, metavar="REACH,REACH|off",
-                   help="train one task function per goal reach listed (each a whole training run) and write them "
-                        "as one model file, served as their mean, e.g. 0.35,0.5 (default off: one task function; a "
-                        "single value: one, with that reach); only where the goal peak applies")
+                   help="train one task function per goal reach listed (each a training run) and write them as "
+                        "one model file, served as their mean, e.g. 0.35,0.5 (default: two, --goal-reach and 0.8, "
+                        "wherever the goal peak applies; off: one task function; a single value: one, with that "
+                        "reach)")
     o.add_argument("--goal-scale", type=float, default=1.4, metavar="FACTOR",
                    help="goal-peak moves also scale the object by up to FACTOR, as a move along a camera's ray "
                         "looks (default 1.4; 1: no scaling)")
@@ -130,7 +131,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="derive sigma0^2 from a confidence level 0<alpha<1: sigma0 = 1/Phi^-1((1+alpha)/2) "
                         "(0.9876 gives 0.16)")
     t = parser.add_argument_group("optimisation")
-    t.add_argument("--epochs", type=int, default=10, help="epochs over all samples (default 10)")
+    t.add_argument("--epochs", type=int, default=None,
+                   help="epochs over all samples per task function (default 10, shared among an ensemble's "
+                        "members: 5 each for two)")
     t.add_argument("--batch-size", type=int, default=32, help="minibatch size (default 32)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     t.add_argument("--weight-decay", type=float, default=None,

@@ -101,7 +101,10 @@ class TrainSettings(BaseModel):
     confidence: float | None = None
     """If set, sigma0^2 is derived from this confidence level (see objectives.sigma0_sq_from_confidence)."""
     tau: float = 0.2
-    epochs: int = 10
+    epochs: int | None = None
+    """Epochs over all samples per task function. None: DEFAULT_EPOCHS for one task function, and the
+    same epochs shared among an ensemble's members (5 each for two), so an ensemble trains in about
+    one model's time."""
     batch_size: int = 32
     lr: float = 1e-3
     weight_decay: float | None = None
@@ -134,14 +137,15 @@ class TrainSettings(BaseModel):
     goal_reach_far: float | None = Field(None, gt=0, le=1.0)
     """Half the goal-peak samples (drawn per sample) reach this share instead of `goal_reach`: one task
     function trained on both reaches, where an ensemble trains a whole model per reach. None: off."""
-    ensemble: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] = Field((), max_length=4)
-    """Train one member per goal reach listed here (each a whole training run, else alike) and write
-    them as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). Two
-    different reaches beat either alone in the loop, two seeds of one did not (reports/taskfn11); it
-    is opt-in because every member is a whole training run. Empty
-    (the default): a single task function with `goal_reach`; one value: a single one with that reach.
-    Only for goal-peak training (the state input with object-centred RGB): elsewhere the reach
-    changes nothing and one task function is trained."""
+    ensemble: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] | None = Field(None, max_length=4)
+    """Train one member per goal reach listed here (each a training run, else alike) and write them
+    as one ensemble file, served as their mean (services.reward.model.EnsembleRunner). None (the
+    default): two members, `goal_reach` and FAR_REACH, wherever the goal peak applies (else one task
+    function). Measured through the services, a single model's loop depends on which of its random
+    streams training drew; two members of different reaches averaged beat either alone
+    (reports/services15). Empty (--ensemble off): a single task function with `goal_reach`; one
+    value: a single one with that reach. Where the goal peak does not apply the reach changes
+    nothing and one task function is trained."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
     """Goal-peak moves also scale the object by up to this factor (far moves; near: its square root)."""
     goal_behind: float = Field(0.0, ge=0, le=1)
@@ -225,8 +229,8 @@ class TrainSettings(BaseModel):
 
     @field_validator("epochs")
     @classmethod
-    def _epochs(cls, v: int) -> int:
-        if not 1 <= v <= 100000:
+    def _epochs(cls, v: int | None) -> int | None:
+        if v is not None and not 1 <= v <= 100000:
             raise ValueError(f"epochs {v} is out of range: use 1..100000")
         return v
 
@@ -604,9 +608,44 @@ def _runner_field_check(runner, s: TrainSettings, notes: list[str]) -> dict | No
     return None if check is None else _run_diagnostic("field check", *check, runner, notes)
 
 
+DEFAULT_EPOCHS = 10
+FAR_REACH = 0.8
+"""The default ensemble's second member reaches this share of the input side, the first `goal_reach`."""
+
+
+def goal_peak_applies(demo_paths, s: TrainSettings) -> bool:
+    """Whether training on these demos with `s` draws goal-peak copies (as train decides it: the
+    ranking objective, RGB input, and the object found by focus colours or, carrier hidden, by its colour)."""
+    if s.goal_peak <= 0 or s.objective != "ranking" or s.colour != "rgb":
+        return False
+    paths = (find_demos(demo_paths) if demo_paths else []) + (find_demos(s.eval_demos) if s.eval_demos else [])
+    if not paths:
+        return False
+    hidden = resolve_carrier_hidden(paths)
+    return bool(resolve_focus(paths, s.focus, [], hidden)) or (hidden and object_colour(paths) is not None)
+
+
+def resolve_defaults(demo_paths, s: TrainSettings) -> TrainSettings:
+    """The default ensemble (two reaches where the goal peak applies, else one task function) and the
+    default epochs (shared among an ensemble's members) made explicit."""
+    update: dict = {}
+    ensemble = s.ensemble
+    if ensemble is None:
+        if not s.resume and goal_peak_applies(demo_paths, s):
+            paths = find_demos(demo_paths) + (find_demos(s.eval_demos) if s.eval_demos else [])
+            near = resolve_goal_reach(s.goal_reach, resolve_carrier_hidden(paths), [])
+            ensemble = (near, FAR_REACH) if near != FAR_REACH else ()
+        else:
+            ensemble = ()
+        update["ensemble"] = ensemble
+    if s.epochs is None:
+        update["epochs"] = -(-DEFAULT_EPOCHS // len(ensemble)) if len(ensemble) > 1 else DEFAULT_EPOCHS
+    return s.model_copy(update=update) if update else s
+
+
 def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
     """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
-    s = settings or TrainSettings()
+    s = resolve_defaults(demo_paths, settings or TrainSettings())
     if s.resume:
         if "ensemble" in s.model_fields_set and len(s.ensemble) > 1:
             raise TrainError("--resume continues one task function, not an ensemble: give a single --ensemble value")
