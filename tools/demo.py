@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         _forget(plan, args.cache_dir)
     out = args.out / time.strftime("%Y%m%d-%H%M%S")
     print(f"demo: {args.demos} {args.carrier} demos of {args.task} ({', '.join(args.cameras)}), one task function per "
-          f"camera, then {args.trials} trials each with the learned and the engineered controller through the services "
+          f"camera (train's defaults), then {args.trials} trials each with the learned and the engineered controller through the services "
           f"(cache {args.cache_dir})", flush=True)
     meta = {"task": args.task, "demos": args.demos, "carrier": args.carrier, "codec": args.codec,
             "cameras": list(args.cameras), "focus": args.focus, "erase": args.erase, "step": args.step,

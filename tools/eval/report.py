@@ -321,7 +321,7 @@ def eval_intro(results: dict) -> list[str]:
         "camera main only, bare-hand demos, step pinv(J) R_max); **hand** / **tool** = today's recipe on bare-hand / "
         "gripper-tool demos: one task function per camera (main and left) with `eyehand train`'s defaults (the state "
         "input T(a, b) = tanh(g(b) - g(a)), logistic, progress and cross-demo ranking, colour, workspace crop, goal "
-        "peak; object-centred input where the object's and target's colours can be picked out by hue, with occluders "
+        "peak, an ensemble of two goal reaches sharing one model's epochs; object-centred input where the object's and target's colours can be picked out by hue, with occluders "
         "for bare-hand demos; where one is too pale, as plug_in's white socket, demos with their carrier hidden, whole "
         "frames and large occluders, and the sim camera hides the robot alike), gradient step J^T R_max with refine; "
         "**engineered** = colour-blob point-to-point UVS on cameras main and left whose desired views are the last "
