@@ -613,15 +613,12 @@ FAR_REACH = 0.8
 """The default ensemble's second member reaches this share of the input side, the first `goal_reach`."""
 
 
-def goal_peak_applies(demo_paths, s: TrainSettings) -> bool:
-    """Whether training on these demos with `s` draws goal-peak copies (as train decides it: the
-    ranking objective, RGB input, and the object found by focus colours or, carrier hidden, by its colour)."""
-    if s.goal_peak <= 0 or s.objective != "ranking" or s.colour != "rgb":
+def goal_peak_applies(paths: list[Path], hidden: bool, s: TrainSettings) -> bool:
+    """Whether training on these demo files (carrier hidden or not) with `s` draws goal-peak copies (as
+    train decides it: the ranking objective, RGB input, and the object found by focus colours or,
+    carrier hidden, by its colour)."""
+    if not paths or s.goal_peak <= 0 or s.objective != "ranking" or s.colour != "rgb":
         return False
-    paths = (find_demos(demo_paths) if demo_paths else []) + (find_demos(s.eval_demos) if s.eval_demos else [])
-    if not paths:
-        return False
-    hidden = resolve_carrier_hidden(paths)
     return bool(resolve_focus(paths, s.focus, [], hidden)) or (hidden and object_colour(paths) is not None)
 
 
@@ -631,12 +628,13 @@ def resolve_defaults(demo_paths, s: TrainSettings) -> TrainSettings:
     update: dict = {}
     ensemble = s.ensemble
     if ensemble is None:
-        if not s.resume and goal_peak_applies(demo_paths, s):
-            paths = find_demos(demo_paths) + (find_demos(s.eval_demos) if s.eval_demos else [])
-            near = resolve_goal_reach(s.goal_reach, resolve_carrier_hidden(paths), [])
-            ensemble = (near, FAR_REACH) if near != FAR_REACH else ()
-        else:
-            ensemble = ()
+        ensemble = ()
+        if not s.resume:
+            paths = (find_demos(demo_paths) if demo_paths else []) + (find_demos(s.eval_demos) if s.eval_demos else [])
+            hidden = bool(paths) and resolve_carrier_hidden(paths)
+            if goal_peak_applies(paths, hidden, s):
+                near = resolve_goal_reach(s.goal_reach, hidden, [])
+                ensemble = (near, FAR_REACH) if near != FAR_REACH else ()
         update["ensemble"] = ensemble
     if s.epochs is None:
         update["epochs"] = -(-DEFAULT_EPOCHS // len(ensemble)) if len(ensemble) > 1 else DEFAULT_EPOCHS
