@@ -121,6 +121,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-gone", type=float, default=0.0, metavar="WEIGHT",
                    help="goal-peak: the goal frames with the object taken out must score below every displaced copy, "
                         "so an object outside a camera's input is not taken for the goal (default 0: off)")
+    o.add_argument("--away", type=float, default=0.0, metavar="WEIGHT",
+                   help="away negatives: any demo frame with its object moved further from where that demo's object "
+                        "ends must score lower than the frame itself, so the field points to the goal far from it "
+                        "too (needs the goal peak's object masks; default 0: off)")
+    o.add_argument("--away-reach", type=float, default=0.2, metavar="SHARE",
+                   help="away moves reach up to this share of the input side (default 0.2)")
     o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",
                    help="goal-peak pairs: the far move is at least R times the near one (drawn from [R, 2]; "
                         "default 2: exactly twice); under 2 the ranking also orders nearby places far from the goal")
@@ -184,7 +190,8 @@ def settings_from_args(args: argparse.Namespace):
         gap=args.gap, input=args.input, objective=args.objective, antisymmetric=args.antisymmetric, progress=args.progress,
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_reach_far=args.goal_reach_far, goal_scale=args.goal_scale,
-        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, goal_behind=args.goal_behind, head=args.head,
+        goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, goal_behind=args.goal_behind, away=args.away,
+        away_reach=args.away_reach, head=args.head,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

@@ -21,6 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Literal
 
+import cv2
 import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -34,7 +35,13 @@ from services.reward.model import (
     resolve_device,
     save_model,
 )
-from services.reward.preprocess import FOCUS_FILL, PreprocessSettings, colour_masks, object_masks
+from services.reward.preprocess import (
+    FOCUS_FILL,
+    KEPT_MIN_DIFF,
+    PreprocessSettings,
+    colour_masks,
+    object_masks,
+)
 from tools.train import goal_peak
 from tools.train import objectives as obj
 from tools.train.curves import plot_learning_curve
@@ -157,6 +164,14 @@ class TrainSettings(BaseModel):
     """Weight of goal frames with the object taken out (its pixels the focus fill) ranked below every
     displaced copy (0: off): an object outside a camera's input is not the goal. Without it the
     robot drove the object out of a view's crop, whose potential there came near the goal's."""
+    away: float = Field(0.0, ge=0)
+    """Weight of the away negatives (0: off): any demo frame with its object moved further from where
+    that demo's object ends (in the image, straight away from it) scores lower than the frame as it
+    is, so every way out scores lower along the whole demo, not only at the goal (the goal peak's
+    copies all start at the goal). Far from the goal the learned field pointed away on some
+    seeded starts, in both views (the field check's ``toward``)."""
+    away_reach: float = Field(0.2, gt=0, le=1.0)
+    """Away moves are up to this share of the input side long."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
     """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
     twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""
@@ -323,6 +338,11 @@ class _Pool:
         self.goal_idx = np.zeros(0, np.int64)
         """The demos' last frames, the object at its goal (set_goal_frames; empty: no goal peak)."""
         self.goal_masks: torch.Tensor | None = None
+        self.away_idx = np.zeros(0, np.int64)
+        """Frames the away negatives move (set_away_frames; empty: off), with their unit directions
+        (dy, dx) away from where their demo's object ends, and their object masks."""
+        self.away_dir = np.zeros((0, 2))
+        self.away_masks: torch.Tensor | None = None
         # Per frame: which demo, and how far through it (frame index scaled to [0, 1]: what any
         # video has, no ground truth needed), for ranking frames of different demos.
         self.demo_of = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)]) if lengths else np.zeros(0, int)
@@ -346,6 +366,34 @@ class _Pool:
         ends = np.cumsum([len(d) for d in demos])
         self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
         self.goal_masks = torch.from_numpy(masks_of(self.frames[self.goal_idx].numpy(), colours))
+
+    def set_away_frames(self, masks_of, colours, min_px: int = 8) -> None:
+        """Every frame's object mask and centroid, and where each demo's object ends (the mean centroid
+        of its goal frames; set_goal_frames first). Frames whose object is under `min_px` pixels, or
+        within 2 px of its end, or touching the target, are not moved."""
+        masks = masks_of(self.frames.numpy(), colours)
+        count = masks.sum((1, 2))
+        ys, xs = np.indices(masks.shape[1:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            centroid = np.stack([(masks * ys).sum((1, 2)) / count, (masks * xs).sum((1, 2)) / count], 1)
+        goal_demo = self.demo_of[self.goal_idx]
+        ends = np.full((int(self.demo_of.max()) + 1 if len(self.demo_of) else 0, 2), np.nan)
+        for d in np.unique(goal_demo):
+            at = self.goal_idx[goal_demo == d]
+            at = at[count[at] >= min_px]
+            if len(at):
+                ends[d] = centroid[at].mean(0)
+        out = centroid - ends[self.demo_of]
+        dist = np.linalg.norm(out, axis=1)
+        # Where the object touches the target, the moved copy would show a notch in the target where
+        # the object was, and the network could rank that notch instead of the distance.
+        kept = (self.frames.to(torch.int16) - FOCUS_FILL).abs().gt(KEPT_MIN_DIFF).any(1).numpy()
+        near = np.stack([cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 for m in masks])
+        touching = (near & kept & ~masks).any((1, 2))
+        ok = (count >= min_px) & np.isfinite(dist) & (dist > 2.0) & ~touching
+        self.away_idx = np.flatnonzero(ok)
+        self.away_dir = out[ok] / dist[ok, None]
+        self.away_masks = torch.from_numpy(masks[ok])
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -467,6 +515,8 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             loss = loss + s.progress_weight * p.sum() / len(idx)
     if s.goal_peak > 0 and len(pool.goal_idx):
         loss = loss + s.goal_peak * _goal_peak_loss(model, pool, len(idx), s, device, rng)
+    if s.away > 0 and len(pool.away_idx):
+        loss = loss + s.away * _away_loss(model, pool, len(idx), s, device, rng)
     if s.cross_demo > 0 and model.input == "state":
         ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng)
         if len(ea):
@@ -515,6 +565,19 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
         gone = torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=goal.dtype), goal)
         loss = loss + s.goal_gone * obj.ranking_loss(_score(model, shift((gone, far)), device), s.tau).mean()
     return loss
+
+
+def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, device, rng) -> torch.Tensor:
+    """Mean away ranking loss of n demo frames with their object moved further from its end: R(moved -> frame) > 0."""
+    pick = rng.integers(0, len(pool.away_idx), n)
+    frames = pool.frames[torch.as_tensor(pool.away_idx[pick])]
+    dist = rng.uniform(2.0, max(2.0, s.away_reach * frames.shape[-1]), n)
+    moved = goal_peak.displace(frames, pool.away_masks[torch.as_tensor(pick)], np.rint(pool.away_dir[pick] * dist[:, None]))
+    shift = _shifter(n, s.shift, rng)
+    if s.erase:
+        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
+                              size_share=s.erase_size)
+    return obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
 
 
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
@@ -690,7 +753,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
                  "goal_reach": prev.get("goal_reach"), "goal_reach_far": prev.get("goal_reach_far"),
                  "goal_scale": prev.get("goal_scale"), "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone"),
-                 "goal_behind": prev.get("goal_behind")}
+                 "goal_behind": prev.get("goal_behind"), "away": prev.get("away"), "away_reach": prev.get("away_reach")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -752,6 +815,10 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         else:
             notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
                          "carrier-hidden with a saturated object colour in the sidecars)")
+        if s.away > 0 and len(pool.goal_idx):
+            pool.set_away_frames(*((object_masks, pre.focus) if pre.focus else (colour_masks, obj_rgb)))
+    if s.away > 0 and not len(pool.away_idx):
+        notes.append("away negatives: off (they need the goal peak's object masks)")
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)
@@ -849,6 +916,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_ratio": s.goal_ratio,
             "goal_gone": s.goal_gone,
             "goal_behind": s.goal_behind,
+            "away": s.away if len(pool.away_idx) else 0.0,
+            "away_reach": s.away_reach,
         },
         "training": {
             "goal_peak_used": bool(len(pool.goal_idx)),

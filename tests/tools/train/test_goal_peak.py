@@ -108,3 +108,39 @@ def test_a_copy_behind_the_target_is_covered_by_it():
     assert (back[:, 20:24, 14:24] == f[0][:, 20:24, 14:24]).all()  # the target over the object
     assert (back[:, 16:20, 14:24] == f[0][:, 12:16, 14:24]).all()  # the object's top, above the target
     assert object_masks(back[None], (RED, BLUE))[0].sum() == 4 * 10
+
+
+def _approach(steps=8, size=40):
+    """A demo whose object comes down-left onto the target from the top right, one frame per step."""
+    frames = []
+    for t in range(steps):
+        img = np.full((size, size, 3), FOCUS_FILL, np.uint8)
+        img[24:34, 6:22] = (31, 82, 217)  # target
+        y, x = 6 + 2 * t, 26 - 2 * t  # ends at rows 20..25, cols 12..17: in front of the target's top
+        img[y:y + 6, x:x + 6] = (160, 22, 18)
+        frames.append(img.transpose(2, 0, 1))
+    return np.stack(frames)
+
+
+def test_away_frames_point_away_from_where_the_demo_ends_and_skip_those_touching_the_target():
+    from tools.train.dataset import Demo
+    from tools.train.trainer import _Pool
+
+    frames = _approach()
+    demo = Demo("d", "d.mp4", "0", frames, np.linspace(0, 1, len(frames)), False)
+    pool = _Pool([demo], 2, (1,), need_back=False, focus=True)
+    pool.set_goal_frames([demo], 1, object_masks, (RED, BLUE))
+    pool.set_away_frames(object_masks, (RED, BLUE))
+    # the last frames rest on the target (or are the end itself); the early ones lie up and right of it
+    assert list(pool.away_idx) == list(range(len(frames) - 2))  # the last two touch the target
+    assert np.allclose(pool.away_dir, np.array([-1.0, 1.0]) / np.sqrt(2), atol=1e-6)  # (dy, dx): up and right
+    assert pool.away_masks.shape == (len(pool.away_idx), 40, 40)
+    moved = displace(pool.frames[torch.as_tensor(pool.away_idx)], pool.away_masks,
+                     np.rint(pool.away_dir * 4))
+    before = object_masks(pool.frames[torch.as_tensor(pool.away_idx)].numpy(), (RED, BLUE))
+    after = object_masks(moved.numpy(), (RED, BLUE))
+    end_y, end_x = 22.5, 14.5
+    for b, a in zip(before, after, strict=True):
+        d0 = np.hypot(*(np.argwhere(b).mean(0) - (end_y, end_x)))
+        if a.any():  # not carried out of the input
+            assert np.hypot(*(np.argwhere(a).mean(0) - (end_y, end_x))) > d0 + 3
