@@ -25,6 +25,7 @@ missed), OUT/report.html, OUT/results.json (every trial's raw result) and OUT/fi
   eyehand eval                              # everything (hours on 2 cores: see --dry-run)
   eyehand eval --tables I --tasks stack_blocks,plug_in --trials 10
   eyehand eval --report-only                # rebuild the report from OUT/results.json
+  eyehand eval --compare base=runs/a ens=runs/b   # two runs' results side by side
 """
 
 
@@ -85,6 +86,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(by default such rows, e.g. of an interrupted run, are taken from the cache)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and a time estimate; run nothing")
     parser.add_argument("--report-only", action="store_true", help="rebuild the report from OUT/results.json")
+    parser.add_argument("--compare", nargs="+", default=None, metavar="[LABEL=]DIR",
+                        help="print earlier runs' results side by side (markdown: every table entry's successes and "
+                             "servo cost, then each run's mean and worst entry) and exit; runs nothing")
     parser.add_argument("--note", action="append", default=[], metavar="TEXT",
                         help="a line for the report's Notes (repeatable; with --report-only: added to results.json)")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
@@ -118,6 +122,16 @@ def run(args: argparse.Namespace) -> int:
     from tools.eval.report import dump_results, load_results, write_report
 
     out: Path = args.out
+    if args.compare:
+        from tools.eval.compare import CompareError, compare, load_run, parse_run
+
+        try:
+            runs = [(label, load_run(path)) for label, path in map(parse_run, args.compare)]
+            print(compare(runs), end="")
+        except CompareError as e:
+            print(f"eyehand eval: {e}", file=sys.stderr)
+            return 2
+        return 0
     if args.report_only:
         path = out / "results.json"
         if not path.is_file():

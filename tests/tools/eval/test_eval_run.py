@@ -58,6 +58,17 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     for ref in re.findall(r"\]\(([^)]+)\)", md):  # every figure the report shows is there
         assert (out / ref).is_file(), ref
     assert "## Targets" in md and "stack_blocks, hand, 2 demos, 2 cameras" in md  # the recipe's target, on Table I
+
+    # --compare reads the run back: one line per entry, the counts the report gave
+    done = subprocess.run([*eyehand_cmd, "eval", "--compare", f"tiny={out}"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = {ln.split(" | ")[1]: ln for ln in done.stdout.splitlines() if ln.startswith("| tiny |") or ln.startswith("|  |")}
+    for e in res["plan"]["tables"]["I"]:
+        mine = [t for t in trials if t["row"] == e["row"]]
+        assert f"| {sum(t['success_3d'] for t in mine)}/2 | {sum(t['success_px'] for t in mine)}/2 |" in lines[e["label"]]
+    bad = subprocess.run([*eyehand_cmd, "eval", "--compare", str(tmp_path / "nothing")], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "results.json does not exist" in bad.stderr
     # Table I, the details and the field check of the learned row (beside its success)
     assert "took" in md and (out / "report.html").read_text().count("<table>") == 3
     assert set(res["fields"]) == set(learned) and "Field check against the closed loop" in md

@@ -165,3 +165,17 @@ def test_probe_split_is_the_mean_per_trial_by_purpose():
     trials = [dict(trial(4.0, 0.5), probe_kinds={"j0": 4, "reprobe": 8}), dict(trial(4.0, 0.5), probe_kinds={"j0": 4, "check": 9})]
     assert probe_split(trials) == "j0 4.0, reprobe 4.0, check 4.5"
     assert probe_split([trial(4.0, 0.5)]) == "-"  # trials from before the controller reported them
+
+
+def test_compare_gives_each_entry_and_each_runs_mean_and_worst():
+    from tools.eval.compare import compare
+
+    a = synthetic_results({"stack_blocks: hand, 11 demos, draw 0": (9, 9), "stack_blocks: hand, 11 demos, draw 1": (8, 6),
+                           "stack_blocks: hand, 11 demos, draw 2": (7, 4)})
+    b = synthetic_results({"stack_blocks: hand, 11 demos, draw 0": (3, 2)})
+    out = compare([("a", a), ("b", b)])
+    # draw 0 is Table I's stack_blocks row too: listed once, under Table I's label
+    assert "| a | stack_blocks: hand | 9/10 | 0/10 | 9/10 |" in out and out.count("| 9/10 | 0/10 | 9/10 |") == 1
+    assert "|  | stack_blocks: hand, 11 demos, draw 2 | 4/10 | 0/10 | 7/10 | 10 (3) |" in out
+    assert "| a | ? | 3 | 6.3 (4) | 0.0 (0) | 8.0 (7) |" in out
+    assert "| b | ? | 1 | 2.0 (2) | 0.0 (0) | 3.0 (3) |" in out  # rows without trials left out
