@@ -125,7 +125,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         for f in frames_dir.glob("*.jpg"):
             f.unlink()
     run_id = time.strftime("%Y%m%d-%H%M%S")
-    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s)
+    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, model_paths)
     try:
         trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=jobs, progress=progress,
                           trial_timeout_s=trial_timeout_s, goal_images=goal_images, row_cache=None if rerun else rows)

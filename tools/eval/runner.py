@@ -15,6 +15,7 @@ taken it), and ends on the controller's summary, an error, `holding` (robot lost
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import queue
@@ -341,7 +342,7 @@ def run_row(row: RowSpec, models: dict[str, Path], seeds: list[int], log_dir: Pa
 
 
 # The code a row's trials run: the services and their CLI, and this harness. A change there must not
-# be answered from rows an earlier run finished (the models' keys carry the training code).
+# be answered from rows an earlier run finished (nor a retrained model: RowCache keys on the files).
 TRIAL_CODE = ("services", "schemas", "tools/eval/runner.py", "tools/processes.py", "tools/run.py", "tools/cli.py")
 
 
@@ -350,14 +351,26 @@ class RowCache:
     the code), so an interrupted evaluation goes on where it stopped. Only rows whose services all ran
     are kept: a row with a service error is run again."""
 
-    def __init__(self, root: Path, seeds: list[int], trial_timeout_s: float):
+    def __init__(self, root: Path, seeds: list[int], trial_timeout_s: float, model_paths: dict[str, Path] | None = None):
         self.root, self.seeds, self.timeout = root, list(seeds), trial_timeout_s
+        self.model_paths = dict(model_paths or {})
+        self._file_digests: dict[Path, str] = {}
         self.reused: list[str] = []
         """Keys of the rows taken from the cache in this run."""
 
+    def _model_digest(self, key: str) -> str | None:
+        """The model file's content hash: a model spec's key names what it was trained from and how,
+        not the training code, so a retrained model (a changed default, say) gets rows of its own."""
+        path = self.model_paths.get(key)
+        if path is None:
+            return None
+        if path not in self._file_digests:
+            self._file_digests[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return self._file_digests[path]
+
     def folder(self, row: RowSpec) -> Path:
-        ident = {"row": row.model_dump(mode="json"), "models": [m.key() for m in row.models], "seeds": self.seeds,
-                 "timeout": self.timeout, "code": code_hash(TRIAL_CODE)}
+        ident = {"row": row.model_dump(mode="json"), "models": [[m.key(), self._model_digest(m.key())] for m in row.models],
+                 "seeds": self.seeds, "timeout": self.timeout, "code": code_hash(TRIAL_CODE)}
         return self.root / f"{row.key()}-{digest(ident, 12)}"
 
     def load(self, row: RowSpec, frames_dir: Path | None) -> list[TrialResult] | None:

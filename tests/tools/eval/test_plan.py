@@ -269,3 +269,20 @@ def test_eval_refuses_bad_train_or_servo_args_before_any_work(eyehand_cmd, tmp_p
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 2 and said in done.stderr, done.stderr
         assert not any(tmp_path.iterdir())  # nothing rendered or trained
+
+
+def test_a_retrained_model_gets_rows_of_its_own_in_the_row_cache(tmp_path):
+    """A model spec's key names its demos and options, not the training code: rows finished with
+    other weights (before a default changed, say) must not answer for the new model."""
+    from tools.eval.runner import RowCache
+
+    plan = build_plan(PlanSettings(tables=("I",), tasks=("stack_blocks",), methods=("hand",), extra_demos=None))
+    row = next(iter(plan.rows.values()))
+    paths = {}
+    for m in row.models:
+        paths[m.key()] = tmp_path / f"{m.camera}.safetensors"
+        paths[m.key()].write_bytes(b"weights A")
+    before = RowCache(tmp_path / "rows", plan.seeds, 600.0, paths).folder(row)
+    assert RowCache(tmp_path / "rows", plan.seeds, 600.0, paths).folder(row) == before  # same files: same rows
+    paths[row.models[0].key()].write_bytes(b"weights B")
+    assert RowCache(tmp_path / "rows", plan.seeds, 600.0, paths).folder(row) != before
