@@ -109,6 +109,8 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
 def row_field_path(cache: Path, row: RowSpec) -> Path:
     """Where a learned row's field check (over its cameras, on its scene) is kept."""
     ident = [[m.key() for m in row.models], row.task, row.variation, code_hash(SCENE_CODE + TRAIN_CODE)]
+    if row.robot != "arm6":  # arm6's checks keep the keys they had before rows named their robot
+        ident.append(row.robot)
     return cache / "fields" / f"{digest(ident, 16)}.json"
 
 

@@ -76,6 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="more `eyehand train` options for the rows of today's recipe (hand, tool and the tables "
                              "built on them; not the paper's rows), e.g. --train-args=\"--ensemble 0.35,0.8\" (with '='): a recipe "
                              "change measured through the services (its own models and cache keys)")
+    parser.add_argument("--robot", default=None, choices=("arm6", "gantry3"),
+                        help="the robot every row drives (default arm6); the models are the same, learned from "
+                             "the demos, so gantry3 measures whether a task function carries over to another robot")
     parser.add_argument("--servo-args", type=shlex.split, default=None, metavar="ARGS",
                         help="more `eyehand run controller` options for the same rows, e.g. --servo-args=\"--reprobe-after 2\"")
     parser.add_argument("--cache-dir", type=Path, default=None,
@@ -103,7 +106,7 @@ def settings_from_args(args: argparse.Namespace):
                  trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
                  max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec, draws=args.draws,
                  train_args=None if args.train_args is None else tuple(args.train_args),
-                 servo_args=None if args.servo_args is None else tuple(args.servo_args))
+                 servo_args=None if args.servo_args is None else tuple(args.servo_args), robot=args.robot)
     fields.update({k: v for k, v in given.items() if v is not None})
     if args.extra_demos is not None:
         fields["extra_demos"] = args.extra_demos or None

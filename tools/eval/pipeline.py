@@ -87,7 +87,7 @@ def row_fields(plan: Plan, model_paths: dict[str, Path], cache: Path, progress: 
             out[key] = json.loads(path.read_text())
             continue
         runners = {m.camera: open_runner(model_paths[m.key()], device="cpu") for m in row.models}
-        out[key] = field_check(runners, row.task, variation=row.variation, cache_dir=cache / "field-views")
+        out[key] = field_check(runners, row.task, robot=row.robot, variation=row.variation, cache_dir=cache / "field-views")
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out[key]))
     return out

@@ -34,6 +34,8 @@ TASKS = tuple(CATALOGUE_TASKS)
 VARIATIONS = tuple(CATALOGUE_VARIATIONS)
 TABLES = ("I", "II", "III", "ablation", "cameras")
 METHODS = ("paper", "hand", "tool", "engineered")
+ROBOT_NAMES = ("arm6", "gantry3")
+"""The simulator's built-in robots (services.scene.robots; not imported here: it loads MuJoCo)."""
 TABLE_III_TASKS = ("plug_in", "stack_blocks")
 """Table III's tasks (those of --tasks among them); the paper's Table III is plug_in only."""
 RECIPE_CAMERAS = ("main", "left")
@@ -134,6 +136,8 @@ class RowSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     task: str
     variation: str | None = None
+    robot: str = "arm6"
+    """The robot the row's trials drive; its models are the same whichever (they learn from human demos)."""
     method: Method
     controller: Literal["learned", "engineered"]
     cameras: tuple[str, ...] = ("main",)
@@ -239,6 +243,8 @@ class PlanSettings(BaseModel):
     them, not the paper's rows): a recipe change measured through the services."""
     servo_args: tuple[str, ...] = ()
     """More controller arguments for the same rows."""
+    robot: str = "arm6"
+    """The robot every row drives (the models do not depend on it: they learn from the demos)."""
 
     @field_validator("tables", "tasks", "variations", "methods")
     @classmethod
@@ -249,6 +255,13 @@ class PlanSettings(BaseModel):
             raise ValueError(f"{info.field_name} {bad} invalid: choose from {', '.join(allowed)}")
         if not v and info.field_name != "variations":  # no variations is a plan without Table II rows
             raise ValueError(f"{info.field_name}: give at least one, from {', '.join(allowed)}")
+        return v
+
+    @field_validator("robot")
+    @classmethod
+    def _robot(cls, v: str) -> str:
+        if v not in ROBOT_NAMES:
+            raise ValueError(f"robot {v!r} invalid: choose from {', '.join(ROBOT_NAMES)}")
         return v
 
     @field_validator("demo_counts")
@@ -290,7 +303,7 @@ def build_plan(s: PlanSettings) -> Plan:
         if method == "engineered":
             # the desired views do not depend on how a task function would see the demos
             cams = cameras or RECIPE_CAMERAS
-            r = RowSpec(task=task, variation=variation, method="engineered", controller="engineered", cameras=cams,
+            r = RowSpec(task=task, variation=variation, robot=s.robot, method="engineered", controller="engineered", cameras=cams,
                         step=step or "transpose", goal_demos=demo_set(task, "gripper-tool"), max_steps=s.max_steps)
             rows.setdefault(r.key(), r)
             return r
@@ -305,7 +318,7 @@ def build_plan(s: PlanSettings) -> Plan:
             train = train or TrainOptions(epochs=s.epochs, extra=s.train_args)
         models = tuple(ModelSpec(demos=demos, count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
                        for c in cams)
-        r = RowSpec(task=task, variation=variation, method=method, controller="learned", cameras=cams,
+        r = RowSpec(task=task, variation=variation, robot=s.robot, method=method, controller="learned", cameras=cams,
                     step=step or ("pinv" if method == "paper" else "transpose"), models=models,
                     max_steps=s.max_steps, refine=refine, servo_args=() if method == "paper" else s.servo_args)
         rows.setdefault(r.key(), r)

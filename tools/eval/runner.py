@@ -39,7 +39,6 @@ from tools.processes import Processes
 from tools.provenance import code_hash, digest
 
 log = logging.getLogger("eyehand.eval")
-ROBOT = "arm6"
 
 
 class EvalError(RuntimeError):
@@ -94,7 +93,7 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
     engineered: one goal image or video per camera). Lockstep renders every world state; the
     realtime clock (latency benchmarks) runs physics at wall speed and the cameras at 30 fps."""
     # the harness resets the robot to each trial's seeded start: robot-sim refuses resets unless told
-    robot = ["robot-sim", "--robot", ROBOT, "--task", row.task, "--seed", str(seed), "--clock", clock, "--allow-reset"]
+    robot = ["robot-sim", "--robot", row.robot, "--task", row.task, "--seed", str(seed), "--clock", clock, "--allow-reset"]
     if row.variation:
         robot += ["--variation", row.variation]
     cmds = {"robot-sim": robot}
@@ -106,7 +105,7 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
     if row.controller == "learned":
         cmds["reward"] = ["reward", *[a for c in row.cameras for a in ("--model", f"{c}={models[c]}")], *cam_args,
                           "--device", "cpu"]
-    cmds["controller"] = ["controller", "--robot", ROBOT, "--task-function", row.controller, "--task", row.task,
+    cmds["controller"] = ["controller", "--robot", row.robot, "--task-function", row.controller, "--task", row.task,
                           *cam_args, "--step", row.step, "--max-steps", str(row.max_steps), "--no-autostart"]
     if row.controller == "engineered":
         cmds["controller"] += [a for g in goal_images for a in ("--goal-image", str(g))]
@@ -193,7 +192,7 @@ class RowRig:
                 raise EvalError(f"timed out after {timeout:.0f} s waiting for {what} (logs: {self.services.log_dir})")
 
     def _wait_ready(self) -> None:
-        want = {K.alive(self.rig, "robot", ROBOT), K.alive(self.rig, "controller", "controller")}
+        want = {K.alive(self.rig, "robot", self.row.robot), K.alive(self.rig, "controller", "controller")}
         want |= {K.alive(self.rig, "camera", c) for c in self.row.cameras}
         if self.row.controller == "learned":
             want.add(K.alive(self.rig, "reward", "reward"))
@@ -213,7 +212,7 @@ class RowRig:
     def trial(self, index: int, seed: int, timeout_s: float = 600.0) -> tuple[TrialResult, np.ndarray | None, np.ndarray | None]:
         """Reset to `seed`, servo once; the result plus the main camera's start and end images."""
         assert self.bus is not None
-        state = self.bus.query(K.robot_reset(self.rig, ROBOT), SimReset(seed=seed), JointState, timeout=15.0)
+        state = self.bus.query(K.robot_reset(self.rig, self.row.robot), SimReset(seed=seed), JointState, timeout=15.0)
         self._wait(lambda: self.frame is not None and self.frame.world_seq >= state.world_seq
                    and self.world is not None and self.world.seq >= state.world_seq, 30.0, f"the start frame of seed {seed}")
         with self.cond:

@@ -286,3 +286,20 @@ def test_a_retrained_model_gets_rows_of_its_own_in_the_row_cache(tmp_path):
     assert RowCache(tmp_path / "rows", plan.seeds, 600.0, paths).folder(row) == before  # same files: same rows
     paths[row.models[0].key()].write_bytes(b"weights B")
     assert RowCache(tmp_path / "rows", plan.seeds, 600.0, paths).folder(row) != before
+
+
+def test_rows_drive_the_robot_asked_for_with_the_same_models():
+    from tools.eval.runner import service_commands
+
+    arm = build_plan(PlanSettings(tables=("I",), tasks=("stack_blocks",), methods=("hand", "engineered"), extra_demos=None))
+    gantry = build_plan(PlanSettings(tables=("I",), tasks=("stack_blocks",), methods=("hand", "engineered"),
+                                     extra_demos=None, robot="gantry3"))
+    assert {r.robot for r in gantry.rows.values()} == {"gantry3"} and {r.robot for r in arm.rows.values()} == {"arm6"}
+    assert set(gantry.rows).isdisjoint(arm.rows)  # their trials are cached apart
+    assert sorted(gantry.models()) == sorted(arm.models())  # one training serves both
+    row = next(r for r in gantry.rows.values() if r.controller == "learned")
+    cmds = service_commands(row, {c: Path(f"{c}.safetensors") for c in row.cameras}, seed=3)
+    for name in ("robot-sim", "controller"):
+        assert cmds[name][cmds[name].index("--robot") + 1] == "gantry3"
+    with pytest.raises(ValidationError, match="robot 'ur5' invalid"):
+        PlanSettings(robot="ur5")
