@@ -46,6 +46,10 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    help="learned, models with a goal level: converged when every camera's goal gap "
                         "tanh(goal level - potential here) is at most this; a check that finds no better "
                         "probe while the gap is larger stops local_optimum")
+    g.add_argument("--optimum-tolerance", type=float, default=UVSSettings.model_fields["optimum_tolerance"].default,
+                   help="learned, models with a goal level: where a check finds no better probe, converged when every "
+                        "camera's goal gap is at most this (at least --goal-tolerance; default %(default)s), else an "
+                        "escape, then local_optimum")
     g.add_argument("--step-to-gap", choices=["on", "off"], default="on" if UVSSettings.model_fields["step_to_gap"].default
                    else "off", help="learned, models with a goal level: size each step so its predicted reward matches "
                    "the goal gap (shorter near the goal) instead of always the trust region's length")
@@ -80,6 +84,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        patience=args.patience, max_reestimates=args.max_reestimates, tolerance=args.tolerance,
                        refine=refine, min_scale=args.min_scale, converge_progress=args.converge_progress,
                        reprobe_after=args.reprobe_after, goal_tolerance=args.goal_tolerance,
+                       optimum_tolerance=args.optimum_tolerance,
                        use_goal_gap=args.goal_gap == "auto", step_to_gap=args.step_to_gap == "on",
                        gap_check=args.gap_check == "on", backtrack=args.backtrack == "on", escapes=args.escapes, escape_reach=args.escape_reach,
                        min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)

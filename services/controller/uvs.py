@@ -209,6 +209,12 @@ class UVSSettings(BaseModel):
     goal_tolerance: float = Field(0.2, ge=0.0, le=1.0)
     """Reward target with goal gaps (set_goal_gap): converged when every view's mean R(here -> goal) is at
     most this; an optimum of the probes with a larger gap is a local_optimum, not the goal."""
+    optimum_tolerance: float = Field(0.4, ge=0.0, le=1.0)
+    """Reward target with goal gaps: at an optimum of the probes (a check found no better probe), converged
+    when every view's gap is within this (at least ``goal_tolerance``), else an escape or local_optimum.
+    The probes already say no move nearby gains, so the gap only has to say the goal level is near: a
+    robot's view of the goal need not score the demos' goal level (measured 0.1-0.33 per view at the
+    exact goal), while false optima far out sit on tanh's flat end."""
     backtrack: bool = False
     """refine: the first bad step in a row is undone and tried again at half its length along the same
     direction (J not corrected by it: a step past the optimum says the step was long, not that J points
@@ -870,8 +876,9 @@ class UVS:
     def _optimum(self) -> None:
         """No probe improves on this pose: the goal, unless the goal gap says there is more to gain
         (then an escape while any is left, else a local optimum)."""
-        if self._gap is not None and float(self._gap.max()) > self.settings.goal_tolerance:
-            if self.escapes_used < self.settings.escapes:
+        s = self.settings
+        if self._gap is not None and float(self._gap.max()) > max(s.optimum_tolerance, s.goal_tolerance):
+            if self.escapes_used < s.escapes:
                 self.escapes_used += 1
                 self._start_escape()
             else:

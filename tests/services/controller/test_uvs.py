@@ -754,6 +754,28 @@ def test_an_escape_from_a_local_optimum_goes_on_from_beyond_it_or_stops_where_it
     assert_bounded(trace, s.max_step)
 
 
+def test_an_optimum_at_the_goal_converges_though_its_gap_sits_above_the_goal_tolerance():
+    """A robot's view of the goal need not score the demos' goal level: here every pose's gap is 0.3
+    more than the truth, so the gap never falls under goal_tolerance 0.2. At the goal the check finds
+    no better probe: with the optimum tolerance (0.4) that is converged, there and without an escape;
+    with it at the goal tolerance the run escapes, comes back and stops local_optimum at the same place."""
+    plant = lambda a, b: np.full(3, np.tanh(5.0 * (two_peaks(b) - two_peaks(a))))  # noqa: E731
+    gap = lambda q: np.full(3, min(1.0, 0.3 + np.tanh(5.0 * (two_peaks(Q_GOAL) - two_peaks(q)))))  # noqa: E731
+    q0 = Q_GOAL + np.array([0.0, 0.03, -0.03])
+    s = UVSSettings(j0_scheme="central", probe=0.01, max_step=0.02, escapes=1, escape_reach=0.1)
+    uvs = UVS(s, n_joints=3, d=3)
+    trace = closed_loop(uvs, q0.copy(), plant, to_goal=gap)
+    assert uvs.stop_reason == "converged" and uvs.escapes_used == 0
+    assert np.linalg.norm(fk(trace.q[-1]) - X_GOAL) < 0.01
+    strict = UVS(s.model_copy(update={"optimum_tolerance": 0.2}), n_joints=3, d=3)
+    trace_strict = closed_loop(strict, q0.copy(), plant, to_goal=gap)
+    assert strict.stop_reason == "local_optimum" and strict.escapes_used == 1
+    assert np.linalg.norm(fk(trace_strict.q[-1]) - X_GOAL) < 0.01 and len(trace_strict.q) > len(trace.q)
+    far = UVS(s.model_copy(update={"escapes": 0}), n_joints=3, d=3)  # the false peak's gap is beyond it
+    closed_loop(far, Q_FALSE.copy(), plant, to_goal=gap)
+    assert far.stop_reason == "local_optimum"
+
+
 def test_goal_gaps_are_checked_like_observations():
     uvs = UVS(UVSSettings(), n_joints=3, d=3)
     with pytest.raises(InvalidObservation, match="goal gap"):
