@@ -124,7 +124,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--away", type=float, default=0.0, metavar="WEIGHT",
                    help="away negatives: any demo frame with its object moved further from where that demo's object "
                         "ends must score lower than the frame itself, so the field points to the goal far from it "
-                        "too (needs the goal peak's object masks; default 0: off)")
+                        "too (object-centred input with the goal peak; default 0: off)")
     o.add_argument("--away-reach", type=float, default=0.2, metavar="SHARE",
                    help="away moves reach up to this share of the input side (default 0.2)")
     o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",

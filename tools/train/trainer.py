@@ -165,11 +165,12 @@ class TrainSettings(BaseModel):
     displaced copy (0: off): an object outside a camera's input is not the goal. Without it the
     robot drove the object out of a view's crop, whose potential there came near the goal's."""
     away: float = Field(0.0, ge=0)
-    """Weight of the away negatives (0: off): any demo frame with its object moved further from where
-    that demo's object ends (in the image, straight away from it) scores lower than the frame as it
-    is, so every way out scores lower along the whole demo, not only at the goal (the goal peak's
-    copies all start at the goal). Far from the goal the learned field pointed away on some
-    seeded starts, in both views (the field check's ``toward``)."""
+    """Weight of the away negatives (object-centred input with the goal peak; 0: off): any demo frame
+    with its object moved further from where that demo's object ends (in the image, straight away from
+    it) scores lower than the frame as it is, so every way out scores lower along the whole demo, not
+    only at the goal (the goal peak's copies all start at the goal). Without them, far from the goal
+    the learned field pointed away on 1-3 of 10 seeded starts, in both views (the field check's
+    ``toward``). Off by default: it helped stack_blocks and hurt screw_driver (reports/services16)."""
     away_reach: float = Field(0.2, gt=0, le=1.0)
     """Away moves are up to this share of the input side long."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
@@ -815,10 +816,11 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         else:
             notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
                          "carrier-hidden with a saturated object colour in the sidecars)")
-        if s.away > 0 and len(pool.goal_idx):
-            pool.set_away_frames(*((object_masks, pre.focus) if pre.focus else (colour_masks, obj_rgb)))
+        if s.away > 0 and len(pool.goal_idx) and pre.focus:
+            pool.set_away_frames(object_masks, pre.focus)
     if s.away > 0 and not len(pool.away_idx):
-        notes.append("away negatives: off (they need the goal peak's object masks)")
+        notes.append("away negatives: off (object-centred input only: in whole frames the object's old place "
+                     "shows as a gray patch, which the ranking could learn instead of the distance)")
     if len(pool) < 1:
         raise TrainError(f"training demos give no samples at gap {pre.gap}: need videos longer than {pre.gap} frames")
     opt = torch.optim.Adam(model.parameters(), lr=s.lr, weight_decay=s.effective_weight_decay)

@@ -195,12 +195,13 @@ def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_p
 
     paths = generate_demos("plug_in", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
                            codec="lossless", hide_carrier=True)
-    res = train(paths, tmp_path / "h.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0))
+    res = train(paths, tmp_path / "h.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0, away=1.0))
     _, meta = load_model(res.model_path)
     assert meta["input"]["carrier_hidden"] is True and meta["input"]["focus"] == []
     assert any("goal peak: the object's pixels by its colour" in n for n in meta["notes"]), meta["notes"]
     assert meta["training"]["erase"] == 4 and meta["training"]["erase_size"] == 0.35
     assert meta["objective"]["goal_reach"] == 0.5  # the carrier-hidden default reaches further out
+    assert meta["objective"]["away"] == 0.0 and any("away negatives: off" in n for n in meta["notes"])
     runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
     assert runner.settings.carrier_hidden
     # the in-process rig renders what such a model's camera sends: the robot hidden
@@ -245,9 +246,10 @@ def test_a_model_knows_how_much_of_its_object_the_input_shows(tmp_path):
 
     paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
                            codec="lossless")
-    res = train(paths, tmp_path / "o.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0))
+    res = train(paths, tmp_path / "o.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0, away=1.0))
     _, meta = load_model(res.model_path)
     assert meta["goal_object"]["rule"] == "focus" and meta["goal_object"]["goal_px"] > 5
+    assert meta["objective"]["away"] == 1.0  # object-centred input: the away negatives applied
     runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
     assert runner.sees_object
     goal = np.stack([runner.prep(f) for p in paths for f in list(iter_frames(p))[-3:]])
