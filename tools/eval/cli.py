@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from tools.eval.plan import ROBOT_NAMES
+
 DESCRIPTION = """\
 Plan the rows of the paper's tables and measure today's recipe beside the paper's method. Table I:
 four tasks x {paper: the method as written (camera main, gray whole frames); hand: today's recipe
@@ -76,7 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="more `eyehand train` options for the rows of today's recipe (hand, tool and the tables "
                              "built on them; not the paper's rows), e.g. --train-args=\"--ensemble 0.35,0.8\" (with '='): a recipe "
                              "change measured through the services (its own models and cache keys)")
-    parser.add_argument("--robot", default=None, choices=("arm6", "gantry3"),
+    parser.add_argument("--robot", default=None, choices=ROBOT_NAMES,
                         help="the robot every row drives (default arm6); the models are the same, learned from "
                              "the demos, so gantry3 measures whether a task function carries over to another robot")
     parser.add_argument("--servo-args", type=shlex.split, default=None, metavar="ARGS",

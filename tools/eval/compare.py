@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tools.eval.stats import probe_split, row_stats, servo_cost
+from tools.eval.stats import converged_stops, probe_split, row_stats, servo_cost
 
 HEADER = ("run", "entry", "within 2 cm", "within 1 cm", "< 20 px", "converged (false)", "median moves, successes",
           "median probe moves", "median J0 robot time", "probe moves a trial by purpose")
@@ -70,10 +70,9 @@ def compare(runs: list[tuple[str, dict]]) -> str:
         for i, (entry, trials) in enumerate(rows):
             s = row_stats(trials)
             moves, probes, j0, _ = servo_cost(trials)
-            conv = [t for t in trials if t["stop_reason"] == "converged"]
-            false = sum(not t["success_px"] for t in conv)
+            conv, false = converged_stops(trials)
             lines.append(f"| {label if i == 0 else ''} | {entry} | {s.cm2}/{s.n} | {s.cm1}/{s.n} | {s.px}/{s.n} | "
-                         f"{len(conv)} ({false}) | {moves} | {probes} | {j0} s | {probe_split(trials)} |")
+                         f"{conv} ({false}) | {moves} | {probes} | {j0} s | {probe_split(trials)} |")
             counts.append((s.cm2, s.cm1, s.px))
         code = results.get("code", {})
         commit = (code.get("commit") or "?")[:7] + (" + local changes" if code.get("local_changes") else "")

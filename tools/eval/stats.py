@@ -132,7 +132,12 @@ def servo_cost(trials: list[dict]) -> list[str]:
 
     ok_moves = med([t["moves"] for t in trials if t["success_px"]])
     probes, j0 = med([t["j0_moves"] for t in trials]), med([t["j0_time_s"] for t in trials])
-    conv = [t for t in trials if t["stop_reason"] == "converged"]
-    false = sum(not t["success_px"] for t in conv)
+    conv, false = converged_stops(trials)
     return ["-" if ok_moves is None else f"{ok_moves:.0f}", "-" if probes is None else f"{probes:.0f}",
-            "-" if j0 is None else f"{j0:.1f}", f"{len(conv)}/{len(trials)} ({false} false)"]
+            "-" if j0 is None else f"{j0:.1f}", f"{conv}/{len(trials)} ({false} false)"]
+
+
+def converged_stops(trials: list[dict]) -> tuple[int, int]:
+    """(trials that stopped `converged`, those of them 20 px or more from the goal: false claims)."""
+    conv = [t for t in trials if t["stop_reason"] == "converged"]
+    return len(conv), sum(not t["success_px"] for t in conv)

@@ -368,11 +368,12 @@ class _Pool:
         self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
         self.goal_masks = torch.from_numpy(masks_of(self.frames[self.goal_idx].numpy(), colours))
 
-    def set_away_frames(self, masks_of, colours, min_px: int = 8) -> None:
-        """Every frame's object mask and centroid, and where each demo's object ends (the mean centroid
-        of its goal frames; set_goal_frames first). Frames whose object is under `min_px` pixels, or
-        within 2 px of its end, or touching the target, are not moved."""
-        masks = masks_of(self.frames.numpy(), colours)
+    def set_away_frames(self, focus, min_px: int = 8) -> None:
+        """Every object-centred frame's object mask (preprocess.object_masks of the `focus` colours) and
+        centroid, and where each demo's object ends (the mean centroid of its goal frames; set_goal_frames
+        first). Frames whose object is under `min_px` pixels, or within 2 px of its end, or touching the
+        target, are not moved."""
+        masks = object_masks(self.frames.numpy(), focus)
         count = masks.sum((1, 2))
         ys, xs = np.indices(masks.shape[1:])
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -474,6 +475,15 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
     return erase
 
 
+def _augmenter(n: int, s: TrainSettings, pool: _Pool, rng: np.random.Generator):
+    """The augmentation of n samples: `shift`, then the occluders of `s.erase` (both pairs of a sample alike)."""
+    shift = _shifter(n, s.shift, rng)
+    if s.erase:
+        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
+                              size_share=s.erase_size)
+    return shift
+
+
 def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device) -> torch.Tensor:
     """Scalar rewards R(a -> b) of a batch of frame pairs."""
     return model.pair(pair[0].to(device), pair[1].to(device)).mean(1)
@@ -483,10 +493,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     """(loss to minimise, reported cost, number of correctly ranked pairs) for one minibatch."""
     a = pool.anchors[idx]
     rng = rng or np.random.default_rng()
-    shift = _shifter(len(idx), s.shift, rng)
-    if s.erase:
-        shift = _with_erasing(shift, len(idx), s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
-                              size_share=s.erase_size)
+    shift = _augmenter(len(idx), s, pool, rng)
     fwd = shift(pool.pair(a, a + pool.gap))
     r_pos = _score(model, fwd, device)
     r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
@@ -555,10 +562,7 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
         # beyond the target is further from the camera: smaller
         near_m, far_m = ((o, np.where(behind, np.minimum(k, 1 / k), k)) for o, k in (near_m, far_m))
     near, far = goal_peak.displace(goal, masks, *near_m, behind), goal_peak.displace(goal, masks, *far_m, behind)
-    shift = _shifter(n, s.shift, rng)  # both pairs of a sample share one augmentation
-    if s.erase:
-        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
-                              size_share=s.erase_size)
+    shift = _augmenter(n, s, pool, rng)  # both pairs of a sample share one augmentation
     to_goal = _score(model, shift((near, goal)), device)
     inward = _score(model, shift((far, near)), device)
     loss = (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
@@ -574,10 +578,7 @@ def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, devic
     frames = pool.frames[torch.as_tensor(pool.away_idx[pick])]
     dist = rng.uniform(2.0, max(2.0, s.away_reach * frames.shape[-1]), n)
     moved = goal_peak.displace(frames, pool.away_masks[torch.as_tensor(pick)], np.rint(pool.away_dir[pick] * dist[:, None]))
-    shift = _shifter(n, s.shift, rng)
-    if s.erase:
-        shift = _with_erasing(shift, n, s.erase, rng, occlude=pool.focus, independent=s.erase_independent,
-                              size_share=s.erase_size)
+    shift = _augmenter(n, s, pool, rng)
     return obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
 
 
@@ -817,7 +818,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
                          "carrier-hidden with a saturated object colour in the sidecars)")
         if s.away > 0 and len(pool.goal_idx) and pre.focus:
-            pool.set_away_frames(object_masks, pre.focus)
+            pool.set_away_frames(pre.focus)
     if s.away > 0 and not len(pool.away_idx):
         notes.append("away negatives: off (object-centred input only: in whole frames the object's old place "
                      "shows as a gray patch, which the ranking could learn instead of the distance)")

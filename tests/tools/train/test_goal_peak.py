@@ -130,7 +130,7 @@ def test_away_frames_point_away_from_where_the_demo_ends_and_skip_those_touching
     demo = Demo("d", "d.mp4", "0", frames, np.linspace(0, 1, len(frames)), False)
     pool = _Pool([demo], 2, (1,), need_back=False, focus=True)
     pool.set_goal_frames([demo], 1, object_masks, (RED, BLUE))
-    pool.set_away_frames(object_masks, (RED, BLUE))
+    pool.set_away_frames((RED, BLUE))
     # the last frames rest on the target (or are the end itself); the early ones lie up and right of it
     assert list(pool.away_idx) == list(range(len(frames) - 2))  # the last two touch the target
     assert np.allclose(pool.away_dir, np.array([-1.0, 1.0]) / np.sqrt(2), atol=1e-6)  # (dy, dx): up and right
