@@ -127,6 +127,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "too (object-centred input with the goal peak; default 0: off)")
     o.add_argument("--away-reach", type=float, default=0.2, metavar="SHARE",
                    help="away moves reach up to this share of the input side (default 0.2)")
+    o.add_argument("--away-gone", type=float, default=0.0, metavar="WEIGHT",
+                   help="with --away: the away frames with their object taken out must score below the frame "
+                        "itself, so driving the object out of a camera's view never pays (default 0: off)")
     o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",
                    help="goal-peak pairs: the far move is at least R times the near one (drawn from [R, 2]; "
                         "default 2: exactly twice); under 2 the ranking also orders nearby places far from the goal")
@@ -191,7 +194,7 @@ def settings_from_args(args: argparse.Namespace):
         progress_gaps=args.progress_gaps, progress_weight=args.progress_weight, cross_demo=args.cross_demo, tau=args.tau,
         goal_peak=args.goal_peak, goal_frames=args.goal_frames, goal_reach=args.goal_reach, goal_reach_far=args.goal_reach_far, goal_scale=args.goal_scale,
         goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, goal_behind=args.goal_behind, away=args.away,
-        away_reach=args.away_reach, head=args.head,
+        away_reach=args.away_reach, away_gone=args.away_gone, head=args.head,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,

@@ -173,6 +173,12 @@ class TrainSettings(BaseModel):
     ``toward``). Off by default: it helped stack_blocks and hurt screw_driver (reports/services16)."""
     away_reach: float = Field(0.2, gt=0, le=1.0)
     """Away moves are up to this share of the input side long."""
+    away_gone: float = Field(0.0, ge=0)
+    """Weight of the away frames with their object taken out (its pixels the focus fill) ranked below
+    the frame itself (0: off; needs the away negatives). A view without the object scored above the
+    far demo frames (the potential of an empty crop sat 3-8 above the starts' in both views), so far
+    out the servo climbed the reward by driving the object out of a view, and stopped `lost_view` or
+    `no_progress` 19-39 cm out."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
     """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
     twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""
@@ -577,9 +583,14 @@ def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, devic
     pick = rng.integers(0, len(pool.away_idx), n)
     frames = pool.frames[torch.as_tensor(pool.away_idx[pick])]
     dist = rng.uniform(2.0, max(2.0, s.away_reach * frames.shape[-1]), n)
-    moved = goal_peak.displace(frames, pool.away_masks[torch.as_tensor(pick)], np.rint(pool.away_dir[pick] * dist[:, None]))
+    masks = pool.away_masks[torch.as_tensor(pick)]
+    moved = goal_peak.displace(frames, masks, np.rint(pool.away_dir[pick] * dist[:, None]))
     shift = _augmenter(n, s, pool, rng)
-    return obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
+    loss = obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
+    if s.away_gone > 0:
+        gone = torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=frames.dtype), frames)
+        loss = loss + s.away_gone * obj.ranking_loss(_score(model, shift((gone, frames)), device), s.tau).mean()
+    return loss
 
 
 def _load_inputs(paths: list[Path], pre: PreprocessSettings, cache_dir: Path, bar: bool) -> list[Demo]:
@@ -755,7 +766,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                  "goal_peak": prev.get("goal_peak"), "goal_frames": prev.get("goal_frames"),
                  "goal_reach": prev.get("goal_reach"), "goal_reach_far": prev.get("goal_reach_far"),
                  "goal_scale": prev.get("goal_scale"), "goal_ratio": prev.get("goal_ratio"), "goal_gone": prev.get("goal_gone"),
-                 "goal_behind": prev.get("goal_behind"), "away": prev.get("away"), "away_reach": prev.get("away_reach")}
+                 "goal_behind": prev.get("goal_behind"), "away": prev.get("away"), "away_reach": prev.get("away_reach"),
+                 "away_gone": prev.get("away_gone")}
         update = {k: v for k, v in carry.items() if v is not None and k not in s.model_fields_set}
         if "sigma0_sq" in update and "confidence" in s.model_fields_set:
             update.pop("sigma0_sq")
@@ -921,6 +933,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "goal_behind": s.goal_behind,
             "away": s.away if len(pool.away_idx) else 0.0,
             "away_reach": s.away_reach,
+            "away_gone": s.away_gone if len(pool.away_idx) else 0.0,
         },
         "training": {
             "goal_peak_used": bool(len(pool.goal_idx)),

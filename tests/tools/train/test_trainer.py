@@ -299,3 +299,30 @@ def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos
     assert not isinstance(open_runner(plain.model_path, device="cpu"), EnsembleRunner)
     assert sorted(p.name for p in tmp_path.glob("p.*")) == ["p.curve.png", "p.safetensors", "p.safetensors.json"]
     assert plain.curve_path.exists() and json.loads(plain.sidecar_path.read_text())["objective"]["goal_reach"] == 0.2
+
+
+def test_away_gone_ranks_a_view_without_the_object_below_the_demo_frames(tmp_path):
+    """--away-gone: a demo frame with its object taken out must score below the frame itself. Trained
+    with it, the demos' start frames score above their copies without the object; trained the same
+    way without it (the same random stream up to the extra term), they score lower."""
+    import numpy as np
+
+    from services.reward.preprocess import FOCUS_FILL, object_masks
+    from services.scene.demos import generate_demos
+    from tools.train.dataset import iter_frames
+
+    paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless")
+    margin = {}
+    for weight in (0.0, 4.0):
+        res = train(paths, tmp_path / f"g{weight}.safetensors",
+                    tiny(tmp_path, input="state", epochs=10, holdout=0, away=1.0, away_gone=weight))
+        _, meta = load_model(res.model_path)
+        assert meta["objective"]["away_gone"] == weight
+        runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+        starts = np.stack([runner.prep(f) for p in paths for f in list(iter_frames(p))[:4]])
+        gone = starts.copy()
+        gone[np.broadcast_to(object_masks(starts, runner.settings.focus)[:, None], gone.shape)] = FOCUS_FILL
+        margin[weight] = runner.rewards_prepped(gone, starts).mean(1)  # R(gone -> frame) > 0: the frame scores higher
+    assert (margin[4.0] > 0).mean() >= 0.75, margin
+    assert margin[4.0].mean() > margin[0.0].mean() + 0.02, margin
