@@ -231,6 +231,10 @@ class RewardPairReply(Message):
     to_goal: Vector = Field(default_factory=list)
     """R(b -> goal) per camera, stacked like r: what is left to gain from b (about 0 at the goal, near 1
     far out); empty when a camera's model has no goal level (the servo then cannot tell it is done)."""
+    level_gap: Vector = Field(default_factory=list)
+    """The goal level minus the potential of b per camera, stacked like r: to_goal before its tanh, so it
+    keeps growing with the distance where to_goal rounds to 1 (the servo's error with
+    ``--learned-signal potential``); empty where to_goal is."""
     error: Text = ""
     model: Text = ""
     infer_ms: float = Field(0.0, ge=0)

@@ -130,9 +130,20 @@ def servo_settings(max_steps: int, servo_args: list[str] = ()):
     return uvs_settings_from_args(ns)
 
 
+def servo_task_function(servo_args: list[str] = ()):
+    """The learned task function `servo_args` name (--learned-signal and its tolerances)."""
+    from services.controller.__main__ import add_uvs_arguments
+    from services.controller.servo import learned_task_function
+
+    parser = argparse.ArgumentParser(prog="eyehand lab --servo-args", exit_on_error=False)
+    add_uvs_arguments(parser)
+    ns, _ = parser.parse_known_args(list(servo_args))
+    return learned_task_function(ns.learned_signal, ns.level_tolerance, ns.level_optimum)
+
+
 def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = (),
             frames: Path | None = None) -> list[dict]:
-    from services.controller.servo import LearnedTaskFunction, run_servo
+    from services.controller.servo import run_servo
     from tools.eval.simrig import SimRig
 
     task = next(iter(runners.values())).metadata.get("task", "stack_blocks")
@@ -142,7 +153,7 @@ def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: 
         rig = SimRig(robot=robot, task=task, seed=seed, cameras=tuple(runners), runners=runners)
         try:
             first = rig.capture(True)
-            res = run_servo(rig, LearnedTaskFunction(), settings)
+            res = run_servo(rig, servo_task_function(servo_args), settings)
             last = rig.capture(True)
             rig.reward(last, last)  # leaves each camera's R(end -> goal) and object share in the rig
             gaps, shares = rig.last_to_goal, dict(rig.last_object_share)

@@ -73,6 +73,15 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")
     g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
                    help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
+    g.add_argument("--learned-signal", choices=["reward", "potential"], default="reward",
+                   help="learned: servo on the reward R(a -> b), probing J and re-probing it after bad steps (reward, "
+                        "the paper's), or drive each view's goal level - potential to zero as an error, which does "
+                        "not saturate far out (potential: one J0 and Broyden updates; needs models with a goal level)")
+    g.add_argument("--level-tolerance", type=float, default=ControllerSettings.model_fields["level_tolerance"].default,
+                   help="learned potential: converged when every view's error norm is within this (default %(default)s)")
+    g.add_argument("--level-optimum", type=float, default=ControllerSettings.model_fields["level_optimum"].default,
+                   help="learned potential: where no step gains any more, converged when the best pose's error "
+                        "norm is within this in every view, else no_progress (default %(default)s; 0: never)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -127,6 +136,8 @@ def settings_from_args(args: argparse.Namespace) -> ControllerSettings:
     return ControllerSettings(robot=args.robot, cameras=args.camera or ["main"], task_function=args.task_function,
                               object_rgb=args.object_rgb or object_rgb, target_rgb=args.target_rgb or target_rgb,
                               goal_images=args.goal_image, uvs=uvs_settings_from_args(args),
+                              learned_signal=args.learned_signal, level_tolerance=args.level_tolerance,
+                              level_optimum=args.level_optimum,
                               autostart=not args.no_autostart, once=args.once)
 
 

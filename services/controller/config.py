@@ -35,6 +35,13 @@ class ControllerSettings(BaseModel):
     target_rgb: RGB | None = Field(None, description="engineered: colour (0-255 RGB) of the target it goes to")
     goal_images: list[Path] = Field(default_factory=list, description="engineered: an image of the goal per camera "
                                     "(PNG/JPG, or a video whose last frame is used, e.g. a demonstration)")
+    learned_signal: Literal["reward", "potential"] = Field(
+        "reward", description="learned: servo on the reward R(a -> b) (the paper's), or on each view's goal level - "
+        "potential as an error to drive to zero (needs models with a goal level)")
+    level_tolerance: float = Field(0.3, gt=0, description="learned potential: converged when every view's error "
+                                   "norm is within this")
+    level_optimum: float = Field(0.8, ge=0, description="learned potential: where no step gains any more, converged "
+                                 "when the best pose's error norm is within this in every view (0: never)")
     uvs: UVSSettings = UVSSettings()
     autostart: bool = Field(True, description="start servoing as soon as a robot is there (else wait for a start goal)")
     move_timeout_s: float = Field(10.0, gt=0, le=600, description="longest wait for a command to settle")

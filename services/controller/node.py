@@ -37,7 +37,6 @@ from services.controller.config import ControllerSettings
 from services.controller.engineered import EngineeredTaskFunction, load_goal_image, point_to_point_for
 from services.controller.servo import (
     Capture,
-    LearnedTaskFunction,
     RobotDesc,
     RobotLost,
     ServoError,
@@ -45,6 +44,7 @@ from services.controller.servo import (
     Settled,
     Truth,
     WarmStart,
+    learned_task_function,
     run_servo,
 )
 from services.runtime import wait_until
@@ -92,6 +92,7 @@ class BusRig:
         self.world: WorldState | None = None
         self.last_infer_ms: float | None = None
         self.last_to_goal: np.ndarray | None = None  # R(b -> goal) of the last reward query, if the models tell
+        self.last_level_gap: np.ndarray | None = None  # goal level - potential(b) of it, unsquashed
         self.last_object_share: dict[str, float | None] = {}  # of the object's goal pixels b shows, per camera
         self.cmd = cmd  # one publisher per robot for the node's life: its seqs must keep growing
         self.desc = self._query_info()
@@ -267,10 +268,12 @@ class BusRig:
         if kind != "ok":
             failed = FrameNotHeld if kind in ("late", "dropped", "lost_a") else ServoError
             raise failed(f"reward service refused R({a.seqs} -> {b.seqs}): {error}")
-        if reply.to_goal and len(reply.to_goal) != len(reply.r):
-            raise ServoError(f"reward service sent {len(reply.to_goal)} goal gaps for {len(reply.r)} rewards")
+        for name, got in (("goal gaps", reply.to_goal), ("goal level gaps", reply.level_gap)):
+            if got and len(got) != len(reply.r):
+                raise ServoError(f"reward service sent {len(got)} {name} for {len(reply.r)} rewards")
         self.last_infer_ms = reply.infer_ms
         self.last_to_goal = np.array(reply.to_goal) if reply.to_goal else None
+        self.last_level_gap = np.array(reply.level_gap) if reply.level_gap else None
         self.last_object_share = {cam: reply.object_share.get(cam) for cam in self.s.cameras}
         return np.array(reply.r)
 
@@ -385,7 +388,7 @@ class ControllerNode:
 
     def task_function(self):
         if self.s.task_function == "learned":
-            return LearnedTaskFunction()
+            return learned_task_function(self.s.learned_signal, self.s.level_tolerance, self.s.level_optimum)
         p2p = point_to_point_for(self.s.object_rgb, self.s.target_rgb)
         offsets = None
         if self.s.goal_images:

@@ -133,6 +133,59 @@ class LearnedTaskFunction:
         return getattr(rig, "last_to_goal", None)
 
 
+class LearnedPotentialTaskFunction:
+    """The learned task function as an error to drive to zero: each view's goal level - potential(b)
+    (the reward service's ``level_gap``, R(b -> goal) before its tanh) is the error e, its change
+    between two frames the feature change. The reward R(a -> b) = tanh(p(b) - p(a)) saturates for moves
+    of a few centimetres, so a J probed from it holds only signs and the servo re-probed it after every
+    bad step; the potential does not saturate, so one J0 and Broyden's updates carry the run.
+
+    ``tolerance``: converged when every view's error norm is within it; ``optimum_error``: where no
+    step gains any more, converged when the best pose's is within it (UVSSettings.optimum_error): at
+    the goal a view's error keeps a floor (0.2-0.6 measured), since the robot's view of the goal need
+    not score the demos' goal level."""
+
+    target = "error"
+    needs_images = False
+    goal_valid = True
+
+    def __init__(self, tolerance: float, optimum_error: float) -> None:
+        self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error}
+        self._error: dict[tuple[int, ...], np.ndarray] = {}
+
+    def _measure(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
+        r = rig.reward(a, b)
+        level = getattr(rig, "last_level_gap", None)
+        if level is None:
+            raise ServoError("--learned-signal potential needs task functions with a goal level and state input "
+                             "(the reward service sent no level_gap): retrain them with eyehand train, or servo on "
+                             "the reward")
+        self._error = {k: v for k, v in self._error.items() if k == tuple(a.seqs)}  # a's is the one still needed
+        self._error[tuple(b.seqs)] = np.asarray(level, float)
+        return r
+
+    def start(self, rig: Rig, first: Capture) -> int:
+        self._measure(rig, first, first)
+        return len(self._error[tuple(first.seqs)])
+
+    def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
+        self._measure(rig, a, b)
+        # the feature is -level: its change a -> b is level(a) - level(b), positive toward the goal
+        return self._error[tuple(a.seqs)] - self._error[tuple(b.seqs)]
+
+    def desired(self, b: Capture) -> np.ndarray | None:
+        return self._error[tuple(b.seqs)]  # e = f* - f with f = -level and f* = 0 at the goal level
+
+
+def learned_task_function(signal: str = "reward", level_tolerance: float = 0.3, level_optimum: float = 0.8):
+    """The learned task function a controller servos on (``--learned-signal``): the reward, or the potential."""
+    if signal == "potential":
+        return LearnedPotentialTaskFunction(level_tolerance, level_optimum)
+    if signal != "reward":
+        raise ValueError(f"unknown learned signal {signal!r}: reward or potential")
+    return LearnedTaskFunction()
+
+
 @dataclass
 class StepRecord:
     move: int
@@ -268,7 +321,7 @@ def run_servo(
         start = rig.truth()
         return ServoResult(stop_reason="lost_view", steps=0, moves=0, j0_moves=0, j0_time_s=0.0, reestimates=0,
                            start=start, end=start, wall_s=time.perf_counter() - t_wall)
-    settings = settings.model_copy(update={"target": task_function.target})
+    settings = settings.model_copy(update={"target": task_function.target, **getattr(task_function, "uvs_overrides", {})})
     clock = RobotClock()
     key = warm_key(desc, task_function.target, d)
     # Error target only: a feature Jacobian carries over between nearby starts. A learned reward's J0

@@ -255,6 +255,11 @@ class UVSSettings(BaseModel):
     target in one view, which the next, shorter step corrects."""
     reprobe_after: int = Field(1, ge=1, le=100)
     """refine: bad steps in a row (Broyden-corrected in between) before J is re-probed at the halved scale."""
+    optimum_error: float = Field(0.0, ge=0.0)
+    """Error target: where the servo can gain no more (a bad step at ``min_scale``, or an error J cannot
+    reduce), converged when every view's error at the best pose seen is within this (feature units),
+    after moving back there; 0 (the default): never, J0 is re-probed and the run ends no_progress. For
+    errors with a floor at the goal, such as a learned potential's (``--learned-signal potential``)."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
     """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
@@ -412,6 +417,7 @@ class UVS:
         self._best_score = 0.0 if settings.target == "reward" else -math.inf
         self._best_gap = math.inf  # the best pose's mean goal gap (reward target with gaps)
         self._best_offset = np.zeros(n_joints)
+        self._best_errors: np.ndarray | None = None  # error target: each view's error at the best pose
         self._since_best = 0
         self._bad_run = 0
         self._unseen = 0  # servo steps that left a view (unseen())
@@ -729,6 +735,7 @@ class UVS:
     def _take_as_best(self) -> None:
         self._best_score = self._score()
         self._best_gap = math.inf if self._gap is None else float(self._gap.mean())
+        self._best_errors = self._view_errors() if self.settings.target == "error" else None
         self._best_offset = self.offset.copy()
         self._since_best = 0
 
@@ -784,6 +791,7 @@ class UVS:
                 raise ProtocolError("target='error' needs set_desired(e) before the first servo step")
             if self._best_score == -math.inf:
                 self._best_score = self._score()  # the start is the first pose seen
+                self._best_errors = self._view_errors()
             if float(self._view_errors().max()) <= s.tolerance:
                 self._finish("converged" if self._desired_valid else "goal_unverified")
                 return None
@@ -793,7 +801,10 @@ class UVS:
             return self._stop_now("no_progress")
         dq = self._bounded_step()
         if dq is None:
-            # J is (nearly) zero or blind to the desired change: fresh probes, or give up.
+            # J is (nearly) zero or blind to the desired change: fresh probes, or give up. A J that
+            # moves the features but none of them toward e: the error target's optimum.
+            if s.target == "error" and np.abs(self.J).max() > _ZERO_J and self._at_error_optimum():
+                return self.next_move()
             if self.reestimates < s.max_reestimates:
                 self.reestimates += 1
                 self._start_j0(s.j0_scheme)
@@ -801,6 +812,8 @@ class UVS:
             self._finish("singular_jacobian")
             return None
         if s.target == "error" and self._reachable_share() < _MIN_PREDICTED:
+            if self._at_error_optimum():
+                return self.next_move()
             if self.reestimates >= s.max_reestimates:
                 return self._stop_now("no_progress")
             self.reestimates += 1
@@ -847,6 +860,8 @@ class UVS:
                 # the scale of the next step (one-sided: n + 1 moves).
                 self._start_j0(s.j0_scheme, self._scale)
             return
+        if s.target == "error" and self._at_error_optimum():
+            return
         if self.reestimates >= s.max_reestimates:
             self._stop_after_return("no_progress")
             return
@@ -855,6 +870,17 @@ class UVS:
             self._return_to_best_then(self._start_check)
         else:
             self._return_to_best_then(lambda: self._start_j0(s.j0_scheme))
+
+    def _at_error_optimum(self) -> bool:
+        """Error target, nothing more to gain here: stop converged at the best pose when its error is
+        within optimum_error in every view (and the desired features are valid); False otherwise."""
+        s = self.settings
+        if s.optimum_error <= 0 or not self._desired_valid or self._best_errors is None:
+            return False
+        if float(self._best_errors.max()) > s.optimum_error:
+            return False
+        self._stop_after_return("converged", force_return=True)
+        return True
 
     def _refining(self) -> bool:
         return self.settings.refine and self.settings.target == "reward"

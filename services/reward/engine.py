@@ -45,6 +45,16 @@ def run_jobs(jobs: Sequence[Job]) -> list[np.ndarray]:
     return out
 
 
+def level_gap(runner, potential: np.ndarray) -> np.ndarray | None:
+    """goal level - potential of one frame, unsquashed (R(b -> goal) is its tanh; an ensemble's is its
+    members' mean): far out tanh rounds to 1 and says nothing of how far, this keeps growing with the
+    distance. None where the model has no goal level."""
+    if runner.goal_level is None:
+        return None
+    gap = runner.goal_level - potential
+    return (gap.mean(axis=-2) if gap.ndim == 2 else gap).astype(np.float32)  # ensemble: (members, d)
+
+
 @dataclass
 class HeldFrame:
     """A frame as the ring holds it: prepared once, and (state input) its potential once."""
@@ -122,9 +132,10 @@ class RewardEngine:
         return self.reward_and_goal(cameras, seq_a, seq_b)[0]
 
     def reward_and_goal(self, cameras: list[str], seq_a: list[int],
-                        seq_b: list[int]) -> tuple[np.ndarray, np.ndarray | None]:
-        """R(a -> b) and R(b -> goal), stacked over cameras; the second is None unless every camera's
-        model has a goal level. All cameras' pairs are handed to the batcher before any is waited for."""
+                        seq_b: list[int]) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """R(a -> b), R(b -> goal) and the goal level - potential(b) unsquashed, stacked over cameras; the
+        last two are None unless every camera's model has a goal level (and, the last, state input).
+        All cameras' pairs are handed to the batcher before any is waited for."""
         pending = []
         for cam, a, b in zip(cameras, seq_a, seq_b, strict=True):
             ring = self._ring(cam)
@@ -135,16 +146,21 @@ class RewardEngine:
                 self.batcher.hurry(fa.potential)
                 self.batcher.hurry(fb.potential)
                 pending.append((self.runners[cam], fa.potential, fb.potential))
-        parts, gaps = [], []
+        parts, gaps, levels = [], [], []
         for runner, fa, fb in pending:
             if runner is None:
                 parts.append(fa.result(RESULT_TIMEOUT_S))
                 gaps.append(None)
+                levels.append(None)
                 continue
             pa, pb = fa.result(RESULT_TIMEOUT_S), fb.result(RESULT_TIMEOUT_S)
             parts.append(runner.reward_from_potentials(pa, pb))
             gaps.append(runner.gap_from_potential(pb))
-        return np.concatenate(parts), (None if any(g is None for g in gaps) else np.concatenate(gaps))
+            levels.append(level_gap(runner, pb))
+
+        def stacked(xs: list) -> np.ndarray | None:
+            return None if any(x is None for x in xs) else np.concatenate(xs)
+        return np.concatenate(parts), stacked(gaps), stacked(levels)
 
     def _ring(self, cam: str) -> FrameRing:
         if cam not in self.rings:
@@ -196,12 +212,12 @@ class RewardEngine:
         """Never raises for a bad request: the reply says what was wrong."""
         t0 = time.perf_counter()
         try:
-            r, gap = self.reward_and_goal(query.cameras, query.seq_a, query.seq_b)
+            r, gap, level = self.reward_and_goal(query.cameras, query.seq_a, query.seq_b)
         except FrameLookupError as exc:
             return self.not_held(query, exc)
         except FutureTimeout:
             return RewardPairReply(ok=False, error=f"inference took over {RESULT_TIMEOUT_S:g} s", model=self.model_name)
-        if not np.all(np.isfinite(r)) or (gap is not None and not np.all(np.isfinite(gap))):
+        if not all(x is None or np.all(np.isfinite(x)) for x in (r, gap, level)):
             return RewardPairReply(ok=False, error="task function returned a non-finite reward", model=self.model_name)
         # Measured here, for the frames answered, not on every frame's arrival (the streaming hot path).
         shares = {}
@@ -215,4 +231,4 @@ class RewardEngine:
                 continue
             shares[cam] = min(float(runner.object_share_prepped(held.prepped[None])[0]), 1000.0)
         return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],
-                               model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)
+                               level_gap=[] if level is None else [float(x) for x in level], model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)

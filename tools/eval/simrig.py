@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from services.controller.servo import Capture, RobotDesc, Settled, Truth
+from services.reward.engine import level_gap
 from services.robot_sim.safety import CommandGate
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -35,6 +36,7 @@ class SimRig:
         self._frames: dict[int, list[np.ndarray]] = {}
         self.renders = 0
         self.last_to_goal: np.ndarray | None = None  # R(b -> goal) of the last reward, as the bus rig has it
+        self.last_level_gap: np.ndarray | None = None  # goal level - potential(b), unsquashed
 
     def close(self) -> None:
         for r in self.renderers.values():
@@ -74,14 +76,16 @@ class SimRig:
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         fa, fb = self._frames[a.seqs[0]], self._frames[b.seqs[0]]
-        parts, self.last_object_share = [], {}
+        parts, levels, self.last_object_share = [], [], {}
         for i, c in enumerate(self.cameras):
             run = self.runners[c]
             pb = run.prep(fb[i])
             parts.append(run.reward_and_goal_prepped(run.prep(fa[i]), pb))
+            levels.append(level_gap(run, run.potentials_prepped(pb[None])[0]) if run.model.input == "state" else None)
             self.last_object_share[c] = float(run.object_share_prepped(pb[None])[0]) if run.sees_object else None
         gaps = [g for _, g in parts]
         self.last_to_goal = None if any(g is None for g in gaps) else np.concatenate(gaps)
+        self.last_level_gap = None if any(g is None for g in levels) else np.concatenate(levels)
         return np.concatenate([r for r, _ in parts])
 
     def truth(self) -> Truth:

@@ -120,6 +120,43 @@ def test_a_learned_run_probes_its_own_j0_even_when_offered_a_warm_start():
     assert second.j0_source == "probes" and second.j0_moves >= first.j0_moves > 1
 
 
+class LevelRig(PotentialRig):
+    """PotentialRig far out: potential(q) = -|f(q) - goal| / 4 px, so R(a -> b) and the goal gap are
+    saturated (+-1) for all but the last pixels, and the reward service also sends the level gap
+    goal level - potential(b), unsquashed, with a floor of 0.3 at the goal (the robot's view of the
+    goal need not score the demos' goal level)."""
+
+    def potential(self, q: np.ndarray) -> float:
+        return -float(np.linalg.norm(self.f(q) - self.GOAL)) / 4.0 - 0.3
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        r = super().reward(a, b)
+        self.last_level_gap = np.full(3, -self.potential(self.states[b.seqs[0]]))
+        return r
+
+
+def test_the_potential_servo_needs_one_j0_where_the_reward_saturates_and_stops_at_the_goal():
+    from services.controller.servo import LearnedPotentialTaskFunction, LearnedTaskFunction
+
+    settings = UVSSettings(refine=True, max_steps=60)
+    pot = run_servo(LevelRig(), LearnedPotentialTaskFunction(tolerance=0.3, optimum_error=1.0), settings)
+    # per view sqrt(3) (0.3 + px / 4) <= 1: within 1.1 px of the goal, checked against the truth
+    assert pot.stop_reason == "converged" and pot.end.pixel_error < 1.2
+    assert pot.probe_kinds == {"j0": 4}  # one J0, no re-probes: Broyden carries the run
+    reward = run_servo(LevelRig(), LearnedTaskFunction(), settings)
+    assert reward.j0_moves > pot.j0_moves  # the saturated reward re-probes after its bad steps
+    # the floor (0.3 x sqrt(3) per view) is above the early-stop tolerance: the optimum rule decides
+    strict = run_servo(LevelRig(), LearnedPotentialTaskFunction(tolerance=0.3, optimum_error=0.0), settings)
+    assert strict.stop_reason == "no_progress" and strict.end.pixel_error < 1.2 and strict.moves > pot.moves
+
+
+def test_the_potential_servo_refuses_models_without_a_level_gap():
+    from services.controller.servo import LearnedPotentialTaskFunction, ServoError
+
+    with pytest.raises(ServoError, match="level_gap"):
+        run_servo(PotentialRig(), LearnedPotentialTaskFunction(tolerance=0.3, optimum_error=0.8), UVSSettings())
+
+
 class CroppedPotentialRig(PotentialRig):
     """PotentialRig whose camera crop ends at f_x = 110 px (the goal is at 130): past it the model's
     input shows none of the object, and the reward it gives there means nothing."""

@@ -619,6 +619,38 @@ def test_an_unreachable_error_is_no_convergence_and_ends_at_the_best_pose():
     assert len(trace.moves) < 30
 
 
+@pytest.mark.parametrize("optimum", [15.0, 12.0])
+def test_an_error_optimum_within_its_tolerance_converges_at_the_best_pose(optimum):
+    """The floor of ||e|| = 10 (one view, 2 components; 10 x sqrt(2) = 14.1 at the best pose): where
+    nothing gains any more, optimum_error decides between converged (at the best pose) and no_progress."""
+    A = np.array([[100.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
+    f_goal = np.array([10.0, -10.0])
+    uvs = UVS(UVSSettings(target="error", tolerance=1.0, max_reestimates=1, optimum_error=optimum), 3, 2)
+    trace = closed_loop(uvs, np.array([0.05, 0.0, 0.0]), lambda a, b: A @ (b - a), error=lambda q: f_goal - A @ q)
+    floor = np.linalg.norm(f_goal)
+    if optimum < floor:
+        assert uvs.stop_reason in ("no_progress", "singular_jacobian")
+    else:
+        assert uvs.stop_reason == "converged"
+    assert abs(trace.q[-1][0]) < 1e-3  # the least ||e||, either way
+
+
+def test_an_error_optimum_is_not_converged_while_the_desired_features_are_invalid():
+    A = np.array([[100.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
+    f_goal = np.array([10.0, -10.0])
+    uvs = UVS(UVSSettings(target="error", tolerance=1.0, max_reestimates=1, optimum_error=50.0), 3, 2)
+    q = np.array([0.05, 0.0, 0.0])
+    for _ in range(200):
+        if uvs.phase != "done":
+            uvs.set_desired(f_goal - A @ q, valid=False)
+        m = uvs.next_move()
+        if m is None:
+            break
+        uvs.observe(m.dq, A @ m.dq)
+        q = q + m.dq
+    assert uvs.stop_reason != "converged"
+
+
 def test_a_warm_start_is_checked_by_one_move_and_trusted_when_it_holds():
     A = np.array([[2.0, -1.0, 0.5], [0.0, 3.0, 1.0], [1.0, 1.0, 1.0]])
     uvs = UVS(UVSSettings(), 3, 3, warm_J=A * 1.3)  # right direction, wrong size: Broyden fixes that

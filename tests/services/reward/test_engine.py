@@ -30,13 +30,16 @@ def test_pair_replies_carry_the_goal_gap_stacked_like_the_rewards():
                                for c in ("main", "left")])
     np.testing.assert_allclose(reply.to_goal, expected, atol=1e-5)
     assert len(reply.to_goal) == len(reply.r) == 6
+    # the same gap before its tanh: it keeps growing where to_goal rounds to 1
+    np.testing.assert_allclose(np.tanh(reply.level_gap), reply.to_goal, atol=1e-5)
+    assert len(reply.level_gap) == 6
 
     mixed = RewardEngine({"main": runner(1, True), "left": runner(2, False)})  # one model without a level
     for cam, frames in imgs.items():
         for seq, img in enumerate(frames, start=1):
             mixed.add_frame(cam, seq, img)
     reply = mixed.answer(RewardPairQuery(cameras=["main", "left"], seq_a=[1, 1], seq_b=[2, 2]))
-    assert reply.ok and len(reply.r) == 6 and reply.to_goal == []  # no gap rather than half a gap
+    assert reply.ok and len(reply.r) == 6 and reply.to_goal == [] == reply.level_gap  # no gap rather than half a gap
 
 
 def test_a_carrier_hidden_model_refuses_frames_that_show_the_carrier_and_keeps_what_it_had():

@@ -216,5 +216,7 @@ def test_the_service_serves_an_ensemble_file_as_its_members_mean(procs, tmp_path
     pa, pb = local.prep(imgs[0])[None], local.prep(imgs[1])[None]
     np.testing.assert_allclose(reply.r, local.rewards_prepped(pa, pb)[0], atol=1e-5)
     np.testing.assert_allclose(reply.to_goal, local.to_goal_prepped(pb)[0], atol=1e-5)
+    # before the tanh: the members' mean of goal level - potential (the potential servo's error)
+    np.testing.assert_allclose(reply.level_gap, (local.goal_level - local.potentials_prepped(pb)[0]).mean(0), atol=1e-5)
     single = [open_runner(path, device="cpu").members[i].rewards_prepped(pa, pb)[0] for i in (0, 1)]
     assert not np.allclose(reply.r, single[0], atol=1e-4)  # the mean, not the first member alone
