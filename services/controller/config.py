@@ -35,7 +35,7 @@ class ControllerSettings(BaseModel):
     target_rgb: RGB | None = Field(None, description="engineered: colour (0-255 RGB) of the target it goes to")
     goal_images: list[Path] = Field(default_factory=list, description="engineered: an image of the goal per camera "
                                     "(PNG/JPG, or a video whose last frame is used, e.g. a demonstration)")
-    learned_signal: Literal["reward", "potential"] = Field(
+    learned_signal: Literal["reward", "potential", "auto"] = Field(
         "reward", description="learned: servo on the reward R(a -> b) (the paper's), or on each view's goal level - "
         "potential as an error to drive to zero (needs models with a goal level)")
     level_tolerance: float = Field(0.3, gt=0, description="learned potential: converged when every view's error "

@@ -150,11 +150,13 @@ class LearnedPotentialTaskFunction:
     goal_valid = True
 
     def __init__(self, tolerance: float, optimum_error: float) -> None:
-        self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error}
+        # the Gauss-Newton step J^+ e: sized by the error itself, so steps shorten near the goal (the
+        # gradient step J^T e of the same error ended 1.7-3.4 cm short on 2 of 4 starts tried in-process)
+        self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error, "step_rule": "pinv"}
         self._error: dict[tuple[int, ...], np.ndarray] = {}
 
-    def _measure(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
-        r = rig.reward(a, b)
+    def note(self, rig: Rig, a: Capture, b: Capture) -> None:
+        """Keep b's error from the reward reply just received for R(a -> b) (rig.last_level_gap)."""
         level = getattr(rig, "last_level_gap", None)
         if level is None:
             raise ServoError("--learned-signal potential needs task functions with a goal level and state input "
@@ -162,14 +164,15 @@ class LearnedPotentialTaskFunction:
                              "the reward")
         self._error = {k: v for k, v in self._error.items() if k == tuple(a.seqs)}  # a's is the one still needed
         self._error[tuple(b.seqs)] = np.asarray(level, float)
-        return r
 
     def start(self, rig: Rig, first: Capture) -> int:
-        self._measure(rig, first, first)
+        rig.reward(first, first)
+        self.note(rig, first, first)
         return len(self._error[tuple(first.seqs)])
 
     def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
-        self._measure(rig, a, b)
+        rig.reward(a, b)
+        self.note(rig, a, b)
         # the feature is -level: its change a -> b is level(a) - level(b), positive toward the goal
         return self._error[tuple(a.seqs)] - self._error[tuple(b.seqs)]
 
@@ -177,12 +180,53 @@ class LearnedPotentialTaskFunction:
         return self._error[tuple(b.seqs)]  # e = f* - f with f = -level and f* = 0 at the goal level
 
 
+class AutoLearnedTaskFunction:
+    """The potential where the reward service sends level gaps (models with a goal level and state
+    input), else the reward: chosen at the start of each run from the first reply."""
+
+    needs_images = False
+    goal_valid = True
+
+    def __init__(self, tolerance: float, optimum_error: float) -> None:
+        self._potential = LearnedPotentialTaskFunction(tolerance, optimum_error)
+        self._reward = LearnedTaskFunction()
+        self.chosen: LearnedTaskFunction | LearnedPotentialTaskFunction = self._reward
+
+    def start(self, rig: Rig, first: Capture) -> int:
+        d = self._reward.start(rig, first)  # R(a -> a): its reply tells whether level gaps come
+        self.chosen = self._potential if getattr(rig, "last_level_gap", None) is not None else self._reward
+        if self.chosen is self._potential:
+            self._potential.note(rig, first, first)
+        log.info("servoing on the learned %s", "potential" if self.chosen is self._potential else "reward")
+        return d
+
+    @property
+    def target(self) -> str:
+        return self.chosen.target
+
+    @property
+    def uvs_overrides(self) -> dict:
+        return getattr(self.chosen, "uvs_overrides", {})
+
+    def observe(self, rig: Rig, a: Capture, b: Capture) -> np.ndarray:
+        return self.chosen.observe(rig, a, b)
+
+    def desired(self, b: Capture) -> np.ndarray | None:
+        return self.chosen.desired(b)
+
+    def to_goal(self, rig: Rig) -> np.ndarray | None:
+        return self.chosen.to_goal(rig) if self.chosen is self._reward else None
+
+
 def learned_task_function(signal: str = "reward", level_tolerance: float = 0.3, level_optimum: float = 0.8):
-    """The learned task function a controller servos on (``--learned-signal``): the reward, or the potential."""
+    """The learned task function a controller servos on (``--learned-signal``): the reward, the
+    potential, or auto (the potential where the models tell their goal level, else the reward)."""
     if signal == "potential":
         return LearnedPotentialTaskFunction(level_tolerance, level_optimum)
+    if signal == "auto":
+        return AutoLearnedTaskFunction(level_tolerance, level_optimum)
     if signal != "reward":
-        raise ValueError(f"unknown learned signal {signal!r}: reward or potential")
+        raise ValueError(f"unknown learned signal {signal!r}: reward, potential or auto")
     return LearnedTaskFunction()
 
 

@@ -150,6 +150,19 @@ def test_the_potential_servo_needs_one_j0_where_the_reward_saturates_and_stops_a
     assert strict.stop_reason == "no_progress" and strict.end.pixel_error < 1.2 and strict.moves > pot.moves
 
 
+def test_auto_servos_on_the_potential_where_the_models_send_level_gaps_else_on_the_reward():
+    from services.controller.servo import learned_task_function
+
+    on_level = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
+    res = run_servo(LevelRig(), on_level, UVSSettings(refine=True, max_steps=60))
+    assert on_level.target == "error" and res.stop_reason == "converged" and res.probe_kinds == {"j0": 4}
+    on_reward = learned_task_function("auto")
+    res = run_servo(PotentialRig(), on_reward, UVSSettings(refine=True, max_steps=60))
+    assert on_reward.target == "reward" and res.stop_reason == "converged"
+    with pytest.raises(ValueError, match="unknown learned signal"):
+        learned_task_function("gradient")
+
+
 def test_the_potential_servo_refuses_models_without_a_level_gap():
     from services.controller.servo import LearnedPotentialTaskFunction, ServoError
 
