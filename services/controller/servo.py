@@ -142,8 +142,8 @@ class LearnedPotentialTaskFunction:
 
     ``tolerance``: converged when every view's error norm is within it; ``optimum_error``: where no
     step gains any more, converged when the best pose's is within it (UVSSettings.optimum_error): at
-    the goal a view's error keeps a floor (0.2-0.6 measured), since the robot's view of the goal need
-    not score the demos' goal level."""
+    the goal a view's error keeps a floor, since the robot's view of the goal need not score the
+    demos' goal level."""
 
     target = "error"
     needs_images = False
@@ -151,7 +151,7 @@ class LearnedPotentialTaskFunction:
 
     def __init__(self, tolerance: float, optimum_error: float) -> None:
         # the Gauss-Newton step J^+ e: sized by the error itself, so steps shorten near the goal (the
-        # gradient step J^T e of the same error ended 1.7-3.4 cm short on 2 of 4 starts tried in-process)
+        # gradient step J^T e of the same error stopped short more often: reports/services17)
         self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error, "step_rule": "pinv"}
         self._error: dict[tuple[int, ...], np.ndarray] = {}
 

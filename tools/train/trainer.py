@@ -175,10 +175,9 @@ class TrainSettings(BaseModel):
     """Away moves are up to this share of the input side long."""
     away_gone: float = Field(0.0, ge=0)
     """Weight of the away frames with their object taken out (its pixels the focus fill) ranked below
-    the frame itself (0: off; needs the away negatives). A view without the object scored above the
-    far demo frames (the potential of an empty crop sat 3-8 above the starts' in both views), so far
-    out the servo climbed the reward by driving the object out of a view, and stopped `lost_view` or
-    `no_progress` 19-39 cm out."""
+    the frame itself (0: off; needs the away negatives). Without it a view without the object scored
+    above the far demo frames, so from far starts the servo climbed the reward by driving the object
+    out of a view (reports/services17)."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
     """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
     twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""
