@@ -117,28 +117,33 @@ def check_options(train_args: list[str], servo_args: list[str], max_steps: int) 
     return None
 
 
-def servo_settings(max_steps: int, servo_args: list[str] = ()):
-    """The controller's own defaults (as `eyehand run controller` would servo), the step cap and
-    `servo_args` (its servo options) set."""
-    from services.controller.__main__ import add_uvs_arguments, uvs_settings_from_args
+def _servo_options(servo_args: list[str] = (), max_steps: int | None = None) -> argparse.Namespace:
+    """The controller's servo options (as `eyehand run controller` would take them), `servo_args` and
+    the step cap (if given) set."""
+    from services.controller.__main__ import add_uvs_arguments
 
     parser = argparse.ArgumentParser(prog="eyehand lab --servo-args", exit_on_error=False)
     add_uvs_arguments(parser)
-    ns, unknown = parser.parse_known_args(["--max-steps", str(max_steps), *servo_args])
+    cap = [] if max_steps is None else ["--max-steps", str(max_steps)]
+    ns, unknown = parser.parse_known_args([*cap, *servo_args])
     if unknown:
         raise ValueError(f"unrecognized {' '.join(unknown)}")
-    return uvs_settings_from_args(ns)
+    return ns
+
+
+def servo_settings(max_steps: int, servo_args: list[str] = ()):
+    """The controller's own UVS settings, the step cap and `servo_args` (its servo options) set."""
+    from services.controller.__main__ import uvs_settings_from_args
+
+    return uvs_settings_from_args(_servo_options(servo_args, max_steps))
 
 
 def servo_task_function(servo_args: list[str] = ()):
-    """The learned task function `servo_args` name (--learned-signal and its tolerances)."""
-    from services.controller.__main__ import add_uvs_arguments
+    """A fresh learned task function as `servo_args` name it (--learned-signal and its tolerances)."""
     from services.controller.servo import learned_task_function
 
-    parser = argparse.ArgumentParser(prog="eyehand lab --servo-args", exit_on_error=False)
-    add_uvs_arguments(parser)
-    ns, _ = parser.parse_known_args(list(servo_args))
-    return learned_task_function(ns.learned_signal, ns.level_tolerance, ns.level_optimum)
+    ns = _servo_options(servo_args)
+    return learned_task_function(ns.learned_signal, level_tolerance=ns.level_tolerance, level_optimum=ns.level_optimum)
 
 
 def _trials(runners: dict, robot: str, starts: int, max_steps: int, servo_args: list[str] = (),

@@ -18,7 +18,6 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
 
-from services.reward.engine import level_gap  # noqa: E402
 from services.reward.model import open_runner  # noqa: E402
 from services.scene import Renderer, SceneSpec, World  # noqa: E402
 
@@ -42,7 +41,7 @@ def main(main_model: str, left_model: str, seeds: str) -> None:
                 cells.append(f"{d * 100:.0f}: IK")
                 continue
             w.teleport(q)
-            err = {c: float(level_gap(r, r.potentials_prepped(r.prep(rend[c].render(w.snapshot(), c))[None])[0]).mean())
+            err = {c: float(r.level_gap_from_potential(r.potentials_prepped(r.prep(rend[c].render(w.snapshot(), c))[None])[0]).mean())
                    for c, r in run.items()}
             cells.append(f"{d * 100:.0f}: {err['main']:.2f}/{err['left']:.2f}")
         for r in rend.values():

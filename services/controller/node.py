@@ -388,7 +388,8 @@ class ControllerNode:
 
     def task_function(self):
         if self.s.task_function == "learned":
-            return learned_task_function(self.s.learned_signal, self.s.level_tolerance, self.s.level_optimum)
+            return learned_task_function(self.s.learned_signal, level_tolerance=self.s.level_tolerance,
+                                         level_optimum=self.s.level_optimum)
         p2p = point_to_point_for(self.s.object_rgb, self.s.target_rgb)
         offsets = None
         if self.s.goal_images:

@@ -218,7 +218,7 @@ class AutoLearnedTaskFunction:
         return self.chosen.to_goal(rig) if self.chosen is self._reward else None
 
 
-def learned_task_function(signal: str = "reward", level_tolerance: float = 0.3, level_optimum: float = 0.8):
+def learned_task_function(signal: str, *, level_tolerance: float, level_optimum: float):
     """The learned task function a controller servos on (``--learned-signal``): the reward, the
     potential, or auto (the potential where the models tell their goal level, else the reward)."""
     if signal == "potential":

@@ -45,16 +45,6 @@ def run_jobs(jobs: Sequence[Job]) -> list[np.ndarray]:
     return out
 
 
-def level_gap(runner, potential: np.ndarray) -> np.ndarray | None:
-    """goal level - potential of one frame, unsquashed (R(b -> goal) is its tanh; an ensemble's is its
-    members' mean): far out tanh rounds to 1 and says nothing of how far, this keeps growing with the
-    distance. None where the model has no goal level."""
-    if runner.goal_level is None:
-        return None
-    gap = runner.goal_level - potential
-    return (gap.mean(axis=-2) if gap.ndim == 2 else gap).astype(np.float32)  # ensemble: (members, d)
-
-
 @dataclass
 class HeldFrame:
     """A frame as the ring holds it: prepared once, and (state input) its potential once."""
@@ -156,7 +146,7 @@ class RewardEngine:
             pa, pb = fa.result(RESULT_TIMEOUT_S), fb.result(RESULT_TIMEOUT_S)
             parts.append(runner.reward_from_potentials(pa, pb))
             gaps.append(runner.gap_from_potential(pb))
-            levels.append(level_gap(runner, pb))
+            levels.append(runner.level_gap_from_potential(pb))
 
         def stacked(xs: list) -> np.ndarray | None:
             return None if any(x is None for x in xs) else np.concatenate(xs)
@@ -231,4 +221,5 @@ class RewardEngine:
                 continue
             shares[cam] = min(float(runner.object_share_prepped(held.prepped[None])[0]), 1000.0)
         return RewardPairReply(ok=True, r=[float(x) for x in r], to_goal=[] if gap is None else [float(x) for x in gap],
-                               level_gap=[] if level is None else [float(x) for x in level], model=self.model_name, infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)
+                               level_gap=[] if level is None else [float(x) for x in level], model=self.model_name,
+                               infer_ms=(time.perf_counter() - t0) * 1e3, object_share=shares)

@@ -517,6 +517,11 @@ class TaskFunctionRunner:
         """R(b -> goal) from b's potential row; None without a goal level."""
         return None if self._goal_level is None else np.tanh(self._goal_level - pb)
 
+    def level_gap_from_potential(self, pb: np.ndarray) -> np.ndarray | None:
+        """goal level - potential(b), unsquashed (gap_from_potential is its tanh); None without a goal
+        level. Far out tanh rounds to 1 and says nothing of how far; this keeps growing with the distance."""
+        return None if self._goal_level is None else (self._goal_level - pb).astype(np.float32)
+
 
 # ---------------------------------------------------------------------------- ensembles
 
@@ -587,6 +592,9 @@ class EnsembleRunner:
 
     def gap_from_potential(self, pb: np.ndarray) -> np.ndarray | None:
         return None if self._levels is None else np.tanh(self._levels - pb).mean(axis=-2).astype(np.float32)
+
+    def level_gap_from_potential(self, pb: np.ndarray) -> np.ndarray | None:
+        return None if self._levels is None else (self._levels - pb).mean(axis=-2).astype(np.float32)
 
 
 Runner = TaskFunctionRunner | EnsembleRunner

@@ -13,7 +13,6 @@ import time
 import numpy as np
 
 from services.controller.servo import Capture, RobotDesc, Settled, Truth
-from services.reward.engine import level_gap
 from services.robot_sim.safety import CommandGate
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -81,7 +80,8 @@ class SimRig:
             run = self.runners[c]
             pb = run.prep(fb[i])
             parts.append(run.reward_and_goal_prepped(run.prep(fa[i]), pb))
-            levels.append(level_gap(run, run.potentials_prepped(pb[None])[0]) if run.model.input == "state" else None)
+            levels.append(run.level_gap_from_potential(run.potentials_prepped(pb[None])[0])
+                          if run.model.input == "state" else None)
             self.last_object_share[c] = float(run.object_share_prepped(pb[None])[0]) if run.sees_object else None
         gaps = [g for _, g in parts]
         self.last_to_goal = None if any(g is None for g in gaps) else np.concatenate(gaps)

@@ -25,6 +25,12 @@ import torch
 from services.reward.preprocess import FOCUS_FILL, KEPT_MIN_DIFF
 
 
+def without_object(frames: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+    """Frames (N, C, H, W) uint8 with their object's pixels (masks (N, H, W)) the focus fill, as
+    anything uncovered shows under focus: a view without the object."""
+    return torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=frames.dtype), frames)
+
+
 def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
              scales: np.ndarray | None = None, behind: np.ndarray | None = None) -> torch.Tensor:
     """Frames (N, C, H, W) uint8 with their object (masks (N, H, W)) moved by offsets (N, 2) = (dy, dx)
@@ -32,10 +38,9 @@ def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
     the moved object covers what is there, or, where `behind` (N,) is true, is covered by it: the
     object moved behind the target, as a camera sees it when the block passes beyond the target."""
     out = frames.clone()
-    fill = torch.tensor(FOCUS_FILL, dtype=frames.dtype)
+    bases = without_object(frames, masks)
     for i, (dy, dx) in enumerate(np.asarray(offsets, float)):
-        m = masks[i]
-        base = torch.where(m, fill, frames[i])
+        m, base = masks[i], bases[i]
         k = 1.0 if scales is None else float(scales[i])
         if k == 1.0 and float(dy).is_integer() and float(dx).is_integer():
             moved_m, moved = _shift(m, int(dy), int(dx)), _shift(frames[i], int(dy), int(dx))

@@ -572,7 +572,7 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     inward = _score(model, shift((far, near)), device)
     loss = (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
     if s.goal_gone > 0:
-        gone = torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=goal.dtype), goal)
+        gone = goal_peak.without_object(goal, masks)
         loss = loss + s.goal_gone * obj.ranking_loss(_score(model, shift((gone, far)), device), s.tau).mean()
     return loss
 
@@ -587,7 +587,7 @@ def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, devic
     shift = _augmenter(n, s, pool, rng)
     loss = obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
     if s.away_gone > 0:
-        gone = torch.where(masks[:, None], torch.tensor(FOCUS_FILL, dtype=frames.dtype), frames)
+        gone = goal_peak.without_object(frames, masks)
         loss = loss + s.away_gone * obj.ranking_loss(_score(model, shift((gone, frames)), device), s.tau).mean()
     return loss
 

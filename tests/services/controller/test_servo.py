@@ -156,11 +156,11 @@ def test_auto_servos_on_the_potential_where_the_models_send_level_gaps_else_on_t
     on_level = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
     res = run_servo(LevelRig(), on_level, UVSSettings(refine=True, max_steps=60))
     assert on_level.target == "error" and res.stop_reason == "converged" and res.probe_kinds == {"j0": 4}
-    on_reward = learned_task_function("auto")
+    on_reward = learned_task_function("auto", level_tolerance=0.3, level_optimum=0.8)
     res = run_servo(PotentialRig(), on_reward, UVSSettings(refine=True, max_steps=60))
     assert on_reward.target == "reward" and res.stop_reason == "converged"
     with pytest.raises(ValueError, match="unknown learned signal"):
-        learned_task_function("gradient")
+        learned_task_function("gradient", level_tolerance=0.3, level_optimum=0.8)
 
 
 def test_the_potential_servo_refuses_models_without_a_level_gap():

@@ -47,10 +47,9 @@ def test_an_ensemble_is_the_mean_of_its_members_every_way_it_is_asked():
     np.testing.assert_allclose(ens.reward_from_potentials(p_a[0], p_b[0]), ens.rewards_prepped(pa[:1], pb[:1])[0], atol=1e-6)
     np.testing.assert_allclose(ens.gap_from_potential(p_b[0]), ens.to_goal_prepped(pb[:1])[0], atol=1e-6)
     # unsquashed: the mean of the members' goal level - potential (tanh of each gives their R(b -> goal))
-    from services.reward.engine import level_gap
-
-    np.testing.assert_allclose(level_gap(ens, p_b[0]), (ens.goal_level - p_b[0]).mean(0), atol=1e-6)
-    np.testing.assert_allclose(level_gap(a, p_b[0, 0]), np.arctanh(a.gap_from_potential(p_b[0, 0])), atol=1e-4)
+    np.testing.assert_allclose(ens.level_gap_from_potential(p_b[0]), (ens.goal_level - p_b[0]).mean(0), atol=1e-6)
+    np.testing.assert_allclose(a.level_gap_from_potential(p_b[0, 0]), np.arctanh(a.gap_from_potential(p_b[0, 0])),
+                               atol=1e-4)
 
 
 def test_members_must_agree_on_input_and_goal_levels():
