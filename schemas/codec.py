@@ -46,6 +46,7 @@ def encode_frame(
     world_seq: int = -1,
     capture_ns: int = 0,
     carrier_hidden: bool = False,
+    scene_hidden: bool = False,
 ) -> bytes:
     """Encode an (H, W, C) uint8 image as a Frame straight from its buffer (no .tobytes() copy).
 
@@ -76,6 +77,8 @@ def encode_frame(
     }
     if carrier_hidden:  # only when set: frames of cameras that do not hide stay as they were
         head["carrier_hidden"] = True
+    if scene_hidden:
+        head["scene_hidden"] = True
     packed = bytearray(msgpack.packb(head, use_bin_type=True))
     packed[0] = 0x80 | (len(head) + 1)  # fixmap header: one more entry, the pixels
     packed += _DATA_KEY + b"\xc6" + len(pixels).to_bytes(4, "big")

@@ -48,6 +48,15 @@ class FrameHeader(Message):
     # The carrier (robot or hand) is painted gray (sim camera --hide-carrier): a model trained on
     # carrier-hidden demos needs such frames, and its reward service refuses others.
     carrier_hidden: bool = False
+    # Everything but the task's object and target is painted gray (sim camera --hide-scene; the
+    # carrier too, so carrier_hidden is set as well).
+    scene_hidden: bool = False
+
+    @model_validator(mode="after")
+    def _scene_hides_carrier(self):
+        if self.scene_hidden and not self.carrier_hidden:
+            raise ValueError("scene_hidden frames hide their carrier too: carrier_hidden must be set as well")
+        return self
 
     def expected_size(self) -> int:
         return self.width * self.height * self.channels

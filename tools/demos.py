@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="paint the hand (or tool) gray in every frame, from the renderer's segmentation; train on "
                         "such demos and the task function sees no carrier, which the sim camera's --hide-carrier "
                         "matches for the robot (works for objects and targets of any colour, e.g. plug_in's white socket)")
+    g.add_argument("--hide-scene", action="store_true",
+                   help="paint everything but the task's object and target gray (the hand too), from the renderer's "
+                        "segmentation: object-centred input for any colours, which the sim camera's --hide-scene "
+                        "matches; train then allows the goal peak's and away negatives' moved copies")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("sheet", help="contact-sheet PNG of a video", description="Write a grid of evenly spaced "
@@ -84,7 +88,8 @@ def _generate(args: argparse.Namespace) -> int:
         paths = generate_demos(args.task, args.count, args.out, seed=args.seed, carrier=args.carrier, codec=args.codec,
                                hand_appearance=args.hand_appearance, robot=args.robot, camera=cams, fps=args.fps,
                                size=args.size, variation=args.variation, shadows=args.shadows,
-                               max_frames=args.max_frames, hide_carrier=args.hide_carrier)
+                               max_frames=args.max_frames, hide_carrier=args.hide_carrier,
+                               hide_scene=args.hide_scene)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

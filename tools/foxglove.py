@@ -124,7 +124,8 @@ def to_json(key: str, payload: bytes) -> bytes:
             "step": frame.width * frame.channels,
             "data": base64.b64encode(frame.data).decode("ascii"),
             "eyehand": {k: getattr(frame, k) for k in _FRAME_EXTRAS}
-            | ({"carrier_hidden": True} if frame.carrier_hidden else {}),
+            | ({"carrier_hidden": True} if frame.carrier_hidden else {})
+            | ({"scene_hidden": True} if frame.scene_hidden else {}),
         })
     msg = decode(payload, MESSAGE_TYPES[name], key=key)
     body = msg.model_dump(mode="json", exclude=set(_bytes_fields(name)))
@@ -175,7 +176,8 @@ def from_json(schema_name: str, data: bytes, *, key: str | None = None) -> bytes
             raise SchemaError("RawImage frame_id must be the camera name", key=key, field="frame_id")
         payload = encode_frame(camera, image, seq=extras["seq"], stamp_ns=extras["stamp_ns"],
                                world_seq=extras["world_seq"], capture_ns=extras["capture_ns"],
-                               carrier_hidden=extras.get("carrier_hidden") is True)
+                               carrier_hidden=extras.get("carrier_hidden") is True,
+                               scene_hidden=extras.get("scene_hidden") is True)
         decode(payload, Frame, key=key)  # the same checks as a frame from the bus
         return payload
     if schema_name not in MESSAGE_TYPES or schema_name == "Frame":

@@ -39,7 +39,8 @@ def probe_directions(runner, task: str, robot: str, seed: int, step_m: float, n:
     renderer = Renderer(spec)
     q0 = world.q.copy()
     p0, goal = world.object_pos, world.goal_pos
-    a = renderer.render(world.snapshot())
+    flags = runner.settings.render_flags  # the frames the model's camera sends
+    a = renderer.render(world.snapshot(), **flags)
     dirs = sphere_directions(n)
     rewards = np.full(n, np.nan)
     for k, d in enumerate(dirs):
@@ -47,7 +48,7 @@ def probe_directions(runner, task: str, robot: str, seed: int, step_m: float, n:
             world.teleport(world.solve_ik(p0 + step_m * d, q0=q0))
         except Exception:  # unreachable direction: leave it out
             continue
-        rewards[k] = float(runner.reward(a, renderer.render(world.snapshot())).mean())
+        rewards[k] = float(runner.reward(a, renderer.render(world.snapshot(), **flags)).mean())
     to_goal = (goal - p0) / np.linalg.norm(goal - p0)
     cam = CAMERAS["main"]
     ray = np.asarray(cam.pos) - p0

@@ -118,10 +118,10 @@ class Publisher:
         self._pub.put(encode(msg))
 
     def put_frame(self, camera: str, image, *, world_seq: int = -1, capture_ns: int = 0,
-                  carrier_hidden: bool = False) -> int:
+                  carrier_hidden: bool = False, scene_hidden: bool = False) -> int:
         seq = self._next()
         payload = encode_frame(camera, image, seq=seq, world_seq=world_seq, capture_ns=capture_ns,
-                               carrier_hidden=carrier_hidden)
+                               carrier_hidden=carrier_hidden, scene_hidden=scene_hidden)
         if self._shm is None or not self._shm.put(self._pub, payload):
             self._pub.put(payload)
         return seq

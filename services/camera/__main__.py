@@ -21,21 +21,25 @@ def main(argv: list[str] | None = None) -> int:
                    help="sim: paint the robot gray (from the renderer's segmentation), as the demos of a model "
                         "trained with `eyehand demos generate --hide-carrier` show their hand; such a model's "
                         "reward service refuses frames that do not hide it")
+    p.add_argument("--hide-scene", action="store_true",
+                   help="sim: paint everything but the task's object and target gray (the robot too), as the demos "
+                        "of a model trained with `eyehand demos generate --hide-scene` show them")
     add_bus_arguments(p)
     args = p.parse_args(argv)
     if not 0 <= args.noise <= 50:
         p.error(f"--noise {args.noise} is out of range 0..50")
     if not 0 <= args.fps <= 1000:
         p.error(f"--fps {args.fps} is out of range 0..1000")
-    if args.hide_carrier and args.source != "sim":
-        p.error("--hide-carrier needs --source sim: only the simulator's renderer knows which pixels are the robot")
+    for flag, on in (("--hide-carrier", args.hide_carrier), ("--hide-scene", args.hide_scene)):
+        if on and args.source != "sim":
+            p.error(f"{flag} needs --source sim: only the simulator's renderer knows which pixels are the robot")
     from services.camera.node import serve
     from services.camera.sources import SourceError
 
     def body(stop):
         try:
             serve(args.source, args.camera, args.fps, tuple(args.size), args.noise, args.loop, bus_settings_from_args(args),
-                  stop, hide_carrier=args.hide_carrier)
+                  stop, hide_carrier=args.hide_carrier, hide_scene=args.hide_scene)
         except SourceError as exc:
             raise ValueError(str(exc)) from None
 

@@ -27,7 +27,8 @@ def snapshot_of(ws: WorldState) -> dict:
 
 
 def serve(source: str, camera: str, fps: float, size: tuple[int, int], noise_std: float, loop: bool,
-          bus_settings: BusSettings, stop: threading.Event, hide_carrier: bool = False) -> None:
+          bus_settings: BusSettings, stop: threading.Event, hide_carrier: bool = False,
+          hide_scene: bool = False) -> None:
     kind, arg = parse_source(source)
     with Bus(bus_settings, service="camera") as bus:
         pub = bus.publisher(K.camera_frame(bus.rig, camera))
@@ -45,7 +46,8 @@ def serve(source: str, camera: str, fps: float, size: tuple[int, int], noise_std
 
             bus.subscribe(K.world_state(bus.rig), WorldState, on_world)
             # created in this (the rendering) thread
-            renderer = SimRenderer(camera, size[0], size[1], noise_std, hide_carrier=hide_carrier)
+            renderer = SimRenderer(camera, size[0], size[1], noise_std, hide_carrier=hide_carrier,
+                                   hide_scene=hide_scene)
             log.info("camera %s: rendering world state, %dx%d, %s", camera, size[0], size[1],
                      f"at most {fps:g} fps" if fps > 0 else "every world state")
             next_t = 0.0
@@ -63,7 +65,8 @@ def serve(source: str, camera: str, fps: float, size: tuple[int, int], noise_std
                     except Exception as exc:  # a bad world state must not stop the camera
                         bus.rejects.reject(K.world_state(bus.rig), f"cannot render: {exc}")
                         continue
-                    pub.put_frame(camera, img, world_seq=ws.seq, capture_ns=t_cap, carrier_hidden=hide_carrier)
+                    pub.put_frame(camera, img, world_seq=ws.seq, capture_ns=t_cap,
+                                  carrier_hidden=hide_carrier or hide_scene, scene_hidden=hide_scene)
                     count += 1
                     next_t = time.monotonic() + (1 / fps if fps > 0 else 0)
             finally:

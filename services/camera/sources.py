@@ -28,10 +28,10 @@ class SimRenderer:
     """Renders world-state snapshots with its own MuJoCo model; rebuilt when the scene changes."""
 
     def __init__(self, camera: str, width: int, height: int, noise_std: float = 0.0, seed: int = 0,
-                 hide_carrier: bool = False):
+                 hide_carrier: bool = False, hide_scene: bool = False):
         os.environ.setdefault("MUJOCO_GL", "egl")
         self.camera, self.width, self.height = camera, width, height
-        self.hide_carrier = hide_carrier
+        self.hide_carrier, self.hide_scene = hide_carrier, hide_scene
         self.noise_std = noise_std
         self.rng = np.random.default_rng(seed)
         self._renderer = None
@@ -46,7 +46,8 @@ class SimRenderer:
                 self._renderer.close()
             self._renderer = Renderer(snapshot["spec"], width=self.width, height=self.height)
             self._scene_key = key
-        img = self._renderer.render(snapshot, camera=self.camera, hide_carrier=self.hide_carrier)
+        img = self._renderer.render(snapshot, camera=self.camera, hide_carrier=self.hide_carrier,
+                                    hide_scene=self.hide_scene)
         if self.noise_std > 0:
             noisy = img.astype(np.float32) + self.rng.normal(0, self.noise_std, img.shape).astype(np.float32)
             img = np.clip(noisy, 0, 255).astype(np.uint8)

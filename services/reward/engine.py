@@ -72,18 +72,20 @@ class RewardEngine:
     def cameras(self) -> list[str]:
         return list(self.runners)
 
-    def add_frame(self, camera: str, seq: int, image: np.ndarray, carrier_hidden: bool = False) -> HeldFrame | None:
+    def add_frame(self, camera: str, seq: int, image: np.ndarray, carrier_hidden: bool = False,
+                  scene_hidden: bool = False) -> HeldFrame | None:
         if camera not in self.runners:
             return None
         if image.shape[2] != 3:
             raise ValueError(f"camera {camera}: frame has {image.shape[2]} channels, the task function needs RGB")
         runner = self.runners[camera]
-        wants = runner.settings.carrier_hidden
-        if carrier_hidden != wants:
-            raise ValueError(f"camera {camera}: the model was trained on frames whose carrier is "
-                             f"{'hidden' if wants else 'visible'}, this frame's is "
-                             f"{'hidden' if carrier_hidden else 'visible'}: start the camera "
-                             f"{'with' if wants else 'without'} --hide-carrier")
+        for what, flag, wants, got in (("scene", "--hide-scene", runner.settings.scene_hidden, scene_hidden),
+                                       ("carrier", "--hide-carrier", runner.settings.carrier_hidden, carrier_hidden)):
+            if got != wants:
+                raise ValueError(f"camera {camera}: the model was trained on frames whose {what} is "
+                                 f"{'hidden' if wants else 'visible'}, this frame's is "
+                                 f"{'hidden' if got else 'visible'}: start the camera "
+                                 f"{'with' if wants else 'without'} {flag}")
         held = HeldFrame(runner.prep(image))
         if runner.model.input == "state":
             held.potential = self.batcher.submit((runner, held.prepped, None))

@@ -47,7 +47,7 @@ def wire_rig(bus: Bus, rig: str, engine: RewardEngine, settings: RewardSettings)
 
     def on_frame(frame: Frame, key: str) -> None:
         try:
-            engine.add_frame(frame.camera, frame.seq, frame.image(), frame.carrier_hidden)
+            engine.add_frame(frame.camera, frame.seq, frame.image(), frame.carrier_hidden, frame.scene_hidden)
         except ValueError as exc:  # a frame this camera's model cannot score: counted, named, not kept
             bus.rejects.reject(key, str(exc), reason="unusable_frame")
             return

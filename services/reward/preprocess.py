@@ -73,9 +73,10 @@ def object_masks(frames: np.ndarray, focus: tuple[tuple[float, float, float], ..
         raise ValueError("object masks need object-centred input (focus colours)")
     hues = np.array([2.0 * h for h, _ in focus_refs(focus)])  # OpenCV hue units (0..180) -> degrees
     out = np.zeros((frames.shape[0], *frames.shape[2:]), bool)
+    kept_all = kept_pixels(frames)
     for i, f in enumerate(frames):
         hwc = np.ascontiguousarray(f.transpose(1, 2, 0))
-        kept = (np.abs(hwc.astype(np.int16) - FOCUS_FILL) > KEPT_MIN_DIFF).any(-1)
+        kept = kept_all[i]
         hue = cv2.cvtColor(hwc, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(np.float32) * (360.0 / 256.0)
         d = np.abs(hue[..., None] - hues)
         d = np.minimum(d, 360.0 - d)
@@ -91,6 +92,30 @@ def colour_masks(frames: np.ndarray, rgb: tuple[float, float, float]) -> np.ndar
     refs = focus_refs([rgb])
     return np.stack([focus_mask(np.ascontiguousarray(f.transpose(1, 2, 0)), refs) for f in frames]) \
         if len(frames) else np.zeros((0, *frames.shape[2:]), bool)
+
+
+def kept_pixels(frames: np.ndarray) -> np.ndarray:
+    """(N, H, W) bool: pixels of prepared object-centred RGB frames (N, 3, H, W) uint8 that are not the fill."""
+    return (np.abs(frames.astype(np.int16) - FOCUS_FILL) > KEPT_MIN_DIFF).any(1)
+
+
+def moving_masks(frames: np.ndarray, demo_of: np.ndarray, static_share: float = 0.5) -> np.ndarray:
+    """(N, H, W) bool: object pixels of prepared scene-hidden frames (N, 3, H, W) uint8, by motion, not
+    colour: the target stands still through a demo, so a pixel kept in more than `static_share` of its
+    demo's frames is the target's and the other kept pixels are the object's (its colour may be any:
+    plug_in's plug carries gray prongs and a black cable beside its yellow body). Where the object
+    covers the target the covered part reads as target: such frames touch the target, which the away
+    negatives skip. demo_of: (N,) each frame's demo."""
+    if frames.ndim != 4 or frames.shape[1] != 3 or len(demo_of) != len(frames):
+        raise ValueError(f"moving masks need RGB frames (N, 3, H, W) and one demo index each, got {frames.shape} "
+                         f"and {len(demo_of)}")
+    kept = kept_pixels(frames)
+    out = np.zeros_like(kept)
+    for d in np.unique(demo_of):
+        at = demo_of == d
+        static = cv2.dilate((kept[at].mean(0) > static_share).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        out[at] = kept[at] & ~static
+    return out
 
 
 class PreprocessSettings(BaseModel):
@@ -114,6 +139,10 @@ class PreprocessSettings(BaseModel):
     """The frames come with their carrier (hand, tool or robot) already painted the focus fill:
     demos made with ``--hide-carrier`` and the sim camera's ``--hide-carrier``. Preprocessing
     changes nothing for it; a model trained so must be fed such frames, and its checks render so."""
+    scene_hidden: bool = False
+    """The frames show only the task's object and target, everything else already the focus fill
+    (demos and the sim camera with ``--hide-scene``; implies carrier_hidden): object-centred input
+    that needs no hues, so a pale target (plug_in's white socket) stays in it."""
 
     @field_validator("size")
     @classmethod
@@ -141,12 +170,30 @@ class PreprocessSettings(BaseModel):
         return v
 
     @model_validator(mode="after")
+    def _scene_hides_carrier(self) -> PreprocessSettings:
+        if self.scene_hidden and not self.carrier_hidden:
+            raise ValueError("scene_hidden frames hide their carrier too: set carrier_hidden as well")
+        return self
+
+    @model_validator(mode="after")
     def _crop_box(self) -> PreprocessSettings:
         if self.crop is not None:
             x0, y0, x1, y1 = self.crop
             if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
                 raise ValueError(f"crop {self.crop} is invalid: need 0 <= x0 < x1 and 0 <= y0 < y1")
         return self
+
+    @property
+    def render_flags(self) -> dict[str, bool]:
+        """The simulator renderer's options (Renderer.render) that make the frames this input expects,
+        as the sim camera's --hide-carrier / --hide-scene do."""
+        return {"hide_carrier": self.carrier_hidden, "hide_scene": self.scene_hidden}
+
+    @property
+    def object_centred(self) -> bool:
+        """Whether everything but the object and the target reads as the focus fill (focus colours, or
+        frames with the scene hidden): moved copies of the object leave only the fill behind."""
+        return bool(self.focus) or self.scene_hidden
 
     @property
     def channels(self) -> int:

@@ -63,12 +63,14 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
                    camera: str | Sequence[str] = "main", fps: int = 30, size: int = 580,
                    variation: str | None = None, shadows: bool = False, max_frames: int = 150,
                    progress: bool = True, codec: Literal["mp4", "lossless"] = "mp4",
-                   hide_carrier: bool = False) -> list[Path]:
+                   hide_carrier: bool = False, hide_scene: bool = False) -> list[Path]:
     """Render `count` demonstrations; returns the main video paths (demo_XXX.mp4, plus
     demo_XXX_<cam>.mp4 for other cameras). Same arguments, same videos. codec "lossless" writes
     FFV1 .avi instead: no codec noise in the frame differences (live sim frames have none).
     hide_carrier: the hand (or tool) is painted gray in every frame (Renderer.render), as the sim
-    camera paints the robot with --hide-carrier; the sidecar says so (carrier_hidden)."""
+    camera paints the robot with --hide-carrier; the sidecar says so (carrier_hidden).
+    hide_scene: everything but the task's object and target is painted gray (the hand too), as the
+    sim camera's --hide-scene paints it; the sidecar says so (scene_hidden, and carrier_hidden)."""
     if carrier not in ("hand", "gripper-tool"):
         raise ValueError(f"carrier {carrier!r} must be 'hand' or 'gripper-tool'")
     if hand_appearance not in ("fixed", "varied"):
@@ -105,7 +107,8 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
             rec = {"frame": k, "t": k / fps, "progress": float(prog), "object_pos": scene.object_pos.tolist(),
                    "error_px": err.pixel, "error_m": err.metric_m, "angle_deg": err.angle_deg, "object_px": {}}
             for c, (_, wr) in writers.items():
-                wr.write(cv2.cvtColor(renderer.render(camera=c, hide_carrier=hide_carrier), cv2.COLOR_RGB2BGR))
+                wr.write(cv2.cvtColor(renderer.render(camera=c, hide_carrier=hide_carrier,
+                                                                 hide_scene=hide_scene), cv2.COLOR_RGB2BGR))
                 rec["object_px"][c] = project(CAMERAS[c], scene.object_pos, size, size).tolist()
             frames.append(rec)
         for _, wr in writers.values():
@@ -115,7 +118,7 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
         side = {
             "task": task, "task_dof": t.dof, "variation": variation, "carrier": carrier,
             "hand_appearance": hand_appearance, "hand": look.model_dump(mode="json"), "robot": robot,
-            "carrier_hidden": bool(hide_carrier),
+            "carrier_hidden": bool(hide_carrier or hide_scene), "scene_hidden": bool(hide_scene),
             "cameras": cams, "videos": {c: writers[c][0].name for c in cams}, "fps": fps, "size": size,
             "n_frames": len(frames), "seed": seed, "index": i, "spec": spec.model_dump(mode="json"),
             "workspace_box": {c: list(workspace_box(task, c, size)) for c in cams},

@@ -31,12 +31,16 @@ class Renderer:
         self._r = mujoco.Renderer(self.scene.model, self.height, self.width)
         self._shadows = shadows
 
-    def render(self, snapshot: dict | None = None, camera: str = "main", hide_carrier: bool = False) -> np.ndarray:
+    def render(self, snapshot: dict | None = None, camera: str = "main", hide_carrier: bool = False,
+               hide_scene: bool = False) -> np.ndarray:
         """Render `snapshot` (default: the scene's current state) from `camera` (main or side).
 
         hide_carrier: what carries the object (the robot, or a demonstrator's hand) turns
         CARRIER_FILL gray, read exactly off a segmentation pass, so a task function learned from
-        people never sees the arm that servos and the arm is not the hand it learned from."""
+        people never sees the arm that servos and the arm is not the hand it learned from.
+        hide_scene: everything but the task's object and target turns CARRIER_FILL (the carrier
+        too): object-centred input for any colours, where the focus colours need saturated hues
+        (plug_in's white socket has none)."""
         if camera not in CAMERAS:
             raise SnapshotMismatch(f"camera {camera!r} is not one of {sorted(CAMERAS)}")
         if snapshot is not None:
@@ -44,18 +48,24 @@ class Renderer:
         self._r.update_scene(self.scene.data, camera)
         self._r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self._shadows
         img = self._r.render().copy()
-        if hide_carrier:
+        if hide_scene:
+            img[~self._geom_mask(self.scene.task_geoms)] = CARRIER_FILL
+        elif hide_carrier:
             img[self.carrier_mask()] = CARRIER_FILL
         return img
 
     def carrier_mask(self) -> np.ndarray:
         """(H, W) bool: the carrier's pixels in the last rendered view (segmentation of the same scene)."""
+        return self._geom_mask(self.scene.carrier_geoms)
+
+    def _geom_mask(self, geoms: np.ndarray) -> np.ndarray:
+        """(H, W) bool: the pixels of `geoms` in the last rendered view (a segmentation pass)."""
         self._r.enable_segmentation_rendering()
         try:
             seg = self._r.render()
         finally:
             self._r.disable_segmentation_rendering()
-        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self.scene.carrier_geoms)
+        return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], geoms)
 
     def close(self) -> None:
         self._r.close()

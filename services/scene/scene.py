@@ -64,6 +64,9 @@ class Scene:
         self.carrier_geoms = _carrier_geoms(self.model)
         """Geom ids of what carries the object (the robot, or the demonstrator's hand or tool),
         the object itself excluded: the pixels a carrier-hiding render paints over."""
+        self.task_geoms = _task_geoms(self.model)
+        """Geom ids of the task's object and target (their tape occluders excluded): the only pixels
+        a scene-hiding render keeps."""
 
     def _kinematics(self) -> None:
         # poses of bodies, sites, cameras and lights: all rendering and errors need
@@ -162,6 +165,22 @@ def _carrier_geoms(model: mujoco.MjModel) -> np.ndarray:
         return False
 
     return np.array([g for g in range(model.ngeom) if carried_by_carrier(int(model.geom_bodyid[g]))], dtype=np.int32)
+
+
+def _task_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Geoms of the object's and the target's subtrees, minus those named ``*_occluder`` (the tape of
+    the occlusion variations, which object-centred input drops as well: it is not the object's colour)."""
+    roots = {model.body("object").id, model.body("target").id}
+
+    def in_task(body: int) -> bool:
+        while body > 0:
+            if body in roots:
+                return True
+            body = int(model.body_parentid[body])
+        return False
+
+    return np.array([g for g in range(model.ngeom) if in_task(int(model.geom_bodyid[g]))
+                     and not (model.geom(g).name or "").endswith("_occluder")], dtype=np.int32)
 
 
 def task_errors(task: TaskDef, obj_pos, obj_mat, goal_pos, goal_mat, camera: str = "main") -> Errors:

@@ -143,6 +143,10 @@ def test_frame_from_array_round_trips_without_copy_on_decode():
     assert not frame.carrier_hidden and "carrier_hidden" not in body  # only cameras that hide say so
     hidden = decode(encode_frame("main", img, seq=8, carrier_hidden=True), Frame)
     assert hidden.carrier_hidden and (hidden.image() == img).all()
+    scene = decode(encode_frame("main", img, seq=9, carrier_hidden=True, scene_hidden=True), Frame)
+    assert scene.scene_hidden and scene.carrier_hidden and not hidden.scene_hidden
+    with pytest.raises(SchemaError, match="carrier_hidden must be set"):  # a scene hidden behind a shown robot
+        decode(encode_frame("main", img, seq=10, scene_hidden=True), Frame)
 
 
 def _frame_body(**over):

@@ -62,6 +62,8 @@ def demos_args(ds: DemoSet, count: int, folder: Path, cameras: list[str]) -> lis
             ",".join(cameras), "--codec", ds.codec]
     if ds.hide_carrier:
         args.append("--hide-carrier")
+    if ds.hide_scene:
+        args.append("--hide-scene")
     return args
 
 
@@ -175,7 +177,7 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
         if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
             rendered = {"main"} | set(cams) | set(info["cameras"])  # ensure_demos always renders main
             demos += (max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
-                      * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier else 1.0))
+                      * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier or ds.hide_scene else 1.0))
     # one model per camera (plan.models), each trained on its own camera's videos
     # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
     train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH

@@ -81,6 +81,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default=None, choices=ROBOT_NAMES,
                         help="the robot every row drives (default arm6); the models are the same, learned from "
                              "the demos, so gantry3 measures whether a task function carries over to another robot")
+    parser.add_argument("--hide-scene", default=None, choices=["pale", "all", "none"],
+                        help="which tasks' hand and tool demos, and their sim cameras, show only the object and the "
+                             "target (`demos generate --hide-scene`): pale (default: tasks whose object or target "
+                             "colour is too pale for focus colours, plug_in's white socket), all, or none (pale "
+                             "tasks then hide only their carrier: whole frames)")
     parser.add_argument("--servo-args", type=shlex.split, default=None, metavar="ARGS",
                         help="more `eyehand run controller` options for the same rows, e.g. --servo-args=\"--reprobe-after 2\"")
     parser.add_argument("--cache-dir", type=Path, default=None,
@@ -108,7 +113,8 @@ def settings_from_args(args: argparse.Namespace):
                  trials=args.trials, demos=args.demos, demo_counts=args.demo_counts, epochs=args.epochs,
                  max_frames=args.max_frames, max_steps=args.max_steps, codec=args.codec, draws=args.draws,
                  train_args=None if args.train_args is None else tuple(args.train_args),
-                 servo_args=None if args.servo_args is None else tuple(args.servo_args), robot=args.robot)
+                 servo_args=None if args.servo_args is None else tuple(args.servo_args), robot=args.robot,
+                 hide_scene=args.hide_scene)
     fields.update({k: v for k, v in given.items() if v is not None})
     if args.extra_demos is not None:
         fields["extra_demos"] = args.extra_demos or None

@@ -65,6 +65,8 @@ class DemoSet(BaseModel):
     codec: Literal["mp4", "lossless"] = "mp4"
     hide_carrier: bool = False
     """`eyehand demos generate --hide-carrier`: the hand (or tool) painted gray from the renderer's segmentation."""
+    hide_scene: bool = False
+    """`eyehand demos generate --hide-scene`: everything but the object and the target painted gray."""
 
     def key(self) -> str:
         return f"{self.task}-{self.carrier}-{_hash(self)}"
@@ -199,24 +201,32 @@ class Recipe(NamedTuple):
 
     cameras: tuple[str, ...]
     hide_carrier: bool
+    hide_scene: bool
 
 
-def learned_recipe(task: str) -> Recipe:
-    """The recipe of a task's hand and tool rows: cameras main and left, and carrier-hidden demos
-    where the object's or target's colour is too pale for object-centred input.
+HIDE_SCENE = ("pale", "all", "none")
+
+
+def learned_recipe(task: str, hide_scene: str = "pale") -> Recipe:
+    """The recipe of a task's hand and tool rows: cameras main and left, and demos rendered with the
+    scene hidden where the object's or target's colour is too pale for object-centred input.
 
     Object-centred input (train's default `--focus auto` from the sidecars) keeps the pixels of the
     object's and target's colours, picked out by hue; a pale colour (plug_in's white socket) has no
     hue to pick, so the target would vanish from the input. For such a task the demos are rendered
-    with their carrier hidden by the renderer's segmentation instead, which works for any colour
-    (train then defaults to whole frames with large occluders, and the eval's sim camera hides the
-    robot alike for such a model)."""
+    with everything but the object and the target painted gray by the renderer's segmentation
+    (`--hide-scene`), which works for any colour, and the eval's sim camera renders alike for such a
+    model. hide_scene: "pale" (that rule), "all" (every task so), "none" (pale tasks hide only their
+    carrier: whole frames, the recipe before --hide-scene)."""
     # here, not at the top: it loads cv2, and the plan module stays light to import
     from services.reward.preprocess import MIN_FOCUS_SATURATION, saturation
 
+    if hide_scene not in HIDE_SCENE:
+        raise ValueError(f"hide_scene {hide_scene!r} invalid: choose from {', '.join(HIDE_SCENE)}")
     t = CATALOGUE_TASKS[task]
     pale = any(saturation(rgb) < MIN_FOCUS_SATURATION for rgb in (t.object_rgb, t.target_rgb))
-    return Recipe(cameras=RECIPE_CAMERAS, hide_carrier=pale)
+    scene = hide_scene == "all" or (pale and hide_scene == "pale")
+    return Recipe(cameras=RECIPE_CAMERAS, hide_carrier=pale and not scene, hide_scene=scene)
 
 
 class PlanSettings(BaseModel):
@@ -245,6 +255,8 @@ class PlanSettings(BaseModel):
     """More controller arguments for the same rows."""
     robot: str = "arm6"
     """The robot every row drives (the models do not depend on it: they learn from the demos)."""
+    hide_scene: Literal["pale", "all", "none"] = "pale"
+    """Which tasks' hand and tool demos (and cameras) hide the scene: learned_recipe."""
 
     @field_validator("tables", "tasks", "variations", "methods")
     @classmethod
@@ -292,9 +304,9 @@ def build_plan(s: PlanSettings) -> Plan:
     rows: dict[str, RowSpec] = {}
     tables: dict[str, list[TableEntry]] = {}
 
-    def demo_set(task: str, carrier: str, draw: int = 0, hide_carrier: bool = False) -> DemoSet:
+    def demo_set(task: str, carrier: str, draw: int = 0, recipe: Recipe | None = None) -> DemoSet:
         return DemoSet(task=task, carrier=carrier, seed=draw, max_frames=s.max_frames, codec=s.codec,
-                       hide_carrier=hide_carrier)
+                       hide_carrier=bool(recipe and recipe.hide_carrier), hide_scene=bool(recipe and recipe.hide_scene))
 
     def row(task: str, method: str, *, count: int | None = None, variation: str | None = None,
             cameras: tuple[str, ...] | None = None, step: str | None = None, train: TrainOptions | None = None,
@@ -312,9 +324,9 @@ def build_plan(s: PlanSettings) -> Plan:
             demos = demo_set(task, "hand", draw)
             train = train or TrainOptions(**PAPER_TRAIN, epochs=s.epochs)
         else:
-            recipe = learned_recipe(task)
+            recipe = learned_recipe(task, s.hide_scene)
             cams = cameras or recipe.cameras
-            demos = demo_set(task, "gripper-tool" if method == "tool" else "hand", draw, recipe.hide_carrier)
+            demos = demo_set(task, "gripper-tool" if method == "tool" else "hand", draw, recipe)
             train = train or TrainOptions(epochs=s.epochs, extra=s.train_args)
         models = tuple(ModelSpec(demos=demos, count=count, camera=c, d=CATALOGUE_TASKS[task].dof, train=train)
                        for c in cams)

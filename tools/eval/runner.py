@@ -78,13 +78,14 @@ class TrialResult:
 
 
 
-def _hides_carrier(model: Path) -> bool:
-    """Whether a task function was trained on carrier-hidden demos (its camera must hide the robot)."""
+def _camera_hides(model: Path) -> list[str]:
+    """The sim camera's flags for the frames a task function was trained on (carrier or scene hidden)."""
     from services.reward.model import read_metadata
 
     if not Path(model).exists():
-        return False  # the reward service names the missing file when it starts
-    return bool(read_metadata(model).get("input", {}).get("carrier_hidden", False))
+        return []  # the reward service names the missing file when it starts
+    pre = read_metadata(model).get("input", {})
+    return ["--hide-scene"] if pre.get("scene_hidden") else ["--hide-carrier"] if pre.get("carrier_hidden") else []
 
 
 def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_images: list[Path] = (),
@@ -99,8 +100,8 @@ def service_commands(row: RowSpec, models: dict[str, Path], seed: int, goal_imag
     cmds = {"robot-sim": robot}
     for cam in row.cameras:
         cmds[f"camera-{cam}"] = ["camera", "--source", "sim", "--camera", cam, "--fps", "0" if clock == "lockstep" else "30"]
-        if row.controller == "learned" and _hides_carrier(models[cam]):
-            cmds[f"camera-{cam}"].append("--hide-carrier")  # the frames the model learned from
+        if row.controller == "learned":
+            cmds[f"camera-{cam}"] += _camera_hides(models[cam])  # the frames the model learned from
     cam_args = [a for c in row.cameras for a in ("--camera", c)]
     if row.controller == "learned":
         cmds["reward"] = ["reward", *[a for c in row.cameras for a in ("--model", f"{c}={models[c]}")], *cam_args,

@@ -59,16 +59,17 @@ class SimRig:
     def capture(self, with_images: bool) -> Capture:
         snap = self.world.snapshot()
         self._seq += 1
-        imgs = [self.renderers[c].render(snap, camera=c, hide_carrier=self._hides(c)) for c in self.cameras]
+        imgs = [self.renderers[c].render(snap, camera=c, **self._render_flags(c)) for c in self.cameras]
         self.renders += len(imgs)
         self._frames = {k: v for k, v in self._frames.items() if k > self._seq - 8}
         self._frames[self._seq] = imgs
         return Capture(seqs=[self._seq] * len(self.cameras), images=imgs if with_images else None)
 
-    def _hides(self, camera: str) -> bool:
-        """Render as the camera of a carrier-hidden model would (the sim camera's --hide-carrier)."""
+    def _render_flags(self, camera: str) -> dict[str, bool]:
+        """Render as the camera of a carrier- or scene-hidden model would (the sim camera's --hide-carrier,
+        --hide-scene)."""
         runner = self.runners.get(camera)
-        return bool(runner is not None and runner.settings.carrier_hidden)
+        return runner.settings.render_flags if runner is not None else {}
 
     def image(self, capture: Capture, camera_index: int = 0) -> np.ndarray:
         return self._frames[capture.seqs[0]][camera_index]

@@ -373,6 +373,16 @@ def resolve_carrier_hidden(paths: list[Path]) -> bool:
     return hidden == {True}
 
 
+def resolve_scene_hidden(paths: list[Path]) -> bool:
+    """Whether the demos' frames show only the task's object and target (sidecar scene_hidden): all do,
+    or none (a mix is an error, as for carrier_hidden)."""
+    hidden = {bool(sidecar_of(p).get("scene_hidden", False)) for p in paths}
+    if len(hidden) > 1:
+        raise DemoError("some demos hide their scene and some do not (sidecar scene_hidden): "
+                        "train on demos generated alike")
+    return hidden == {True}
+
+
 def object_colour(paths: list[Path]) -> tuple[float, float, float] | None:
     """The object's colour the demo sidecars agree on (object_rgb), when it can be picked out by hue;
     else None."""

@@ -201,8 +201,8 @@ def _render_views(runners: Mapping, task: str, robot: str, grid: FieldGrid, star
     renderers = {c: Renderer(spec, width=int(src[0]), height=int(src[1])) for c in cams}
     try:
         def prepped(cam: str) -> np.ndarray:
-            hide = runners[cam].settings.carrier_hidden  # render as the model's camera would
-            return runners[cam].prep(renderers[cam].render(world.snapshot(), cam, hide_carrier=hide))
+            flags = runners[cam].settings.render_flags  # render as the model's camera would
+            return runners[cam].prep(renderers[cam].render(world.snapshot(), cam, **flags))
 
         def views_at(position: np.ndarray, q0: np.ndarray) -> dict[str, np.ndarray] | None:
             try:

@@ -47,7 +47,7 @@ def robot_probe(
     with Renderer(spec, width=int(src[0]), height=int(src[1])) as ren:
         for i in range(starts):
             q0 = world.reset(seed + i)
-            a = ren.render(world.snapshot(), camera)
+            a = ren.render(world.snapshot(), camera, **runner.settings.render_flags)
             obj, goal = world.object_pos, world.goal_pos
             u = (goal - obj) / np.linalg.norm(goal - obj)
             ray = (obj - cam_pos) / np.linalg.norm(obj - cam_pos)
@@ -60,7 +60,7 @@ def robot_probe(
                 except IKError:
                     continue
                 world.teleport(q)
-                b = ren.render(world.snapshot(), camera)
+                b = ren.render(world.snapshot(), camera, **runner.settings.render_flags)
                 rewards[name].append(float(runner.reward(a, b).mean()))
                 world.teleport(q0)
     out: dict = {"starts": starts, "step_m": step_m, "robot": robot, "task": task, "camera": camera}

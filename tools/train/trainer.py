@@ -37,9 +37,10 @@ from services.reward.model import (
 )
 from services.reward.preprocess import (
     FOCUS_FILL,
-    KEPT_MIN_DIFF,
     PreprocessSettings,
     colour_masks,
+    kept_pixels,
+    moving_masks,
     object_masks,
 )
 from tools.train import goal_peak
@@ -60,6 +61,7 @@ from tools.train.dataset import (
     resolve_erase_size,
     resolve_focus,
     resolve_goal_reach,
+    resolve_scene_hidden,
     resolve_task,
 )
 from tools.train.metrics import evaluate, format_metrics
@@ -366,19 +368,18 @@ class _Pool:
         later = self.time_frac[i] > self.time_frac[j]
         return np.where(later, j, i), np.where(later, i, j)
 
-    def set_goal_frames(self, demos: list[Demo], last: int, masks_of, colours) -> None:
+    def set_goal_frames(self, demos: list[Demo], last: int, masks_of) -> None:
         """The last `last` frames of every demo (the object at its goal) and their object masks
-        (``masks_of(frames, colours)``: preprocess.object_masks or colour_masks)."""
+        (``masks_of(indices)``: (n, H, W) bool of those pool frames, see _object_masks)."""
         ends = np.cumsum([len(d) for d in demos])
         self.goal_idx = np.concatenate([np.arange(max(e - last, e - len(d)), e) for e, d in zip(ends, demos, strict=True)])
-        self.goal_masks = torch.from_numpy(masks_of(self.frames[self.goal_idx].numpy(), colours))
+        self.goal_masks = torch.from_numpy(masks_of(self.goal_idx))
 
-    def set_away_frames(self, focus, min_px: int = 8) -> None:
-        """Every object-centred frame's object mask (preprocess.object_masks of the `focus` colours) and
-        centroid, and where each demo's object ends (the mean centroid of its goal frames; set_goal_frames
-        first). Frames whose object is under `min_px` pixels, or within 2 px of its end, or touching the
-        target, are not moved."""
-        masks = object_masks(self.frames.numpy(), focus)
+    def set_away_frames(self, masks: np.ndarray, min_px: int = 8) -> None:
+        """Every object-centred frame's object mask (`masks`, (N, H, W) bool: preprocess.object_masks or
+        moving_masks of the pool's frames) and centroid, and where each demo's object ends (the mean
+        centroid of its goal frames; set_goal_frames first). Frames whose object is under `min_px`
+        pixels, or within 2 px of its end, or touching the target, are not moved."""
         count = masks.sum((1, 2))
         ys, xs = np.indices(masks.shape[1:])
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -394,7 +395,7 @@ class _Pool:
         dist = np.linalg.norm(out, axis=1)
         # Where the object touches the target, the moved copy would show a notch in the target where
         # the object was, and the network could rank that notch instead of the distance.
-        kept = (self.frames.to(torch.int16) - FOCUS_FILL).abs().gt(KEPT_MIN_DIFF).any(1).numpy()
+        kept = kept_pixels(self.frames.numpy())
         near = np.stack([cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 for m in masks])
         touching = (near & kept & ~masks).any((1, 2))
         ok = (count >= min_px) & np.isfinite(dist) & (dist > 2.0) & ~touching
@@ -577,6 +578,27 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
     return loss
 
 
+def _object_masks(pool: _Pool, pre: PreprocessSettings, obj_rgb, notes: list[str]):
+    """``masks_of(indices)`` -> (n, H, W) bool object pixels of those pool frames, as the input tells them
+    (None, with a note, where it cannot): object-centred focus by the colours' hues; scene-hidden by
+    motion (preprocess.moving_masks), with the object's colour where the sidecars name a saturated one
+    (what the object covers of the target at its goal); carrier-hidden whole frames by that colour."""
+    frames = pool.frames.numpy()
+    if pre.focus and pre.colour == "rgb":
+        return lambda idx: object_masks(frames[idx], pre.focus)
+    if pre.scene_hidden and pre.colour == "rgb":
+        moving = moving_masks(frames, pool.demo_of)
+        notes.append("goal peak: the object's pixels by motion" + (" and its colour" if obj_rgb else "")
+                     + " (scene-hidden frames)")
+        return (lambda idx: moving[idx] | colour_masks(frames[idx], obj_rgb)) if obj_rgb else (lambda idx: moving[idx])
+    if obj_rgb:
+        notes.append("goal peak: the object's pixels by its colour (carrier-hidden whole frames)")
+        return lambda idx: colour_masks(frames[idx], obj_rgb)
+    notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, scene-hidden, "
+                 "or carrier-hidden with a saturated object colour in the sidecars)")
+    return None
+
+
 def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, device, rng) -> torch.Tensor:
     """Mean away ranking loss of n demo frames with their object moved further from its end: R(moved -> frame) > 0."""
     pick = rng.integers(0, len(pool.away_idx), n)
@@ -690,11 +712,12 @@ FAR_REACH = 0.8
 
 def goal_peak_applies(paths: list[Path], hidden: bool, s: TrainSettings) -> bool:
     """Whether training on these demo files (carrier hidden or not) with `s` draws goal-peak copies (as
-    train decides it: the ranking objective, RGB input, and the object found by focus colours or,
-    carrier hidden, by its colour)."""
+    train decides it: the ranking objective, RGB input, and the object found by focus colours, by
+    motion in scene-hidden frames, or, carrier hidden, by its colour: _object_masks)."""
     if not paths or s.goal_peak <= 0 or s.objective != "ranking" or s.colour != "rgb":
         return False
-    return bool(resolve_focus(paths, s.focus, [], hidden)) or (hidden and object_colour(paths) is not None)
+    return bool(resolve_focus(paths, s.focus, [], hidden)) or (
+        hidden and (resolve_scene_hidden(paths) or object_colour(paths) is not None))
 
 
 def resolve_defaults(demo_paths, s: TrainSettings) -> TrainSettings:
@@ -708,7 +731,7 @@ def resolve_defaults(demo_paths, s: TrainSettings) -> TrainSettings:
             paths = (find_demos(demo_paths) if demo_paths else []) + (find_demos(s.eval_demos) if s.eval_demos else [])
             hidden = bool(paths) and resolve_carrier_hidden(paths)
             if goal_peak_applies(paths, hidden, s):
-                near = resolve_goal_reach(s.goal_reach, hidden, [])
+                near = resolve_goal_reach(s.goal_reach, hidden and not resolve_scene_hidden(paths), [])
                 ensemble = (near, FAR_REACH) if near != FAR_REACH else ()
         update["ensemble"] = ensemble
     if s.epochs is None:
@@ -786,7 +809,8 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         crop = resolve_crop(paths + eval_paths, s.crop, s.crop_box)
         hidden = resolve_carrier_hidden(paths + eval_paths)
         focus = resolve_focus(paths + eval_paths, s.focus, notes, hidden)
-        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus, carrier_hidden=hidden)
+        pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus, carrier_hidden=hidden,
+                                 scene_hidden=resolve_scene_hidden(paths + eval_paths))
         demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
         if eval_paths:
             train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)
@@ -812,24 +836,21 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
     occlude = bool(pre.focus) or pre.carrier_hidden  # what covers the object reads as the focus fill
     if s.erase_size is None and s.resume:
         s = s.model_copy(update={"erase_size": meta.get("training", {}).get("erase_size")})
-    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, bool(pre.focus), notes,
-                                                    hidden=pre.carrier_hidden),
-                             "erase_size": resolve_erase_size(s.erase_size, pre.carrier_hidden, notes),
-                             "goal_reach": resolve_goal_reach(s.goal_reach, pre.carrier_hidden, notes)})
+    # scene-hidden frames are object-centred input, not whole frames: the focus defaults hold there
+    whole_hidden = pre.carrier_hidden and not pre.scene_hidden
+    s = s.model_copy(update={"erase": resolve_erase(paths + eval_paths, s.erase, pre.object_centred, notes,
+                                                    hidden=whole_hidden),
+                             "erase_size": resolve_erase_size(s.erase_size, whole_hidden, notes),
+                             "goal_reach": resolve_goal_reach(s.goal_reach, whole_hidden, notes)})
     model.to(device).train()
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
     obj_rgb = object_colour(paths + eval_paths) if pre.carrier_hidden and pre.colour == "rgb" else None
     if s.goal_peak > 0 and s.objective == "ranking":
-        if pre.focus and pre.colour == "rgb":
-            pool.set_goal_frames(train_demos, s.goal_frames, object_masks, pre.focus)
-        elif obj_rgb:
-            pool.set_goal_frames(train_demos, s.goal_frames, colour_masks, obj_rgb)
-            notes.append("goal peak: the object's pixels by its colour (carrier-hidden whole frames)")
-        else:
-            notes.append("goal peak: off (needs RGB input that tells the object's pixels: object-centred, or "
-                         "carrier-hidden with a saturated object colour in the sidecars)")
-        if s.away > 0 and len(pool.goal_idx) and pre.focus:
-            pool.set_away_frames(pre.focus)
+        masks_of = _object_masks(pool, pre, obj_rgb, notes)
+        if masks_of is not None:
+            pool.set_goal_frames(train_demos, s.goal_frames, masks_of)
+            if s.away > 0 and pre.object_centred:
+                pool.set_away_frames(masks_of(np.arange(len(pool.frames))))
     if s.away > 0 and not len(pool.away_idx):
         notes.append("away negatives: off (object-centred input only: in whole frames the object's old place "
                      "shows as a gray patch, which the ranking could learn instead of the distance)")

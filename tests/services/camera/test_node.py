@@ -48,6 +48,16 @@ def test_sim_camera_hides_the_robot_when_asked_and_says_so(procs):
     assert frame.carrier_hidden and np.array_equal(frame.image(), hidden) and not np.array_equal(hidden, shown)
 
 
+def test_sim_camera_hides_the_scene_when_asked_and_says_so(procs):
+    from services.scene import Renderer, SceneSpec
+
+    spec = SceneSpec(robot="arm6", task="plug_in", seed=3)
+    frame, _, snap = _frame_of_world(procs, spec, "--hide-scene")
+    with Renderer(spec, width=96, height=96) as r:
+        hidden = r.render(snap, hide_scene=True)
+    assert frame.carrier_hidden and frame.scene_hidden and np.array_equal(frame.image(), hidden)
+
+
 def test_hide_carrier_needs_the_sim_source(procs, tmp_path):
     p = procs.start("cam", "run", "camera", "--source", f"video:{tmp_path}/x.mp4", "--hide-carrier")
     assert p.wait(60) == 2 and "--hide-carrier needs --source sim" in procs.log("cam")

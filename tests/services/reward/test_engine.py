@@ -58,6 +58,22 @@ def test_a_carrier_hidden_model_refuses_frames_that_show_the_carrier_and_keeps_w
         RewardEngine({"main": runner(1, False)}).add_frame("main", 1, img, carrier_hidden=True)
 
 
+def test_a_scene_hidden_model_refuses_frames_that_show_the_scene():
+    import pytest
+
+    torch.manual_seed(0)
+    pre = PreprocessSettings(size=32, carrier_hidden=True, scene_hidden=True)
+    engine = RewardEngine({"main": TaskFunctionRunner(TaskFunction(3, 3, 32, input="state"),
+                                                      {"task": "plug_in", "input": pre.model_dump(mode="json")},
+                                                      device="cpu")})
+    img = np.random.default_rng(0).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    engine.add_frame("main", 1, img, carrier_hidden=True, scene_hidden=True)
+    with pytest.raises(ValueError, match="whose scene is hidden.*with --hide-scene"):
+        engine.add_frame("main", 2, img, carrier_hidden=True)  # a camera that hides only the robot
+    with pytest.raises(ValueError, match="carrier_hidden as well"):
+        PreprocessSettings(scene_hidden=True)
+
+
 def test_a_refusal_for_frames_not_held_names_them_and_what_is_held_per_camera():
     rng = np.random.default_rng(0)
     engine = RewardEngine({"main": runner(1, False), "left": runner(2, False)}, capacity=4)

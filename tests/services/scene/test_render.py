@@ -69,6 +69,23 @@ def test_hidden_carrier_is_exactly_the_robot_in_the_fill_gray(robot):
     assert plug.sum() > 5  # the held object is not the carrier: it stays in view
 
 
+@pytest.mark.parametrize("task", ["plug_in", "screw_driver"])
+def test_hidden_scene_keeps_exactly_the_object_and_the_target(task):
+    from services.scene.render import CARRIER_FILL
+
+    w = World(SceneSpec(robot="arm6", task=task, seed=3))
+    with Renderer(w.spec, 160, 160) as r:
+        plain = r.render(w.snapshot()).astype(int)
+        hidden = r.render(w.snapshot(), hide_scene=True).astype(int)
+        task_px, carrier = r._geom_mask(r.scene.task_geoms), r.carrier_mask()
+    assert task_px.sum() > 30 and carrier.sum() > 30  # the object, the target and the robot are in view
+    assert (hidden[task_px] == plain[task_px]).all()  # the object and target as rendered, whatever colour
+    assert (hidden[~task_px] == CARRIER_FILL).all() and not (task_px & carrier).any()  # the robot is gone
+    white = (plain[..., 0] > 200) & (plain[..., 1] > 200) & (plain[..., 2] > 190)
+    if task == "plug_in":  # the white socket, which focus colours cannot pick out, stays
+        assert (white & task_px).sum() > 20
+
+
 def test_demo_hand_is_hidden_and_the_sidecar_says_so(tmp_path):
     import json
 
@@ -82,3 +99,8 @@ def test_demo_hand_is_hidden_and_the_sidecar_says_so(tmp_path):
     assert changed.mean() > 0.01 and (b[changed] == 128).all()  # the hand, and only gray where it was
     assert json.loads(hidden.with_suffix(".json").read_text())["carrier_hidden"] is True
     assert json.loads(plain.with_suffix(".json").read_text())["carrier_hidden"] is False
+    [scene] = generate_demos("plug_in", 1, tmp_path / "scene", hide_scene=True, **kw)
+    side = json.loads(scene.with_suffix(".json").read_text())
+    assert side["scene_hidden"] is True and side["carrier_hidden"] is True
+    c = read_video(scene)[-1].astype(int)
+    assert (c == 128).all(-1).mean() > 0.5 and (c[changed] == 128).all()  # gray around it, the hand gone

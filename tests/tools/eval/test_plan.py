@@ -1,5 +1,5 @@
 """The evaluation plan: rows shared between tables run once, demo sets cover every model, the learned
-rows follow today's recipe (train's own defaults, two cameras, carrier-hidden demos for pale colours),
+rows follow today's recipe (train's own defaults, two cameras, scene-hidden demos for pale colours),
 Table III runs each count on independent demo draws, and bad input is named."""
 
 from pathlib import Path
@@ -60,18 +60,25 @@ def test_methods_are_what_the_report_says():
     assert eng.models == () and eng.goal_demos is not None and eng.goal_demos.carrier == "gripper-tool"
 
 
-def test_pale_target_tasks_hide_the_carrier_and_leave_focus_to_train():
-    assert learned_recipe("plug_in").hide_carrier and learned_recipe("plug_in_6dof").hide_carrier  # white socket
-    assert not learned_recipe("stack_blocks").hide_carrier and not learned_recipe("screw_driver").hide_carrier
+def test_pale_target_tasks_hide_the_scene_and_leave_focus_to_train():
+    assert learned_recipe("plug_in").hide_scene and learned_recipe("plug_in_6dof").hide_scene  # white socket
+    assert not learned_recipe("stack_blocks").hide_scene and not learned_recipe("screw_driver").hide_scene
+    assert not any(learned_recipe(t).hide_carrier for t in ("plug_in", "stack_blocks"))
+    assert learned_recipe("plug_in", "none") == (("main", "left"), True, False)  # whole frames, carrier hidden
+    assert learned_recipe("stack_blocks", "all").hide_scene and not learned_recipe("stack_blocks", "none").hide_scene
+    with pytest.raises(ValueError, match="hide_scene 'some'"):
+        learned_recipe("plug_in", "some")
     plan = build_plan(PlanSettings(tables=("I", "III"), tasks=("plug_in", "stack_blocks"), extra_demos=None))
     for r in plan.rows.values():
         for m in r.models:
             args = m.train.cli_args()
             if r.method in ("hand", "tool"):
-                assert m.demos.hide_carrier == (r.task == "plug_in"), r.label()
+                assert m.demos.hide_scene == (r.task == "plug_in") and not m.demos.hide_carrier, r.label()
                 assert "--focus" not in args and "--erase" not in args and "--goal-peak" not in args, r.label()
                 assert r.cameras == ("main", "left")
-    assert any(ds.hide_carrier for ds, _, _ in plan.demo_needs().values())
+    assert any(ds.hide_scene for ds, _, _ in plan.demo_needs().values())
+    whole = build_plan(PlanSettings(tables=("I",), tasks=("plug_in",), extra_demos=None, hide_scene="none"))
+    assert all(m.demos.hide_carrier for r in whole.rows.values() if r.method == "hand" for m in r.models)
 
 
 def test_train_options_pass_only_what_a_row_sets():
@@ -87,7 +94,9 @@ def test_demo_sets_hide_the_carrier_in_demos_generate(tmp_path):
 
     hidden = demos_args(DemoSet(task="plug_in", carrier="hand", hide_carrier=True), 3, tmp_path, ["main", "left"])
     shown = demos_args(DemoSet(task="plug_in", carrier="hand"), 3, tmp_path, ["main"])
-    assert "--hide-carrier" in hidden and "--hide-carrier" not in shown
+    scene = demos_args(DemoSet(task="plug_in", carrier="hand", hide_scene=True), 3, tmp_path, ["main"])
+    assert "--hide-carrier" in hidden and "--hide-carrier" not in shown and "--hide-scene" not in hidden + shown
+    assert "--hide-scene" in scene
     assert hidden[hidden.index("--cameras") + 1] == "main,left"
 
 
@@ -116,7 +125,7 @@ def test_table_iii_runs_every_count_on_independent_draws():
     assert cells[("plug_in", 11, 1)].row != table1["plug_in: hand"]
     # each draw's counts share one demo set, rendered for the largest; draws share none
     sets = {(ds.task, ds.seed): n for ds, n, _ in plan.demo_needs().values() if ds.carrier == "hand"
-            and ds.hide_carrier == (ds.task == "plug_in")}
+            and ds.hide_scene == (ds.task == "plug_in")}
     assert sets == {(t, d): 11 for t in ("plug_in", "stack_blocks") for d in range(3)}
 
 
@@ -226,21 +235,24 @@ def test_ablation_rows_reach_the_trainer_and_the_controller():
     assert {"camera-main", "camera-left"} <= set(default)
 
 
-def test_a_carrier_hidden_model_gets_a_camera_that_hides_the_robot(tmp_path):
+def test_a_carrier_or_scene_hidden_model_gets_a_camera_that_renders_alike(tmp_path):
     import json
 
     from tools.eval.runner import service_commands
 
     plan = build_plan(PlanSettings(tables=("I",), tasks=("plug_in",), methods=("hand",)))
     [row] = plan.rows.values()
-    assert row.controller == "learned" and row.models[0].demos.hide_carrier
-    hidden, shown = tmp_path / "h.safetensors", tmp_path / "s.safetensors"
-    for path, flag in ((hidden, True), (shown, False)):
+    assert row.controller == "learned" and row.models[0].demos.hide_scene
+    inputs = {"scene": {"carrier_hidden": True, "scene_hidden": True}, "carrier": {"carrier_hidden": True},
+              "shown": {"carrier_hidden": False}}
+    for name, pre in inputs.items():
+        path = tmp_path / f"{name}.safetensors"
         path.write_bytes(b"")
-        (tmp_path / f"{path.name}.json").write_text(json.dumps({"input": {"carrier_hidden": flag}}))
-    for model, want in ((hidden, True), (shown, False)):
-        cmds = service_commands(row, {c: model for c in row.cameras}, seed=0)
-        assert all(("--hide-carrier" in cmds[f"camera-{c}"]) == want for c in row.cameras)
+        (tmp_path / f"{path.name}.json").write_text(json.dumps({"input": pre}))
+        cmds = service_commands(row, {c: path for c in row.cameras}, seed=0)
+        for c in row.cameras:
+            flags = [a for a in cmds[f"camera-{c}"] if a.startswith("--hide")]
+            assert flags == {"scene": ["--hide-scene"], "carrier": ["--hide-carrier"], "shown": []}[name]
 
 
 def test_train_and_servo_args_reach_the_recipe_rows_but_not_the_papers():

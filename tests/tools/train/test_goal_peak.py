@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from services.reward.preprocess import FOCUS_FILL, object_masks
+from services.reward.preprocess import FOCUS_FILL, moving_masks, object_masks
 from tools.train.goal_peak import displace, sample_moves
 
 RED, BLUE = (0.85, 0.12, 0.1), (0.12, 0.32, 0.85)
@@ -20,6 +20,26 @@ def test_object_mask_is_the_object_colour_only():
     m = object_masks(f, (RED, BLUE))[0]
     assert m.sum() == 8 * 10
     assert m[12:20, 14:24].all() and not m[20:30].any()
+
+
+def test_moving_masks_tell_the_object_by_motion_whatever_its_colour():
+    """Scene-hidden frames: a white target that stands still, an object of two colours (one gray, as
+    plug_in's prongs) that moves towards it; the masks are the object's pixels, neither colour named."""
+    frames = []
+    for x in range(2, 22, 2):
+        img = np.full((40, 40, 3), FOCUS_FILL, np.uint8)
+        img[28:36, 10:30] = (235, 235, 228)  # white target
+        img[6:12, x:x + 6] = (240, 180, 20)  # yellow body
+        img[12:14, x + 1:x + 5] = (195, 190, 175)  # gray prongs
+        frames.append(img.transpose(2, 0, 1))
+    frames = np.stack(frames)
+    demo_of = np.zeros(len(frames), int)
+    m = moving_masks(frames, demo_of)
+    assert m[:, 28:36].sum() == 0  # the target is never the object
+    for k, x in enumerate(range(2, 22, 2)):
+        assert m[k, 6:14, x + 1:x + 5].all() and m[k].sum() == 6 * 6 + 2 * 4  # body and prongs
+    again = moving_masks(np.concatenate([frames, frames]), np.repeat([0, 1], len(frames)))  # per demo
+    assert (again[len(frames):] == m).all()
 
 
 def test_displace_moves_the_object_and_fills_its_old_place():
@@ -129,8 +149,8 @@ def test_away_frames_point_away_from_where_the_demo_ends_and_skip_those_touching
     frames = _approach()
     demo = Demo("d", "d.mp4", "0", frames, np.linspace(0, 1, len(frames)), False)
     pool = _Pool([demo], 2, (1,), need_back=False, focus=True)
-    pool.set_goal_frames([demo], 1, object_masks, (RED, BLUE))
-    pool.set_away_frames((RED, BLUE))
+    pool.set_goal_frames([demo], 1, lambda idx: object_masks(pool.frames.numpy()[idx], (RED, BLUE)))
+    pool.set_away_frames(object_masks(pool.frames.numpy(), (RED, BLUE)))
     # the last frames rest on the target (or are the end itself); the early ones lie up and right of it
     assert list(pool.away_idx) == list(range(len(frames) - 2))  # the last two touch the target
     assert np.allclose(pool.away_dir, np.array([-1.0, 1.0]) / np.sqrt(2), atol=1e-6)  # (dy, dx): up and right

@@ -25,7 +25,7 @@ def test_tiny_model_ranks_held_out_pairs_better_than_chance(square_demos, tmp_pa
     side = json.loads(res.sidecar_path.read_text())
     assert side["task"] == "square_to_goal" and side["d"] == 3  # the demos' own task, from their sidecars
     assert side["input"] == {"size": 32, "colour": "rgb", "crop": [8, 8, 56, 56], "gap": 4, "focus": [],
-                             "carrier_hidden": False}
+                             "carrier_hidden": False, "scene_hidden": False}
     assert side["objective"]["name"] == "ranking" and side["objective"]["antisymmetric"]
     assert len(side["data"]["train"]) == 4 and len(side["data"]["holdout"]) == 2
     assert all(len(r["sha256"]) == 64 for r in side["data"]["train"])
@@ -216,6 +216,33 @@ def test_carrier_hidden_demos_train_a_whole_frame_model_with_the_goal_peak(tmp_p
             rig.close()
     changed = (seen[0] != seen[1]).any(-1)
     assert changed.mean() > 0.01 and (seen[0][changed] == 128).all()
+
+
+def test_scene_hidden_demos_train_an_object_centred_model_with_away_negatives(tmp_path):
+    """Rendered plug_in demos with everything but the plug and the socket hidden: object-centred input
+    without focus colours (the white socket stays), the focus defaults (2 small occluders, reach 0.35),
+    and the away negatives, which whole frames cannot have."""
+    from services.scene.demos import generate_demos
+
+    paths = generate_demos("plug_in", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless", hide_scene=True)
+    res = train(paths, tmp_path / "h.safetensors", tiny(tmp_path, input="state", epochs=1, holdout=0, away=1.0,
+                                                        away_gone=1.0))
+    _, meta = load_model(res.model_path)
+    assert meta["input"]["scene_hidden"] is True and meta["input"]["carrier_hidden"] is True
+    assert meta["input"]["focus"] == []
+    assert meta["training"]["erase"] == 2 and meta["training"]["erase_size"] is None
+    assert meta["objective"]["goal_reach"] == 0.35
+    assert meta["objective"]["away"] == 1.0 and meta["objective"]["away_gone"] == 1.0, meta["notes"]
+    runner = TaskFunctionRunner.from_file(res.model_path, device="cpu")
+    from tools.eval.simrig import SimRig
+
+    rig = SimRig(task="plug_in", seed=2, cameras=("main",), runners={"main": runner}, size=96)
+    try:
+        img = rig.image(rig.capture(with_images=True)).astype(int)
+    finally:
+        rig.close()
+    assert (img == 128).all(-1).mean() > 0.5  # the rig renders as the model's camera would: the scene hidden
 
 
 def test_erase_size_bounds_the_occluders():
