@@ -196,6 +196,14 @@ def task_errors(task: TaskDef, obj_pos, obj_mat, goal_pos, goal_mat, camera: str
 
 
 @lru_cache(maxsize=64)
+def task_colours(task: str) -> tuple[tuple[float, float, float], ...]:
+    """RGB (0..1) of every part of a task's object and target (the geoms a scene-hiding render keeps):
+    plug_in's plug has gray prongs beside its yellow body, screw_driver's handle a gray shaft."""
+    model, _ = build_model(SceneSpec(task=task, carrier="hand"))
+    return tuple(dict.fromkeys(tuple(round(float(c), 4) for c in model.geom_rgba[g][:3]) for g in _task_geoms(model)))
+
+
+@lru_cache(maxsize=64)
 def goal_positions(task: str) -> tuple[tuple[float, float, float], ...]:
     """Goal positions of a task without variation and under each target-moving variation."""
     out = []

@@ -209,22 +209,22 @@ HIDE_SCENE = ("pale", "all", "none")
 
 def learned_recipe(task: str, hide_scene: str = "pale") -> Recipe:
     """The recipe of a task's hand and tool rows: cameras main and left, and demos rendered with the
-    scene hidden where the object's or target's colour is too pale for object-centred input.
+    scene hidden where a part of the object or the target is too pale for object-centred input.
 
     Object-centred input (train's default `--focus auto` from the sidecars) keeps the pixels of the
-    object's and target's colours, picked out by hue; a pale colour (plug_in's white socket) has no
-    hue to pick, so the target would vanish from the input. For such a task the demos are rendered
-    with everything but the object and the target painted gray by the renderer's segmentation
-    (`--hide-scene`), which works for any colour, and the eval's sim camera renders alike for such a
-    model. hide_scene: "pale" (that rule), "all" (every task so), "none" (pale tasks hide only their
-    carrier: whole frames, the recipe before --hide-scene)."""
-    # here, not at the top: it loads cv2, and the plan module stays light to import
+    object's and target's colours, picked out by hue; a pale part (plug_in's white socket,
+    screw_driver's gray shaft, whose tip is what reaches the goal) has no hue to pick, so it would
+    vanish from the input. For such a task the demos are rendered with everything but the object
+    and the target painted gray by the renderer's segmentation (`--hide-scene`), which works for any
+    colour, and the eval's sim camera renders alike for such a model. hide_scene: "pale" (that rule),
+    "all" (every task so), "none" (no task; pale tasks hide only their carrier: whole frames)."""
+    # here, not at the top: they load cv2 and MuJoCo, and the plan module stays light to import
     from services.reward.preprocess import MIN_FOCUS_SATURATION, saturation
+    from services.scene.scene import task_colours
 
     if hide_scene not in HIDE_SCENE:
         raise ValueError(f"hide_scene {hide_scene!r} invalid: choose from {', '.join(HIDE_SCENE)}")
-    t = CATALOGUE_TASKS[task]
-    pale = any(saturation(rgb) < MIN_FOCUS_SATURATION for rgb in (t.object_rgb, t.target_rgb))
+    pale = any(saturation(rgb) < MIN_FOCUS_SATURATION for rgb in task_colours(task))
     scene = hide_scene == "all" or (pale and hide_scene == "pale")
     return Recipe(cameras=RECIPE_CAMERAS, hide_carrier=pale and not scene, hide_scene=scene)
 

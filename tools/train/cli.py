@@ -121,15 +121,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--goal-gone", type=float, default=0.0, metavar="WEIGHT",
                    help="goal-peak: the goal frames with the object taken out must score below every displaced copy, "
                         "so an object outside a camera's input is not taken for the goal (default 0: off)")
-    o.add_argument("--away", type=float, default=0.0, metavar="WEIGHT",
+    o.add_argument("--away", type=float, default=1.0, metavar="WEIGHT",
                    help="away negatives: any demo frame with its object moved further from where that demo's object "
                         "ends must score lower than the frame itself, so the field points to the goal far from it "
-                        "too (object-centred input with the goal peak; default 0: off)")
+                        "too (object-centred input with the goal peak, else off; default 1; 0: off)")
     o.add_argument("--away-reach", type=float, default=0.2, metavar="SHARE",
                    help="away moves reach up to this share of the input side (default 0.2)")
-    o.add_argument("--away-gone", type=float, default=0.0, metavar="WEIGHT",
+    o.add_argument("--away-gone", type=float, default=1.0, metavar="WEIGHT",
                    help="with --away: the away frames with their object taken out must score below the frame "
-                        "itself, so driving the object out of a camera's view never pays (default 0: off)")
+                        "itself, so driving the object out of a camera's view never pays (default 1; 0: off)")
     o.add_argument("--goal-ratio", type=float, default=2.0, metavar="R",
                    help="goal-peak pairs: the far move is at least R times the near one (drawn from [R, 2]; "
                         "default 2: exactly twice); under 2 the ranking also orders nearby places far from the goal")

@@ -290,8 +290,10 @@ def resolve_focus(paths: list[Path], focus: str | None, notes: list[str],
     if focus == "off":
         return ()
     if focus is None and hidden:
-        notes.append("focus: off (the demos hide their carrier, so whole frames show only the scene and the "
-                     "object; --focus auto: object-centred as well)")
+        scene = resolve_scene_hidden(paths)
+        notes.append("focus: off (the demos hide " + ("everything but the object and the target: object-centred "
+                     "already" if scene else "their carrier, so whole frames show only the scene and the object; "
+                     "--focus auto: object-centred as well") + ")")
         return ()
     if focus is None:
         found = _sidecar_colours(paths)

@@ -166,16 +166,17 @@ class TrainSettings(BaseModel):
     """Weight of goal frames with the object taken out (its pixels the focus fill) ranked below every
     displaced copy (0: off): an object outside a camera's input is not the goal. Without it the
     robot drove the object out of a view's crop, whose potential there came near the goal's."""
-    away: float = Field(0.0, ge=0)
-    """Weight of the away negatives (object-centred input with the goal peak; 0: off): any demo frame
-    with its object moved further from where that demo's object ends (in the image, straight away from
-    it) scores lower than the frame as it is, so every way out scores lower along the whole demo, not
-    only at the goal (the goal peak's copies all start at the goal). Without them, far from the goal
+    away: float = Field(1.0, ge=0)
+    """Weight of the away negatives (object-centred input with the goal peak, else off; 0: off): any demo
+    frame with its object moved further from where that demo's object ends (in the image, straight away
+    from it) scores lower than the frame as it is, so every way out scores lower along the whole demo,
+    not only at the goal (the goal peak's copies all start at the goal). Without them, far from the goal
     the learned field pointed away on 1-3 of 10 seeded starts, in both views (the field check's
-    ``toward``). Off by default: it helped stack_blocks and hurt screw_driver (reports/services16)."""
+    ``toward``). With focus colours on screw_driver they hurt, where the gray shaft is not in the input;
+    with its scene hidden they help (reports/services18)."""
     away_reach: float = Field(0.2, gt=0, le=1.0)
     """Away moves are up to this share of the input side long."""
-    away_gone: float = Field(0.0, ge=0)
+    away_gone: float = Field(1.0, ge=0)
     """Weight of the away frames with their object taken out (its pixels the focus fill) ranked below
     the frame itself (0: off; needs the away negatives). Without it a view without the object scored
     above the far demo frames, so from far starts the servo climbed the reward by driving the object

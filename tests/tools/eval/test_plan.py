@@ -60,9 +60,10 @@ def test_methods_are_what_the_report_says():
     assert eng.models == () and eng.goal_demos is not None and eng.goal_demos.carrier == "gripper-tool"
 
 
-def test_pale_target_tasks_hide_the_scene_and_leave_focus_to_train():
+def test_tasks_with_pale_parts_hide_the_scene_and_leave_focus_to_train():
     assert learned_recipe("plug_in").hide_scene and learned_recipe("plug_in_6dof").hide_scene  # white socket
-    assert not learned_recipe("stack_blocks").hide_scene and not learned_recipe("screw_driver").hide_scene
+    assert learned_recipe("screw_driver").hide_scene  # its gray shaft, whose tip reaches the goal
+    assert not learned_recipe("stack_blocks").hide_scene  # a red block on a blue one: focus colours
     assert not any(learned_recipe(t).hide_carrier for t in ("plug_in", "stack_blocks"))
     assert learned_recipe("plug_in", "none") == (("main", "left"), True, False)  # whole frames, carrier hidden
     assert learned_recipe("stack_blocks", "all").hide_scene and not learned_recipe("stack_blocks", "none").hide_scene
