@@ -21,11 +21,18 @@ def _frame_of_world(procs, spec, *camera_args):
         bus.subscribe(K.camera_frame(bus.rig, "main"), Frame, lambda f, k: got.append(f))
         assert wait_for(lambda: bus.alive_now(K.alive_of(bus.rig, "camera")), 30), procs.log("camera")
         pub = bus.publisher(K.world_state(bus.rig))
-        ws = pub.put(WorldState(scene=SceneRef(robot=spec.robot, task=spec.task, seed=spec.seed), sim_time=0.0,
-                                qpos=snap["qpos"], mocap_pos=[x for p in snap["mocap_pos"] for x in p],
-                                mocap_quat=[x for p in snap["mocap_quat"] for x in p]))
-        assert wait_for(lambda: got, 30), procs.log("camera")
-    return got[-1], ws, snap
+        sent = {}
+        # sent again each second until a frame comes: a put before the publisher's route to the
+        # camera is up is lost, and on a loaded machine the first render (scene build, EGL) is slow
+        for _ in range(60):
+            ws = pub.put(WorldState(scene=SceneRef(robot=spec.robot, task=spec.task, seed=spec.seed), sim_time=0.0,
+                                    qpos=snap["qpos"], mocap_pos=[x for p in snap["mocap_pos"] for x in p],
+                                    mocap_quat=[x for p in snap["mocap_quat"] for x in p]))
+            sent[ws.seq] = ws
+            if wait_for(lambda: got, 1.0):
+                break
+        assert got, procs.log("camera")
+    return got[0], sent.get(got[0].world_seq), snap
 
 
 def test_sim_camera_renders_the_world_state_it_is_sent(procs):
