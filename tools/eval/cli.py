@@ -83,9 +83,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the demos, so gantry3 measures whether a task function carries over to another robot")
     parser.add_argument("--hide-scene", default=None, choices=["pale", "all", "none"],
                         help="which tasks' hand and tool demos, and their sim cameras, show only the object and the "
-                             "target (`demos generate --hide-scene`): pale (default: tasks whose object or target "
-                             "colour is too pale for focus colours, plug_in's white socket), all, or none (pale "
-                             "tasks then hide only their carrier: whole frames)")
+                             "target (`demos generate --hide-scene`): pale (default: tasks with a part of the object "
+                             "or target too pale for focus colours: plug_in's white socket, screw_driver's gray "
+                             "shaft), all, or none (pale tasks then hide only their carrier: whole frames)")
     parser.add_argument("--servo-args", type=shlex.split, default=None, metavar="ARGS",
                         help="more `eyehand run controller` options for the same rows, e.g. --servo-args=\"--reprobe-after 2\"")
     parser.add_argument("--cache-dir", type=Path, default=None,
