@@ -11,6 +11,7 @@ report.html, results.json and figures/ (execution curves, start and end frames, 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo", help="report folder root")
     parser.add_argument("--fresh", action="store_true", help="ignore cached demos and models")
     parser.add_argument("--cache-dir", type=Path, default=CACHE, help="where demos and models are kept (default: %(default)s)")
+    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                        help="models trained and rows run N at a time (default %(default)s: this machine's cores, at "
+                             "most 2 for the two cameras' models and the two rows); demos render on every core")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
 
 
@@ -83,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
     from tools.eval.pipeline import PipelineError, command_line, execute
     from tools.eval.report import SUCCESS_TEXT, build_tables, code_line, write_report
 
+    if args.jobs < 1:
+        print(f"eyehand demo: --jobs {args.jobs} must be at least 1", file=sys.stderr)
+        return 2
     t0 = time.monotonic()
     plan = demo_plan(args)
     if args.fresh:
@@ -96,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
             "max_steps": args.max_steps}
     try:
         # rerun: the demo shows the loop running each time; only demos and models come from the cache
-        results = execute(plan, args.cache_dir, out, jobs=1, progress=args.progress, command=command_line("demo"),
+        results = execute(plan, args.cache_dir, out, jobs=args.jobs, progress=args.progress, command=command_line("demo"),
                           settings=meta, rerun=True)
     except PipelineError as e:
         print(f"eyehand demo: {e}", file=sys.stderr)

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="paint everything but the task's object and target gray (the hand too), from the renderer's "
                         "segmentation: object-centred input for any colours, which the sim camera's --hide-scene "
                         "matches; train then allows the goal peak's and away negatives' moved copies")
+    g.add_argument("--jobs", type=int, default=0, metavar="N",
+                   help="render N demos at once, one process each (default 0: one per CPU core); the videos are "
+                        "the same for any N")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("sheet", help="contact-sheet PNG of a video", description="Write a grid of evenly spaced "
@@ -83,13 +86,16 @@ def _generate(args: argparse.Namespace) -> int:
     if args.count < 1:
         print(f"--count {args.count}: must be at least 1", file=sys.stderr)
         return 2
+    if args.jobs < 0:
+        print(f"--jobs {args.jobs}: must be 0 (one per core) or more", file=sys.stderr)
+        return 2
     cams = [c.strip() for c in args.cameras.split(",") if c.strip()]
     try:
         paths = generate_demos(args.task, args.count, args.out, seed=args.seed, carrier=args.carrier, codec=args.codec,
                                hand_appearance=args.hand_appearance, robot=args.robot, camera=cams, fps=args.fps,
                                size=args.size, variation=args.variation, shadows=args.shadows,
                                max_frames=args.max_frames, hide_carrier=args.hide_carrier,
-                               hide_scene=args.hide_scene)
+                               hide_scene=args.hide_scene, jobs=args.jobs or os.cpu_count() or 1)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -67,8 +67,10 @@ def demos_args(ds: DemoSet, count: int, folder: Path, cameras: list[str]) -> lis
     return args
 
 
-def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...], timeout_s: float = 7200) -> Path:
-    """The demo folder holding at least `count` demos rendered from `cameras` (main first)."""
+def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...], timeout_s: float = 7200,
+                 render_jobs: int = 1) -> Path:
+    """The demo folder holding at least `count` demos rendered from `cameras` (main first), `render_jobs`
+    demos at a time."""
     folder = demos_dir(cache, ds)
     done = folder / "done.json"
     if done.exists():
@@ -79,7 +81,7 @@ def ensure_demos(cache: Path, ds: DemoSet, count: int, cameras: tuple[str, ...],
         done.unlink()
     cams = ["main", *[c for c in cameras if c != "main"]]
     t0 = time.perf_counter()
-    _cli(demos_args(ds, count, folder, cams), folder.with_suffix(".log"), timeout_s)
+    _cli([*demos_args(ds, count, folder, cams), "--jobs", str(render_jobs)], folder.with_suffix(".log"), timeout_s)
     done.write_text(json.dumps({"count": count, "cameras": cams, "seconds": time.perf_counter() - t0,
                                 "set": ds.model_dump(mode="json")}))
     return folder
@@ -136,7 +138,9 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
     threads = 1 if jobs > 1 else None
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         bar = tqdm(total=len(needs) + len(models), desc="demos+models", disable=not progress, file=sys.stderr)
-        for fut in [pool.submit(ensure_demos, cache, ds, n, cams) for ds, n, cams in needs.values()]:
+        # the cores not taken by other demo sets render this set's demos side by side
+        render_jobs = max(1, (os.cpu_count() or 1) // max(1, min(jobs, len(needs))))
+        for fut in [pool.submit(ensure_demos, cache, ds, n, cams, render_jobs=render_jobs) for ds, n, cams in needs.values()]:
             fut.result()
             bar.update()
         futs = {k: pool.submit(ensure_model, cache, m, threads) for k, m in models.items()}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -63,7 +64,7 @@ def _demo_paths(args, tmp: Path) -> tuple[list[Path], str]:
         return find_demos(args.demos), "given demos"
     from services.scene.demos import generate_demos
 
-    paths = generate_demos(args.task, args.count, tmp, seed=0, carrier=args.carrier)
+    paths = generate_demos(args.task, args.count, tmp, seed=0, carrier=args.carrier, jobs=os.cpu_count() or 1)
     return [Path(p) for p in paths], f"{args.count} generated {args.task} demos ({args.carrier})"
 
 

@@ -83,3 +83,17 @@ def test_lossless_demos_have_no_codec_noise(tmp_path):
     assert small_changes(lossless) < small_changes(mp4) / 3
     with pytest.raises(ValueError, match="codec"):
         generate_demos("stack_blocks", 1, tmp_path, codec="h265")
+
+
+def test_demos_rendered_in_processes_match_serial_ones(tmp_path):
+    kw = dict(seed=4, size=48, max_frames=30, progress=False, codec="lossless", camera=["main", "left"])
+    serial = generate_demos("stack_blocks", 3, tmp_path / "serial", **kw)
+    pooled = generate_demos("stack_blocks", 3, tmp_path / "pooled", jobs=2, **kw)
+    assert [p.name for p in pooled] == [p.name for p in serial] == [f"demo_00{i}.avi" for i in range(3)]
+    for a, b in zip(serial, pooled, strict=True):
+        for cam in ("", "_left"):
+            fa, fb = (read_video(p.with_name(p.stem + cam + ".avi")) for p in (a, b))
+            assert len(fa) == len(fb) > 0 and all(np.array_equal(x, y) for x, y in zip(fa, fb, strict=True))
+        assert a.with_suffix(".json").read_text() == b.with_suffix(".json").read_text()
+    with pytest.raises(ValueError, match="jobs"):
+        generate_demos("stack_blocks", 1, tmp_path, jobs=0)
