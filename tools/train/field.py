@@ -108,6 +108,17 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
         gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
 
+        # The same unsquashed, as the potential signal's error: each view's norm of goal level - potential
+        # (its `converged` needs the goal's within the controller's tolerance and every far place's beyond)
+        def level_norms(c: str, views: np.ndarray) -> np.ndarray:
+            return np.linalg.norm(runners[c].level_gap_from_potential(runners[c].potentials_prepped(views)), axis=1)
+
+        far_levels = np.max([level_norms(c, v.views[c]) for c in cams], axis=0)
+        gap["level"] = {"at_goal": {c: float(level_norms(c, v.goal[c][None])[0]) for c in cams},
+                        "min_2cm_out": float(far_levels[far].min()) if far.any() else None,
+                        "starts_median": (float(np.median(np.max([level_norms(c, v.a[c]) for c in cams], axis=0)))
+                                          if len(v.a[cams[0]]) else None)}
+
     n = len(v.a[cams[0]])
     moves = []
     if n:
@@ -271,6 +282,12 @@ def _format_gap(gap: dict | None) -> str:
         return ""
     at = ", ".join(f"{c} {v:+.2f}" for c, v in gap["at_goal"].items())
     out = "" if gap["min_2cm_out"] is None else f", at least {gap['min_2cm_out']:.2f} from 2 cm out"
+    level = gap.get("level")
+    if level:
+        out += ("; level gap |goal level - potential| at the goal "
+                + ", ".join(f"{c} {v:.2f}" for c, v in level["at_goal"].items())
+                + ("" if level["min_2cm_out"] is None else f", at least {level['min_2cm_out']:.2f} from 2 cm out")
+                + ("" if level["starts_median"] is None else f", {level['starts_median']:.2f} at the starts (median)"))
     return f"; goal gap R(x -> goal) at the goal {at}{out}"
 
 

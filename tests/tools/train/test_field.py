@@ -35,6 +35,12 @@ class CentroidOracle:
     def to_goal_prepped(self, pb):
         return np.repeat(np.tanh(0.0 - self._potential(pb))[:, None], 3, 1)
 
+    def potentials_prepped(self, pb):
+        return np.repeat(self._potential(pb)[:, None], 3, 1)
+
+    def level_gap_from_potential(self, p):
+        return self.goal_level - p
+
 
 def _goal_px():
     from services.scene import Renderer, SceneSpec, World
@@ -56,6 +62,10 @@ def test_field_check_finds_the_optimum_of_a_known_field():
     assert "maximum 0.0 cm from the goal" in format_field(right)
     gap = right["goal_gap"]  # R(x -> goal): nothing left at the goal, something from every place 2 cm out
     assert gap["at_goal"] == {"main": 0.0, "left": 0.0} and gap["min_2cm_out"] > 0.1, gap
+    level = gap["level"]  # the same unsquashed, as the potential signal's error norm: it grows with the distance
+    assert level["at_goal"] == {"main": 0.0, "left": 0.0}, level
+    assert level["starts_median"] > level["min_2cm_out"] > np.arctanh(gap["min_2cm_out"]) - 1e-6, level
+    assert "level gap |goal level - potential| at the goal main 0.00" in format_field(right)
     # aim 40 px to the right of the goal in both views: the optimum moves off the goal
     off = field_check({c: CentroidOracle(goal[c] + (40, 0)) for c in goal}, grid=grid, starts=3)
     assert off["max_offset_cm"] >= 2.0 and off["above_goal_share"] > 0.0, off
