@@ -13,8 +13,8 @@ from tools.eval.plan import ROBOT_NAMES
 DESCRIPTION = """\
 Plan the rows of the paper's tables and measure today's recipe beside the paper's method. Table I:
 four tasks x {paper: the method as written (camera main, gray whole frames); hand: today's recipe
-(bare-hand demos, cameras main and left, `eyehand train`'s defaults, carrier-hidden demos where a
-task's colour is too pale for object-centred input); tool: the same on gripper-tool demos;
+(bare-hand demos, cameras main and left, `eyehand train`'s and the controller's defaults, scene-hidden
+demos and cameras where a task's colour is too pale for focus colours); tool: the same on gripper-tool demos;
 engineered: the colour-blob baseline}, plus stack_blocks with more demos. Table II: seven variations
 of stack_blocks. Table III: plug_in and stack_blocks with 1, 5, 11 demos, each on independent demo
 draws. The ablation switches one change from the paper back per row; the camera rows compare one
