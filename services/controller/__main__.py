@@ -81,10 +81,10 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                         "with a goal level), or auto: the potential where the models tell their goal level, else the "
                         "reward (default %(default)s)")
     g.add_argument("--level-tolerance", type=float, default=ControllerSettings.model_fields["level_tolerance"].default,
-                   help="learned potential: converged when every view's error (the mean of its outputs' goal level - potential) is within this (default %(default)s)")
+                   help="learned potential: converged when every view's error norm is within this (default %(default)s)")
     g.add_argument("--level-optimum", type=float, default=ControllerSettings.model_fields["level_optimum"].default,
                    help="learned potential: where no step gains any more, converged when the best pose's error "
-                        "is within this in every view, else no_progress (default %(default)s; 0: never)")
+                        "norm is within this in every view, else no_progress (default %(default)s; 0: never)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 

@@ -39,12 +39,10 @@ class ControllerSettings(BaseModel):
         "auto", description="learned: servo on the reward R(a -> b) (the paper's), or on each view's goal level - "
         "potential as an error to drive to zero (needs models with a goal level), or auto: the potential where "
         "the models have a goal level, else the reward")
-    # a view's error is the mean of its outputs' level gaps: 0.15 and 0.45 are the norms of three
-    # outputs' 0.3 and 0.8 (the thresholds before the mean) where the outputs agree
-    level_tolerance: float = Field(0.15, gt=0, description="learned potential: converged when every view's error "
-                                   "(the mean of its outputs' goal level - potential) is within this")
-    level_optimum: float = Field(0.45, ge=0, description="learned potential: where no step gains any more, converged "
-                                 "when the best pose's error is within this in every view (0: never)")
+    level_tolerance: float = Field(0.3, gt=0, description="learned potential: converged when every view's error "
+                                   "norm is within this")
+    level_optimum: float = Field(0.8, ge=0, description="learned potential: where no step gains any more, converged "
+                                 "when the best pose's error norm is within this in every view (0: never)")
     uvs: UVSSettings = UVSSettings()
     autostart: bool = Field(True, description="start servoing as soon as a robot is there (else wait for a start goal)")
     move_timeout_s: float = Field(10.0, gt=0, le=600, description="longest wait for a command to settle")

@@ -140,12 +140,7 @@ class LearnedPotentialTaskFunction:
     of a few centimetres, so a J probed from it holds only signs and the servo re-probed it after every
     bad step; the potential does not saturate, so one J0 and Broyden's updates carry the run.
 
-    Each view's error is the mean of its outputs' level gaps, one number a view: the field check's
-    score (and the reward's) is that mean, which rises toward the goal from every start it measured,
-    while the outputs one by one need not (driving all of them to their levels in least squares
-    stalled 10-15 cm out, where one output's gain is another's loss: make demo's draw, session 19).
-
-    ``tolerance``: converged when every view's error is within it; ``optimum_error``: where no
+    ``tolerance``: converged when every view's error norm is within it; ``optimum_error``: where no
     step gains any more, converged when the best pose's is within it (UVSSettings.optimum_error): at
     the goal a view's error keeps a floor, since the robot's view of the goal need not score the
     demos' goal level."""
@@ -168,9 +163,7 @@ class LearnedPotentialTaskFunction:
                              "(the reward service sent no level_gap): retrain them with eyehand train, or servo on "
                              "the reward")
         self._error = {k: v for k, v in self._error.items() if k == tuple(a.seqs)}  # a's is the one still needed
-        level = np.asarray(level, float)
-        views = len(b.seqs) if len(b.seqs) and len(level) % len(b.seqs) == 0 else 1
-        self._error[tuple(b.seqs)] = level.reshape(views, -1).mean(1)
+        self._error[tuple(b.seqs)] = np.asarray(level, float)
 
     def start(self, rig: Rig, first: Capture) -> int:
         rig.reward(first, first)
@@ -202,10 +195,9 @@ class AutoLearnedTaskFunction:
     def start(self, rig: Rig, first: Capture) -> int:
         d = self._reward.start(rig, first)  # R(a -> a): its reply tells whether level gaps come
         self.chosen = self._potential if getattr(rig, "last_level_gap", None) is not None else self._reward
-        log.info("servoing on the learned %s", "potential" if self.chosen is self._potential else "reward")
         if self.chosen is self._potential:
             self._potential.note(rig, first, first)
-            return len(self._potential.desired(first))  # one error a view
+        log.info("servoing on the learned %s", "potential" if self.chosen is self._potential else "reward")
         return d
 
     @property

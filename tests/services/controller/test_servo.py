@@ -140,7 +140,7 @@ def test_the_potential_servo_needs_one_j0_where_the_reward_saturates_and_stops_a
 
     settings = UVSSettings(refine=True, max_steps=60)
     pot = run_servo(LevelRig(), LearnedPotentialTaskFunction(tolerance=0.3, optimum_error=1.0), settings)
-    # per view (the mean of its outputs) 0.3 + px / 4 <= 1: within 2.8 px of the goal, checked against the truth
+    # per view sqrt(3) (0.3 + px / 4) <= 1: within 1.1 px of the goal, checked against the truth
     assert pot.stop_reason == "converged" and pot.end.pixel_error < 1.2
     assert pot.probe_kinds == {"j0": 4}  # one J0, no re-probes: Broyden carries the run
     reward = run_servo(LevelRig(), LearnedTaskFunction(), settings)
