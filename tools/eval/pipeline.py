@@ -14,6 +14,7 @@ import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -112,8 +113,6 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         raise PipelineError(str(e)) from e
     t_prep = time.perf_counter() - t0
 
-    fields = row_fields(plan, model_paths, cache, progress=progress)
-
     def goal_images(row: RowSpec) -> list[Path]:
         if row.goal_demos is None:
             return []
@@ -126,11 +125,17 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
             f.unlink()
     run_id = time.strftime("%Y%m%d-%H%M%S")
     rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, model_paths)
-    try:
-        trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=jobs, progress=progress,
-                          trial_timeout_s=trial_timeout_s, goal_images=goal_images, row_cache=None if rerun else rows)
-    except EvalError as e:
-        raise PipelineError(str(e)) from e
+    # The field checks only feed the report: they run beside the trials (lockstep trials do not
+    # depend on the machine's load), on the core a finished row leaves free.
+    with ThreadPoolExecutor(max_workers=1) as side:
+        fields_done = side.submit(row_fields, plan, model_paths, cache, progress=False)
+        try:
+            trials = run_plan(plan, model_paths, cache / "logs" / run_id, frames_dir, jobs=jobs, progress=progress,
+                              trial_timeout_s=trial_timeout_s, goal_images=goal_images,
+                              row_cache=None if rerun else rows)
+        except EvalError as e:
+            raise PipelineError(str(e)) from e
+        fields = fields_done.result()
     wall = time.perf_counter() - t0
     for t in trials:
         for k, p in t.frames.items():
