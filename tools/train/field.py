@@ -103,21 +103,24 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
     # no place 2 cm or more away may come as near, or the servo's `converged` is not the goal's.
     gap = None
     if all(getattr(r, "goal_level", None) is not None for r in runners.values()):
-        gap_here = {c: float(runners[c].to_goal_prepped(v.goal[c][None]).mean()) for c in cams}
-        view_gaps = np.max([runners[c].to_goal_prepped(v.views[c]).mean(1) for c in cams], axis=0)
+        # each frame's potential once; the gap R(x -> goal) is its tanh'd distance to the goal level
+        pot_goal = {c: runners[c].potentials_prepped(v.goal[c][None]) for c in cams}
+        pot_views = {c: runners[c].potentials_prepped(v.views[c]) for c in cams}
+        gap_here = {c: float(runners[c].gap_from_potential(pot_goal[c]).mean()) for c in cams}
+        view_gaps = np.max([runners[c].gap_from_potential(pot_views[c]).mean(1) for c in cams], axis=0)
         far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
         gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
 
         # The same unsquashed, as the potential signal's error: each view's norm of goal level - potential
         # (its `converged` needs the goal's within the controller's tolerance and every far place's beyond)
-        def level_norms(c: str, views: np.ndarray) -> np.ndarray:
-            return np.linalg.norm(runners[c].level_gap_from_potential(runners[c].potentials_prepped(views)), axis=1)
+        def level_norms(c: str, potentials: np.ndarray) -> np.ndarray:
+            return np.linalg.norm(runners[c].level_gap_from_potential(potentials), axis=1)
 
-        far_levels = np.max([level_norms(c, v.views[c]) for c in cams], axis=0)
-        gap["level"] = {"at_goal": {c: float(level_norms(c, v.goal[c][None])[0]) for c in cams},
+        far_levels = np.max([level_norms(c, pot_views[c]) for c in cams], axis=0)
+        starts = [level_norms(c, runners[c].potentials_prepped(v.a[c])) for c in cams] if len(v.a[cams[0]]) else None
+        gap["level"] = {"at_goal": {c: float(level_norms(c, pot_goal[c])[0]) for c in cams},
                         "min_2cm_out": float(far_levels[far].min()) if far.any() else None,
-                        "starts_median": (float(np.median(np.max([level_norms(c, v.a[c]) for c in cams], axis=0)))
-                                          if len(v.a[cams[0]]) else None)}
+                        "starts_median": None if starts is None else float(np.median(np.max(starts, axis=0)))}
 
     n = len(v.a[cams[0]])
     moves = []

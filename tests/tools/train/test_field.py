@@ -32,11 +32,11 @@ class CentroidOracle:
     def rewards_prepped(self, pa, pb):
         return np.repeat(np.tanh(self._potential(pb) - self._potential(pa))[:, None], 3, 1)
 
-    def to_goal_prepped(self, pb):
-        return np.repeat(np.tanh(0.0 - self._potential(pb))[:, None], 3, 1)
-
     def potentials_prepped(self, pb):
         return np.repeat(self._potential(pb)[:, None], 3, 1)
+
+    def gap_from_potential(self, p):
+        return np.tanh(self.goal_level - p)
 
     def level_gap_from_potential(self, p):
         return self.goal_level - p
