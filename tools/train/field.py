@@ -30,6 +30,10 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+ROUNDING = 1e-5
+"""Scores within this of the goal's 0 are ties: a network's float32 output is exact to about 1e-6."""
+
+
 @dataclass(frozen=True)
 class FieldGrid:
     """Places around the goal: x, y in [-half, +half], z in [0, +half] (metres, `points` per axis in x, y)."""
@@ -86,17 +90,30 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
     cams = list(runners)
     v = field_views(runners, task, robot, grid, starts, step_m, seed, variation, cache_dir)
 
-    def score(frm: dict[str, np.ndarray], to: dict[str, np.ndarray]) -> np.ndarray:
+    sets = {"goal": {c: v.goal[c][None] for c in cams}, "views": v.views, "a": v.a, "fwd": v.fwd, "back": v.back}
+    state = all(r.model.input == "state" for r in runners.values())
+    # state input: each frame's potential once, R(a -> b) = tanh(p(b) - p(a)) (a pass over each pair's
+    # two frames cost the check as much again as the grid has places)
+    pot = {k: {c: runners[c].potentials_prepped(f[c]) for c in cams} for k, f in sets.items()} if state else None
+
+    def score(frm: str, to: str) -> np.ndarray:
+        """The cameras' summed mean reward R(a -> b) of the frame sets' rows (a one-row set: its frame to each)."""
         total = 0.0
         for c in cams:
-            total = total + runners[c].rewards_prepped(frm[c], to[c]).mean(1)
+            if state:
+                r = runners[c].reward_from_potentials(pot[frm][c], pot[to][c])
+            else:
+                a, b = sets[frm][c], sets[to][c]
+                r = runners[c].rewards_prepped(np.repeat(a, len(b), 0) if len(a) == 1 < len(b) else a, b)
+            total = total + r.mean(1)
         return np.asarray(total)
 
     offsets = v.offsets
-    scores = score({c: np.repeat(v.goal[c][None], len(offsets), 0) for c in cams}, v.views)
+    scores = score("goal", "views")
     best = int(np.argmax(scores))
-    # The goal itself scores exactly 0 (R(a -> a) = 0): it wins unless some place scores above it.
-    at_goal = scores[best] <= 0
+    # The goal itself scores 0 (R(a -> a) = 0): it wins unless some place scores above it by more than
+    # float32 rounding (the goal's potential, computed in a batch of its own, differs in the last bits).
+    at_goal = scores[best] <= ROUNDING
     best_off = np.zeros(3) if at_goal else offsets[best]
 
     # The goal gap R(x -> goal) (models with a goal level): near 0 for the robot at the goal, and
@@ -104,10 +121,9 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
     gap = None
     if all(getattr(r, "goal_level", None) is not None for r in runners.values()):
         # each frame's potential once; the gap R(x -> goal) is its tanh'd distance to the goal level
-        pot_goal = {c: runners[c].potentials_prepped(v.goal[c][None]) for c in cams}
-        pot_views = {c: runners[c].potentials_prepped(v.views[c]) for c in cams}
-        gap_here = {c: float(runners[c].gap_from_potential(pot_goal[c]).mean()) for c in cams}
-        view_gaps = np.max([runners[c].gap_from_potential(pot_views[c]).mean(1) for c in cams], axis=0)
+        pot = pot or {k: {c: runners[c].potentials_prepped(sets[k][c]) for c in cams} for k in ("goal", "views", "a")}
+        gap_here = {c: float(runners[c].gap_from_potential(pot["goal"][c]).mean()) for c in cams}
+        view_gaps = np.max([runners[c].gap_from_potential(pot["views"][c]).mean(1) for c in cams], axis=0)
         far = np.linalg.norm(offsets, axis=1) >= 0.02 - 1e-9
         gap = {"at_goal": gap_here, "min_2cm_out": float(view_gaps[far].min()) if far.any() else None}
 
@@ -116,18 +132,14 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         def level_norms(c: str, potentials: np.ndarray) -> np.ndarray:
             return np.linalg.norm(runners[c].level_gap_from_potential(potentials), axis=1)
 
-        far_levels = np.max([level_norms(c, pot_views[c]) for c in cams], axis=0)
-        starts = [level_norms(c, runners[c].potentials_prepped(v.a[c])) for c in cams] if len(v.a[cams[0]]) else None
-        gap["level"] = {"at_goal": {c: float(level_norms(c, pot_goal[c])[0]) for c in cams},
+        far_levels = np.max([level_norms(c, pot["views"][c]) for c in cams], axis=0)
+        starts = [level_norms(c, pot["a"][c]) for c in cams] if len(v.a[cams[0]]) else None
+        gap["level"] = {"at_goal": {c: float(level_norms(c, pot["goal"][c])[0]) for c in cams},
                         "min_2cm_out": float(far_levels[far].min()) if far.any() else None,
                         "starts_median": None if starts is None else float(np.median(np.max(starts, axis=0)))}
 
     n = len(v.a[cams[0]])
-    moves = []
-    if n:
-        r = score({c: np.concatenate([v.a[c], v.a[c]]) for c in cams},
-                  {c: np.concatenate([v.fwd[c], v.back[c]]) for c in cams})
-        moves = [[float(r[i]), float(r[n + i])] for i in range(n)]
+    moves = [[float(f), float(b)] for f, b in zip(score("a", "fwd"), score("a", "back"), strict=True)] if n else []
     toward_wins = [f > b for f, b in moves]
     out = {
         "task": task,
@@ -138,7 +150,7 @@ def field_check(runners: Mapping, task: str | None = None, robot: str = "arm6", 
         "max_offset_cm": float(np.linalg.norm(best_off) * 100),
         "max_at_cm": [float(x * 100) for x in best_off],
         "max_score": float(max(scores[best], 0.0)),
-        "above_goal_share": float(np.mean(scores > 0)),
+        "above_goal_share": float(np.mean(scores > ROUNDING)),
         "toward_share": float(np.mean(toward_wins)) if toward_wins else None,
         "starts": len(toward_wins),
         "step_cm": step_m * 100,

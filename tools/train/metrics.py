@@ -62,16 +62,30 @@ def reward_vectors(
     return np.concatenate(out)
 
 
+@torch.inference_mode()
+def _pair_scorer(model: TaskFunction, frames: torch.Tensor, batch: int = 256):
+    """``score(ia, ib)`` -> R(frames[ia] -> frames[ib]) (n, d). A state-input model scores each frame once,
+    R(a -> b) = tanh(g(b) - g(a)) from the potentials: every pair of a demo for the price of its frames,
+    where scoring each pair ran the network over both of its frames (this check took longer than an
+    epoch of training)."""
+    if model.input != "state":
+        return lambda ia, ib: reward_vectors(model, frames, ia, ib, batch)
+    dev = next(model.parameters()).device
+    pot = [model.potential(frames[i : i + batch].to(dev)).float().cpu().numpy() for i in range(0, len(frames), batch)]
+    pot = np.concatenate(pot) if pot else np.zeros((0, model.d), np.float32)
+    return lambda ia, ib: np.tanh(pot[np.asarray(ib, np.int64)] - pot[np.asarray(ia, np.int64)])
+
+
 def demo_metrics(
     model: TaskFunction, demo: Demo, gap: int, steps: Sequence[int] = STEPS, full: bool = True
 ) -> dict:
-    frames = torch.from_numpy(demo.frames)
+    score = _pair_scorer(model, torch.from_numpy(demo.frames))
     n = len(demo)
     out: dict = {"name": demo.name, "frames": n}
     t = np.arange(max(n - gap, 0))
     if len(t):
-        fwd = reward_vectors(model, frames, t, t + gap)
-        bwd = reward_vectors(model, frames, t + gap, t)
+        fwd = score(t, t + gap)
+        bwd = score(t + gap, t)
         good = fwd.mean(1) > bwd.mean(1)
         out["rank_hits"] = int(np.sum(good))
         out["rank_n"] = len(t)
@@ -90,8 +104,8 @@ def demo_metrics(
         ts = np.arange(max(n - s, 0))
         if not len(ts):
             continue
-        f = reward_vectors(model, frames, ts, ts + s).mean(1)
-        b = reward_vectors(model, frames, ts + s, ts).mean(1)
+        f = score(ts, ts + s).mean(1)
+        b = score(ts + s, ts).mean(1)
         step_fwd[s] = f
         out[f"step{s}_hits"] = int(np.sum(f > b))
         out[f"step{s}_n"] = len(ts)
@@ -102,7 +116,7 @@ def demo_metrics(
         out["graded_n"] = m
     if n >= 3:
         ta = np.arange(n - 1)
-        rtg = reward_vectors(model, frames, ta, np.full_like(ta, n - 1)).mean(1)
+        rtg = score(ta, np.full_like(ta, n - 1)).mean(1)
         remaining = 1.0 - demo.progress[: n - 1]
         out["kendall_direct"] = kendall_tau_b(rtg, remaining)
         if 1 in step_fwd:

@@ -1,5 +1,7 @@
 """The field check on real robot renders, with an oracle task function whose optimum is known."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -10,13 +12,15 @@ from tools.train.field import FieldGrid, field_check, format_field
 class CentroidOracle:
     """Scores a frame by how close the red block's centroid is to a chosen pixel: its optimum is
     wherever the block shows at that pixel in this camera. A stand-in for a trained model with the
-    same interface (prep, rewards_prepped, metadata, settings), so the check's arithmetic is what is tested."""
+    same interface (prep, rewards_prepped, metadata, settings), so the check's arithmetic is what is tested.
+    `input` "state" has the check score each frame's potential once, "change" every pair."""
 
     settings = PreprocessSettings()  # whole frames, the robot in view
 
-    def __init__(self, aim_px):
+    def __init__(self, aim_px, input="state"):
         self.aim = np.asarray(aim_px, float)
         self.metadata = {"task": "stack_blocks", "source_size": [580, 580]}
+        self.model = SimpleNamespace(input=input)
 
     def prep(self, rgb):
         red = (rgb[..., 0] > 120) & (rgb[..., 1] < 70) & (rgb[..., 2] < 70)
@@ -34,6 +38,9 @@ class CentroidOracle:
 
     def potentials_prepped(self, pb):
         return np.repeat(self._potential(pb)[:, None], 3, 1)
+
+    def reward_from_potentials(self, pa, pb):
+        return np.tanh(pb - pa)
 
     def gap_from_potential(self, p):
         return np.tanh(self.goal_level - p)
@@ -71,6 +78,10 @@ def test_field_check_finds_the_optimum_of_a_known_field():
     assert off["max_offset_cm"] >= 2.0 and off["above_goal_share"] > 0.0, off
     g = off["goal_gap"]  # the goal is no longer where nothing is left: places 2 cm or more out have less
     assert min(g["at_goal"].values()) > 0.1 and g["min_2cm_out"] < min(g["at_goal"].values()), g
+    # scoring every pair (a change-input model) finds the same field as scoring each frame once
+    by_pairs = field_check({c: CentroidOracle(goal[c] + (40, 0), input="change") for c in goal}, grid=grid, starts=3)
+    assert by_pairs["max_at_cm"] == off["max_at_cm"] and by_pairs["above_goal_share"] == off["above_goal_share"]
+    assert by_pairs["toward_share"] == off["toward_share"], (by_pairs, off)
 
 
 def _model_runner(seed: int, size: int = 32):

@@ -32,3 +32,17 @@ def test_evaluate_reports_every_diagnostic(square_demos, tmp_path):
     assert set(m["step_rank"]) == {"1", "2", "4", "8"}
     assert len(m["per_demo"]) == 2
     assert "ranking R+>R-" in format_metrics(m)
+
+
+def test_a_state_model_is_scored_from_each_frames_potential_as_by_its_pairs():
+    """The diagnostics of a state-input model score each frame once; every pair's reward is what
+    scoring the pair itself gives (dropout off), so the figures do not depend on which way was used."""
+    from tools.train.metrics import _pair_scorer, reward_vectors
+
+    torch.manual_seed(0)
+    model = TaskFunction(3, 3, 32, input="state", dropout=0.3).eval()
+    frames = torch.randint(0, 256, (12, 3, 32, 32), dtype=torch.uint8)
+    ia, ib = np.array([0, 3, 5, 11, 2]), np.array([1, 3, 0, 4, 11])
+    by_potential = _pair_scorer(model, frames)(ia, ib)
+    assert np.allclose(by_potential, reward_vectors(model, frames, ia, ib), atol=1e-5)
+    assert np.all(by_potential[1] == 0)  # a frame to itself
