@@ -289,6 +289,7 @@ class ServoSummary(BaseModel):
     pixel_error: float | None = Field(None, ge=0)
     error_3d_m: float | None = Field(None, ge=0)
     timings: dict[Name, SectionTiming] = Field(default_factory=dict, max_length=16)  # per cycle section
+    fallback_after: int | None = Field(None, ge=0)  # servo steps after which the fallback signal took over
 
 
 # waiting_peers: a robot is there, but not yet (or no longer) the cameras or reward service the servo needs.

@@ -182,7 +182,8 @@ class LearnedPotentialTaskFunction:
 
 class AutoLearnedTaskFunction:
     """The potential where the reward service sends level gaps (models with a goal level and state
-    input), else the reward: chosen at the start of each run from the first reply."""
+    input), else the reward: chosen at the start of each run from the first reply. A potential run
+    that stalls goes on on the reward (``fallback``)."""
 
     needs_images = False
     goal_valid = True
@@ -216,6 +217,12 @@ class AutoLearnedTaskFunction:
 
     def to_goal(self, rig: Rig) -> np.ndarray | None:
         return self.chosen.to_goal(rig) if self.chosen is self._reward else None
+
+    def fallback(self) -> LearnedTaskFunction | None:
+        """Where the potential found no way on (run_servo), the reward: far from the goal the
+        least-squares step on every output of every view can stall where the reward still climbs
+        (make demo's far starts, reports/services19). None where the run was on the reward."""
+        return self._reward if self.chosen is self._potential else None
 
 
 def learned_task_function(signal: str, *, level_tolerance: float, level_optimum: float):
@@ -274,6 +281,8 @@ class ServoResult:
     """Probe moves by purpose (UVS.probe_kinds): where the J0 robot time went."""
     warm_start: WarmStart | None = None
     """The J the servo started servoing with, to warm-start the next run; None unless it converged."""
+    fallback_after: int | None = None
+    """Servo steps after which the task function's fallback took over (run_servo); None: it did not."""
 
     def move_kinds(self) -> dict[str, int]:
         """Robot moves by kind: probe (J0 and checks), step (servo steps), return (undo and back to best)."""
@@ -300,7 +309,7 @@ class ServoResult:
             stop_reason=self.stop_reason, steps=self.steps, moves=self.moves, j0_moves=self.j0_moves,
             j0_time_s=self.j0_time_s, reestimates=self.reestimates, wall_s=self.wall_s,
             j0_source=self.j0_source, move_kinds=self.move_kinds(), probe_kinds=self.probe_kinds,
-            robot_time_s=self.records[-1].robot_time_s if self.records else 0.0,
+            robot_time_s=self.records[-1].robot_time_s if self.records else 0.0, fallback_after=self.fallback_after,
             time_to_success_s=self.time_to_success_s(),
             start_pixel_error=None if self.start is None else self.start.pixel_error,
             start_error_3d_m=None if self.start is None else self.start.error_3d_m,
@@ -340,6 +349,10 @@ class RobotClock:
         return self.t
 
 
+FALLBACK_STOPS = ("no_progress", "singular_jacobian")
+"""Stops of a run that found no way on, after which a task function's ``fallback()`` takes over."""
+
+
 def run_servo(
     rig: Rig,
     task_function: TaskFunction,
@@ -352,7 +365,39 @@ def run_servo(
     """Servo until the UVS stops (converged, no progress, max steps, lost view) or `should_stop()`.
 
     ``warm_start``: the J0 of an earlier run; used (after a one-move check) when it was measured on
-    the same robot, task joints, target kind and observation size."""
+    the same robot, task joints, target kind and observation size. A task function with a
+    ``fallback()`` (``--learned-signal auto``: the potential, then the reward) hands a run that
+    stopped with no way on (FALLBACK_STOPS) to the task function it returns, from the pose the run
+    went back to, for the servo steps left: one result, its moves and robot time over both."""
+    clock = RobotClock()
+    first = _run_phase(rig, task_function, settings, clock, 0, should_stop, on_move, warm_start)
+    fallback = getattr(task_function, "fallback", None)
+    rest = settings.max_steps - first.steps
+    if fallback is None or first.stop_reason not in FALLBACK_STOPS or rest < 1 or should_stop():
+        return first
+    then = fallback()
+    if then is None:
+        return first
+    log.info("%s after %d steps: servoing on with the learned %s", first.stop_reason, first.steps, then.target)
+    second = _run_phase(rig, then, settings.model_copy(update={"max_steps": rest}), clock, first.moves,
+                        should_stop, on_move, None)
+    return ServoResult(
+        stop_reason=second.stop_reason, steps=first.steps + second.steps, moves=first.moves + second.moves,
+        j0_moves=first.j0_moves + second.j0_moves, j0_time_s=first.j0_time_s + second.j0_time_s,
+        reestimates=first.reestimates + second.reestimates, records=first.records + second.records,
+        timings=second.timings, start=first.start, end=second.end, wall_s=first.wall_s + second.wall_s,
+        j0_source=first.j0_source,
+        probe_kinds={k: first.probe_kinds.get(k, 0) + second.probe_kinds.get(k, 0)
+                     for k in first.probe_kinds.keys() | second.probe_kinds.keys()},
+        fallback_after=first.steps,
+        # the first phase's J0 is not what this run ended on; the next run probes its own
+        warm_start=None)
+
+
+def _run_phase(rig: Rig, task_function: TaskFunction, settings: UVSSettings, clock: RobotClock, moves: int,
+               should_stop: Callable[[], bool], on_move: Callable[[UVS, StepRecord], None] | None,
+               warm_start: WarmStart | None) -> ServoResult:
+    """One UVS run of `task_function` on `clock` (robot time so far), its moves numbered after `moves`."""
     t_wall = time.perf_counter()
     desc = rig.robot()
     idx = desc.task_index
@@ -366,7 +411,7 @@ def run_servo(
         return ServoResult(stop_reason="lost_view", steps=0, moves=0, j0_moves=0, j0_time_s=0.0, reestimates=0,
                            start=start, end=start, wall_s=time.perf_counter() - t_wall)
     settings = settings.model_copy(update={"target": task_function.target, **getattr(task_function, "uvs_overrides", {})})
-    clock = RobotClock()
+    moves0 = moves
     key = warm_key(desc, task_function.target, d)
     # Error target only: a feature Jacobian carries over between nearby starts. A learned reward's J0
     # is the direction to the goal from the pose it was probed at; from another start, one progressing
@@ -386,7 +431,6 @@ def run_servo(
     j0: np.ndarray | None = None
     start = rig.truth()
     records: list[StepRecord] = []
-    moves = 0
     timer = CycleTimer()
     while not should_stop():
         t0 = time.perf_counter()
@@ -446,7 +490,7 @@ def run_servo(
         a = b
     if uvs.phase != "done":
         uvs.stop("stopped")
-    return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves, j0_moves=uvs.j0_moves,
+    return ServoResult(stop_reason=uvs.stop_reason or "stopped", steps=uvs.step, moves=moves - moves0, j0_moves=uvs.j0_moves,
                        j0_time_s=uvs.j0_time_s, reestimates=uvs.reestimates, records=records,
                        timings=timer.summary(), start=start, end=rig.truth(), wall_s=time.perf_counter() - t_wall,
                        j0_source=uvs.j0_source, probe_kinds=dict(uvs.probe_kinds),

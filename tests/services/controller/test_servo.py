@@ -163,6 +163,37 @@ def test_auto_servos_on_the_potential_where_the_models_send_level_gaps_else_on_t
         learned_task_function("gradient", level_tolerance=0.3, level_optimum=0.8)
 
 
+class StallRig(PotentialRig):
+    """PotentialRig whose level gap is flat (5 everywhere) more than 20 px from the goal, as a
+    potential that tells nothing far out: the potential servo finds no way on there, the reward does."""
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        r = super().reward(a, b)
+        px = float(np.linalg.norm(self.f(self.states[b.seqs[0]]) - self.GOAL))
+        self.last_level_gap = np.full(3, 5.0 if px > 20 else px / 4.0)
+        return r
+
+
+def test_auto_goes_on_on_the_reward_where_the_potential_finds_no_way_on():
+    from services.controller.servo import LearnedPotentialTaskFunction, learned_task_function
+
+    settings = UVSSettings(refine=True, max_steps=60)
+    alone = run_servo(StallRig(), LearnedPotentialTaskFunction(tolerance=0.3, optimum_error=1.0), settings)
+    assert alone.stop_reason in ("no_progress", "singular_jacobian") and alone.end.pixel_error > 20
+    auto = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
+    res = run_servo(StallRig(), auto, settings)
+    assert res.fallback_after == alone.steps and res.stop_reason == "converged"
+    assert res.end.pixel_error < 0.2 * 40 * 1.1  # the reward's goal gap, checked against the truth
+    # one run: moves, steps and robot time over both signals, the moves numbered on
+    assert res.moves == len(res.records) > alone.moves and res.steps <= settings.max_steps
+    assert [r.move for r in res.records] == list(range(1, res.moves + 1))
+    assert all(b.robot_time_s >= a.robot_time_s for a, b in zip(res.records, res.records[1:], strict=False))
+    assert res.summary().fallback_after == alone.steps
+    # a run that ends at its goal on the potential needs no fallback
+    on_level = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
+    assert run_servo(LevelRig(), on_level, settings).fallback_after is None
+
+
 def test_the_potential_servo_refuses_models_without_a_level_gap():
     from services.controller.servo import LearnedPotentialTaskFunction, ServoError
 
