@@ -127,7 +127,10 @@ def test_a_flood_of_queries_for_frames_that_never_come_does_not_delay_real_ones(
         p50, p99 = np.percentile(took, [50, 99])
         print(f"real queries during a flood of {len(pending)} queries for missing frames ({busy} answered busy): "
               f"p50 {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms, max {max(took) * 1e3:.1f} ms")
-        assert p99 < 0.5 and p50 < 0.05, took  # was ~0.5 s per hostile query just ahead, one at a time: real ones timed out
+        # Not a speed target (the machine may be busy: p50 measured 5-140 ms): a query for a frame just
+        # ahead waits up to 0.5 s for it, and when those were answered one at a time every real query
+        # queued behind them for seconds and timed out. Under half that wait, none queued behind one.
+        assert p99 < 1.0 and p50 < 0.25, took
         assert bus.query(K.reward_pair(bus.rig), real, RewardPairReply, timeout=5).ok  # still serving
 
 
