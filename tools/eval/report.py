@@ -110,7 +110,11 @@ def build_tables(results: dict) -> list[Table]:
         info = [results["models"].get(m, {}) for m in row["model_keys"]]
         rank = ", ".join(f"{i['rank_share']:.2f} ({i.get('epochs')} epochs{', time budget hit' if i.get('stopped_by_time_budget') else ''})"
                          for i in info if i.get("rank_share") is not None) or "-"
-        rows.append([label, ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items())),
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(st.stop_reasons.items()))
+        fell_back = sum(t.get("fallback_after") is not None for t in mine)
+        if fell_back:
+            stops += f" ({fell_back} on the reward after the potential stalled)"
+        rows.append([label, stops,
                      ", ".join(f"{k}: {v}" for k, v in failure_kinds(mine).items()) or "-",
                      f"{sum(t['moves'] for t in mine) / max(st.n, 1):.0f}", *servo_cost(mine), probe_split(mine),
                      f"{st.wall_s:.1f}", rank,

@@ -64,6 +64,7 @@ class TrialResult:
     j0_moves: int = 0
     j0_time_s: float = 0.0
     probe_kinds: dict[str, int] = field(default_factory=dict)  # probe moves by purpose (j0, reprobe, check, ...)
+    fallback_after: int | None = None  # servo steps after which the reward took over from the stalled potential
     reestimates: int = 0
     wall_s: float = 0.0
     message: str = ""
@@ -256,7 +257,7 @@ class RowRig:
             s = res.summary = end.summary
             res.steps, res.moves = s.steps, s.moves
             res.j0_moves, res.j0_time_s, res.reestimates = s.j0_moves, s.j0_time_s, s.reestimates
-            res.probe_kinds = dict(s.probe_kinds)
+            res.probe_kinds, res.fallback_after = dict(s.probe_kinds), s.fallback_after
         else:
             res.message = end.message
             res.steps, res.moves = end.step, len(points)

@@ -179,3 +179,16 @@ def test_compare_gives_each_entry_and_each_runs_mean_and_worst():
     assert "|  | stack_blocks: hand, 11 demos, draw 2 | 4/10 | 0/10 | 7/10 | 10 (3) |" in out
     assert "| a | ? | 3 | 6.3 (4) | 0.0 (0) | 8.0 (7) |" in out
     assert "| b | ? | 1 | 2.0 (2) | 0.0 (0) | 3.0 (3) |" in out  # rows without trials left out
+
+
+def test_details_count_the_trials_that_went_on_on_the_reward():
+    from tools.eval.report import build_tables
+
+    results = synthetic_results(RUN)
+    row = results["trials"][0]["row"]
+    for t in [t for t in results["trials"] if t["row"] == row][:2]:
+        t["fallback_after"] = 12
+    details = next(t for t in build_tables(results) if t.key == "details")
+    stops = {k: r[1] for k, r in zip(details.row_keys, details.rows, strict=True)}
+    assert stops[row].endswith("(2 on the reward after the potential stalled)")
+    assert not any("stalled" in v for k, v in stops.items() if k != row)
