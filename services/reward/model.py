@@ -182,13 +182,20 @@ class TaskFunction(nn.Module):
         """R(a -> b) for prepared uint8 frames a, b of shape (N, C, size, size)."""
         if self.input == "change":
             return self(b - a)  # uint8 subtraction wraps mod 256: the paper's ds
-        self._check(a, "frame")
-        self._check(b, "frame")
         n = a.shape[0]
-        h = torch.relu(self.fc1(self.embed(torch.cat([a, b]).float().div_(255.0))))
+        h = self.hidden_of(torch.cat([a, b]))
+        return self.from_hidden(h[:n], h[n:])
+
+    def hidden_of(self, x: torch.Tensor) -> torch.Tensor:
+        """State input: h(x), the last hidden layer, of prepared uint8 frames (N, C, size, size)."""
+        self._check(x, "frame")
+        return torch.relu(self.fc1(self.embed(x.float().div_(255.0))))
+
+    def from_hidden(self, ha: torch.Tensor, hb: torch.Tensor) -> torch.Tensor:
+        """R(a -> b) from h(a) and h(b) (``hidden_of``): training scores a frame that two pairs share once."""
         # g(b) - g(a) = W2 (h(b) - h(a)): dropout on the difference gives both frames one mask (two
         # masks would add noise larger than the few-pixel change being scored); the bias cancels.
-        return torch.tanh(nn.functional.linear(self.drop(h[n:] - h[:n]), self.fc2.weight))
+        return torch.tanh(nn.functional.linear(self.drop(hb - ha), self.fc2.weight))
 
     def potential(self, x: torch.Tensor) -> torch.Tensor:
         """State input: W2 h(x) for prepared uint8 frames (N, C, size, size), the g that ``pair``

@@ -491,9 +491,25 @@ def _augmenter(n: int, s: TrainSettings, pool: _Pool, rng: np.random.Generator):
     return shift
 
 
-def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device) -> torch.Tensor:
-    """Scalar rewards R(a -> b) of a batch of frame pairs."""
-    return model.pair(pair[0].to(device), pair[1].to(device)).mean(1)
+def _score(model: TaskFunction, pair: tuple[torch.Tensor, torch.Tensor], device, known=None):
+    """(scalar rewards R(a -> b) of a batch of frame pairs, [h(a), h(b)] of a state-input model, else None).
+
+    ``known``: (frames, h) embedded earlier in the batch. Where the pair's a or b frames equal them
+    (augmented alike: an anchor in its forward and progress pairs, an away frame beside its moved
+    and its emptied copy), their h is reused: the network runs over each such frame once."""
+    if model.input != "state":
+        return model.pair(pair[0].to(device), pair[1].to(device)).mean(1), None
+    hs = [None, None]
+    if known is not None:
+        for k in (0, 1):
+            if pair[k].shape == known[0].shape and torch.equal(pair[k], known[0]):
+                hs[k] = known[1]
+    todo = [k for k in (0, 1) if hs[k] is None]
+    if todo:
+        fresh = model.hidden_of(torch.cat([pair[k] for k in todo]).to(device))
+        for k, h in zip(todo, fresh.split(len(pair[0])), strict=True):
+            hs[k] = h
+    return model.from_hidden(hs[0], hs[1]).mean(1), hs
 
 
 def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSettings, device, rng=None):
@@ -502,7 +518,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     rng = rng or np.random.default_rng()
     shift = _augmenter(len(idx), s, pool, rng)
     fwd = shift(pool.pair(a, a + pool.gap))
-    r_pos = _score(model, fwd, device)
+    r_pos, h_fwd = _score(model, fwd, device)
     r_neg = -r_pos if model.exactly_antisymmetric else model(negate_change(fwd[1] - fwd[0]).to(device)).mean(1)
     d = r_pos - r_neg
     hits = int((d > 0).sum())
@@ -518,10 +534,11 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
             sel = torch.as_tensor(np.flatnonzero(ok), device=device)
             aa = a[ok]
             steps = [r_pos[sel]]
+            anchors = None if h_fwd is None else (fwd[0][torch.as_tensor(np.flatnonzero(ok))], h_fwd[0][sel])
             for m in s.progress_gaps[1:]:
-                steps.append(_score(model, shift(pool.pair(aa, aa + pool.gap * m), ok), device))
+                steps.append(_score(model, shift(pool.pair(aa, aa + pool.gap * m), ok), device, anchors)[0])
             if pool.need_back:
-                r_back = _score(model, shift(pool.pair(aa, aa - pool.gap), ok), device)
+                r_back = _score(model, shift(pool.pair(aa, aa - pool.gap), ok), device, anchors)[0]
             else:
                 # antisymmetric: R(t -> t-k) = -R(t-k -> t), another anchor's forward step;
                 # reuse this anchor's own step so no extra pass is needed.
@@ -535,7 +552,7 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
     if s.cross_demo > 0 and model.input == "state":
         ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng)
         if len(ea):
-            r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)
+            r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)[0]
             loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
     return loss, float(loss.detach()), hits
 
@@ -570,12 +587,12 @@ def _goal_peak_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, 
         near_m, far_m = ((o, np.where(behind, np.minimum(k, 1 / k), k)) for o, k in (near_m, far_m))
     near, far = goal_peak.displace(goal, masks, *near_m, behind), goal_peak.displace(goal, masks, *far_m, behind)
     shift = _augmenter(n, s, pool, rng)  # both pairs of a sample share one augmentation
-    to_goal = _score(model, shift((near, goal)), device)
-    inward = _score(model, shift((far, near)), device)
+    to_goal = _score(model, shift((near, goal)), device)[0]
+    inward = _score(model, shift((far, near)), device)[0]
     loss = (obj.ranking_loss(to_goal, s.tau) + obj.ranking_loss(inward, s.tau)).mean()
     if s.goal_gone > 0:
         gone = goal_peak.without_object(goal, masks)
-        loss = loss + s.goal_gone * obj.ranking_loss(_score(model, shift((gone, far)), device), s.tau).mean()
+        loss = loss + s.goal_gone * obj.ranking_loss(_score(model, shift((gone, far)), device)[0], s.tau).mean()
     return loss
 
 
@@ -608,10 +625,13 @@ def _away_loss(model: TaskFunction, pool: _Pool, n: int, s: TrainSettings, devic
     masks = pool.away_masks[torch.as_tensor(pick)]
     moved = goal_peak.displace(frames, masks, np.rint(pool.away_dir[pick] * dist[:, None]))
     shift = _augmenter(n, s, pool, rng)
-    loss = obj.ranking_loss(_score(model, shift((moved, frames)), device), s.tau).mean()
+    pair = shift((moved, frames))
+    r, h = _score(model, pair, device)
+    loss = obj.ranking_loss(r, s.tau).mean()
     if s.away_gone > 0:
         gone = goal_peak.without_object(frames, masks)
-        loss = loss + s.away_gone * obj.ranking_loss(_score(model, shift((gone, frames)), device), s.tau).mean()
+        known = None if h is None else (pair[1], h[1])  # the frame as it is, augmented alike in both pairs
+        loss = loss + s.away_gone * obj.ranking_loss(_score(model, shift((gone, frames)), device, known)[0], s.tau).mean()
     return loss
 
 

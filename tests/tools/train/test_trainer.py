@@ -353,3 +353,24 @@ def test_away_gone_ranks_a_view_without_the_object_below_the_demo_frames(tmp_pat
         margin[weight] = runner.rewards_prepped(gone, starts).mean(1)  # R(gone -> frame) > 0: the frame scores higher
     assert (margin[4.0] > 0).mean() >= 0.75, margin
     assert margin[4.0].mean() > margin[0.0].mean() + 0.02, margin
+
+
+def test_a_frame_that_two_pairs_share_runs_the_network_once():
+    """Training scores an anchor in its forward and progress pairs, and an away frame beside its moved and
+    its emptied copy: where the augmented frames are equal their h is reused, with the same rewards."""
+    import torch
+
+    from services.reward.model import TaskFunction
+    from tools.train.trainer import _score
+
+    torch.manual_seed(0)
+    model = TaskFunction(3, 3, 32, input="state", dropout=0.3).eval()
+    a, b, c = (torch.randint(0, 256, (4, 3, 32, 32), dtype=torch.uint8) for _ in range(3))
+    r_ab, (h_a, _) = _score(model, (a, b), "cpu")
+    r_ac, h = _score(model, (a, c), "cpu", known=(a, h_a))
+    assert h[0] is h_a  # a's h reused
+    assert torch.allclose(r_ac, _score(model, (a, c), "cpu")[0], atol=1e-6)
+    _, h = _score(model, (c, a), "cpu", known=(a, h_a))
+    assert h[1] is h_a  # on either side of the pair
+    _, h = _score(model, (b, c), "cpu", known=(a, h_a))
+    assert h[0] is not h_a and h[1] is not h_a  # other frames (another augmentation) run the network
