@@ -73,12 +73,14 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
                    "step, before the servo stops lost_view (default %(default)s; 0: stop at the first)")
     g.add_argument("--escape-reach", type=float, default=UVSSettings.model_fields["escape_reach"].default,
                    help="how far an escape looks from the local optimum (rad or m, in moves of at most --max-step)")
-    g.add_argument("--learned-signal", choices=["reward", "potential", "auto"], default="reward",
+    g.add_argument("--learned-signal", choices=["reward", "potential", "auto"],
+                   default=ControllerSettings.model_fields["learned_signal"].default,
                    help="learned: servo on the reward R(a -> b), probing J and re-probing it after bad steps (reward, "
                         "the paper's), or drive each view's goal level - potential to zero as an error with the step "
                         "J^+ e, which does not saturate far out (potential: one J0 and Broyden updates; needs models "
-                        "with a goal level), or auto: the potential where the models tell their goal level, else the "
-                        "reward (default %(default)s)")
+                        "with a goal level), or auto: the potential where the models tell their goal level (and, where it "
+                        "stalls with under half its error gone, the reward from there on), else the reward "
+                        "(default %(default)s)")
     g.add_argument("--level-tolerance", type=float, default=ControllerSettings.model_fields["level_tolerance"].default,
                    help="learned potential: converged when every view's error norm is within this (default %(default)s)")
     g.add_argument("--level-optimum", type=float, default=ControllerSettings.model_fields["level_optimum"].default,

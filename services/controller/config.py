@@ -36,8 +36,10 @@ class ControllerSettings(BaseModel):
     goal_images: list[Path] = Field(default_factory=list, description="engineered: an image of the goal per camera "
                                     "(PNG/JPG, or a video whose last frame is used, e.g. a demonstration)")
     learned_signal: Literal["reward", "potential", "auto"] = Field(
-        "reward", description="learned: servo on the reward R(a -> b) (the paper's), or on each view's goal level - "
-        "potential as an error to drive to zero (needs models with a goal level)")
+        "auto", description="learned: servo on the reward R(a -> b) (the paper's), or on each view's goal level - "
+        "potential as an error to drive to zero (needs models with a goal level), or auto: the potential where "
+        "the models have a goal level, going on on the reward where it stalls with less than half its way made, "
+        "else the reward")
     level_tolerance: float = Field(0.3, gt=0, description="learned potential: converged when every view's error "
                                    "norm is within this")
     level_optimum: float = Field(0.8, ge=0, description="learned potential: where no step gains any more, converged "

@@ -154,6 +154,9 @@ class LearnedPotentialTaskFunction:
         # gradient step J^T e of the same error stopped short more often: reports/services17)
         self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error, "step_rule": "pinv"}
         self._error: dict[tuple[int, ...], np.ndarray] = {}
+        self.start_norm: float | None = None
+        self.best_norm = float("inf")
+        """The error's norm at the start and the least seen: how much of the way the run made."""
 
     def note(self, rig: Rig, a: Capture, b: Capture) -> None:
         """Keep b's error from the reward reply just received for R(a -> b) (rig.last_level_gap)."""
@@ -163,7 +166,10 @@ class LearnedPotentialTaskFunction:
                              "(the reward service sent no level_gap): retrain them with eyehand train, or servo on "
                              "the reward")
         self._error = {k: v for k, v in self._error.items() if k == tuple(a.seqs)}  # a's is the one still needed
-        self._error[tuple(b.seqs)] = np.asarray(level, float)
+        e = self._error[tuple(b.seqs)] = np.asarray(level, float)
+        norm = float(np.linalg.norm(e))
+        self.start_norm = norm if self.start_norm is None else self.start_norm
+        self.best_norm = min(self.best_norm, norm)
 
     def start(self, rig: Rig, first: Capture) -> int:
         rig.reward(first, first)
@@ -178,6 +184,11 @@ class LearnedPotentialTaskFunction:
 
     def desired(self, b: Capture) -> np.ndarray | None:
         return self._error[tuple(b.seqs)]  # e = f* - f with f = -level and f* = 0 at the goal level
+
+
+FALLBACK_SHARE = 0.5
+"""``--learned-signal auto`` falls back on the reward only where the potential's least error is still over
+this share of its error at the start (AutoLearnedTaskFunction.fallback)."""
 
 
 class AutoLearnedTaskFunction:
@@ -219,10 +230,16 @@ class AutoLearnedTaskFunction:
         return self.chosen.to_goal(rig) if self.chosen is self._reward else None
 
     def fallback(self) -> LearnedTaskFunction | None:
-        """Where the potential found no way on (run_servo), the reward: far from the goal the
-        least-squares step on every output of every view can stall where the reward still climbs
-        (make demo's far starts, reports/services19). None where the run was on the reward."""
-        return self._reward if self.chosen is self._potential else None
+        """Where the potential found no way on (run_servo) and made less than half its way (the least
+        error seen over FALLBACK_SHARE of the start's), the reward: far from the goal the least-squares
+        step on every output of every view can stall where the reward still climbs (make demo's far
+        starts, reports/services19). A run that stopped at the error's floor near the goal stays
+        stopped: there the reward only spent the steps left on probes (plug_in, reports/services20).
+        None where the run was on the reward."""
+        p = self._potential
+        if self.chosen is not p or p.start_norm is None or p.best_norm <= FALLBACK_SHARE * p.start_norm:
+            return None
+        return self._reward
 
 
 def learned_task_function(signal: str, *, level_tolerance: float, level_optimum: float):

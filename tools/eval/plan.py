@@ -6,10 +6,11 @@ and Table III's first draw at that many demos), and a model shared by two rows i
 (Table II's rows use Table I's models on varied scenes). Methods:
 
 - ``paper``: the paper's method as written: objective D + D^2/(2 sigma0^2), plain tanh network,
-  gray whole frames, camera main only, bare-hand demos, step pinv(J) R_max;
+  gray whole frames, camera main only, bare-hand demos, the reward signal, step pinv(J) R_max;
 - ``hand``: today's recipe: bare-hand demos, cameras main and left, `eyehand train`'s own defaults
-  (which read the demo sidecars), gradient step with refine; for a task whose object or target
-  colour is too pale to pick out by hue the demos hide their carrier (`learned_recipe`);
+  (which read the demo sidecars), the controller's own defaults (the potential as the error where the
+  models know their goal level); for a task whose object or target colour is too pale to pick out by
+  hue the demos hide the scene (`learned_recipe`);
 - ``tool``: the same on demos with a hand-held copy of the gripper;
 - ``engineered``: colour-blob point-to-point UVS on cameras main and left, no learning (the
   classic baseline; its desired views are the last frames of a gripper-tool demo).
@@ -33,6 +34,9 @@ from tools.provenance import digest
 TASKS = tuple(CATALOGUE_TASKS)
 VARIATIONS = tuple(CATALOGUE_VARIATIONS)
 TABLES = ("I", "II", "III", "ablation", "cameras")
+REWARD_SIGNAL = ("--learned-signal", "reward")
+"""The paper's servo signal, the reward R(a -> b) (the controller's default is auto: the potential
+where the models know their goal level)."""
 METHODS = ("paper", "hand", "tool", "engineered")
 ROBOT_NAMES = ("arm6", "gantry3")
 """The simulator's built-in robots (services.scene.robots; not imported here: it loads MuJoCo)."""
@@ -310,7 +314,8 @@ def build_plan(s: PlanSettings) -> Plan:
 
     def row(task: str, method: str, *, count: int | None = None, variation: str | None = None,
             cameras: tuple[str, ...] | None = None, step: str | None = None, train: TrainOptions | None = None,
-            refine: bool | None = None, draw: int = 0) -> RowSpec:
+            refine: bool | None = None, draw: int = 0, servo: tuple[str, ...] = ()) -> RowSpec:
+        """servo: controller arguments of this row, after --servo-args (so they win)."""
         count = count or s.demos
         if method == "engineered":
             # the desired views do not depend on how a task function would see the demos
@@ -332,7 +337,8 @@ def build_plan(s: PlanSettings) -> Plan:
                        for c in cams)
         r = RowSpec(task=task, variation=variation, robot=s.robot, method=method, controller="learned", cameras=cams,
                     step=step or ("pinv" if method == "paper" else "transpose"), models=models,
-                    max_steps=s.max_steps, refine=refine, servo_args=() if method == "paper" else s.servo_args)
+                    max_steps=s.max_steps, refine=refine,
+                    servo_args=REWARD_SIGNAL if method == "paper" else (*s.servo_args, *servo))
         rows.setdefault(r.key(), r)
         return r
 
@@ -381,9 +387,12 @@ def build_plan(s: PlanSettings) -> Plan:
         add("ablation", "gray input", row(base_task, abl, train=switched(colour="gray")))
         add("ablation", "whole frames (--focus off --erase 0)", row(base_task, abl, train=switched(focus="off", erase=0)))
         add("ablation", "no goal peak (--goal-peak 0)", row(base_task, abl, train=switched(goal_peak=0.0)))
-        add("ablation", "step pinv(J) R_max", row(base_task, abl, step="pinv"))
+        add("ablation", "the paper's servo signal: the reward R(a -> b) (--learned-signal reward)",
+            row(base_task, abl, servo=REWARD_SIGNAL))
+        # the step rule and the trust region's refine are the reward signal's (the potential's step is J^+ e)
+        add("ablation", "step pinv(J) R_max (reward signal)", row(base_task, abl, step="pinv", servo=REWARD_SIGNAL))
         add("ablation", "the paper's input: T(ds) of the state change", row(base_task, abl, train=switched(input="change")))
-        add("ablation", "no refine (fixed trust region)", row(base_task, abl, refine=False))
+        add("ablation", "no refine (fixed trust region, reward signal)", row(base_task, abl, refine=False, servo=REWARD_SIGNAL))
     if "cameras" in s.tables:
         for m in (ref, "engineered"):
             for cams in (("main",), RECIPE_CAMERAS):

@@ -194,6 +194,26 @@ def test_auto_goes_on_on_the_reward_where_the_potential_finds_no_way_on():
     assert run_servo(LevelRig(), on_level, settings).fallback_after is None
 
 
+class FloorRig(LevelRig):
+    """LevelRig whose level gap keeps a floor of 2 at the goal, above --level-optimum: the potential
+    servo gets there and stops no_progress (plug_in's models score the robot's goal so, reports/services19)."""
+
+    def reward(self, a: Capture, b: Capture) -> np.ndarray:
+        r = super().reward(a, b)
+        self.last_level_gap = self.last_level_gap + 1.7
+        return r
+
+
+def test_auto_stays_stopped_where_the_potential_stalled_at_its_floor_near_the_goal():
+    from services.controller.servo import learned_task_function
+
+    auto = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
+    res = run_servo(FloorRig(), auto, UVSSettings(refine=True, max_steps=60))
+    # most of the way made (the error from about 19 to its floor of 3.5): the reward would only spend
+    # the steps left on probes, so none is taken over, and the truth says it is at the goal
+    assert res.stop_reason == "no_progress" and res.fallback_after is None and res.end.pixel_error < 2.0
+
+
 def test_the_potential_servo_refuses_models_without_a_level_gap():
     from services.controller.servo import LearnedPotentialTaskFunction, ServoError
 

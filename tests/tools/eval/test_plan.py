@@ -48,6 +48,7 @@ def test_methods_are_what_the_report_says():
     rows = {r.method: r for r in plan.rows.values()}
     paper, hand, tool, eng = rows["paper"], rows["hand"], rows["tool"], rows["engineered"]
     assert paper.step == "pinv" and paper.cameras == ("main",) and paper.models[0].train.objective == "paper"
+    assert paper.servo_args == ("--learned-signal", "reward")  # the paper servos on the reward
     assert paper.models[0].train.antisymmetric is False and paper.models[0].demos.carrier == "hand"
     assert not paper.models[0].demos.hide_carrier  # the paper's network sees the hand
     args = paper.models[0].train.cli_args()  # gray whole frames whatever train's defaults would pick
@@ -167,10 +168,15 @@ def test_ablation_switches_one_change_back_per_row():
         assert r.cameras == base.cameras and r.models[0].demos == base.models[0].demos
         diffs = [k for k in ABLATION_FIELDS if getattr(r.models[0].train, k) != getattr(base.models[0].train, k)]
         diffs += ["step"] * (r.step != base.step) + ["refine"] * (r.refine != base.refine)
-        # the paper objective also sets antisymmetric; whole frames are focus off and no occluders
-        assert len(diffs) == 1 or set(diffs) in ({"objective", "antisymmetric"}, {"focus", "erase"}), diffs
+        diffs += ["signal"] * (r.servo_args != base.servo_args)
+        # the paper objective also sets antisymmetric; whole frames are focus off and no occluders; the
+        # step rule and refine are the reward signal's, so their rows servo on the reward
+        assert len(diffs) == 1 or set(diffs) in ({"objective", "antisymmetric"}, {"focus", "erase"},
+                                                 {"step", "signal"}, {"refine", "signal"}), diffs
+        assert "signal" not in diffs or r.servo_args == ("--learned-signal", "reward"), r.servo_args
         changed |= set(diffs)
-    assert changed == set(ABLATION_FIELDS) | {"step", "refine"}
+    assert changed == set(ABLATION_FIELDS) | {"step", "refine", "signal"}
+    assert base.servo_args == ()  # the recipe servos on the controller's defaults
     by_label = {e.label: plan.rows[e.row] for e in plan.tables["ablation"]}
     whole = by_label["whole frames (--focus off --erase 0)"].models[0].train.cli_args()
     assert whole[whole.index("--focus") + 1] == "off" and whole[whole.index("--erase") + 1] == "0"
@@ -228,9 +234,9 @@ def test_ablation_rows_reach_the_trainer_and_the_controller():
     args = change.models[0].train.cli_args()
     assert args[args.index("--input") + 1] == "change"
     models = {"main": Path("m.safetensors"), "left": Path("l.safetensors")}
-    fixed = by_label["no refine (fixed trust region)"]
+    fixed = by_label["no refine (fixed trust region, reward signal)"]
     ctl = service_commands(fixed, models, seed=0)["controller"]
-    assert ctl[ctl.index("--refine") + 1] == "off"
+    assert ctl[ctl.index("--refine") + 1] == "off" and ctl[ctl.index("--learned-signal") + 1] == "reward"
     default = service_commands(by_label["default (all improvements)"], models, seed=0)
     assert "--refine" not in default["controller"]  # the controller's own default (on for learned)
     assert {"camera-main", "camera-left"} <= set(default)
@@ -266,7 +272,7 @@ def test_train_and_servo_args_reach_the_recipe_rows_but_not_the_papers():
     by_method = {r.method: r for r in plan.rows.values()}
     hand, paper = by_method["hand"], by_method["paper"]
     assert all(m.train.cli_args()[-2:] == ["--ensemble", "0.35,0.8"] for m in hand.models)
-    assert "--ensemble" not in paper.models[0].train.cli_args() and paper.servo_args == ()
+    assert "--ensemble" not in paper.models[0].train.cli_args() and paper.servo_args == ("--learned-signal", "reward")
     # other options, other models and rows: nothing is answered from the plain recipe's cache
     assert not set(plan.models()) & {m.key() for r in plain.rows.values() if r.method != "paper" for m in r.models}
     cmds = service_commands(hand, {c: Path(f"/m/{c}.safetensors") for c in hand.cameras}, seed=0)
