@@ -386,8 +386,8 @@ def run_servo(
     ``fallback()`` (``--learned-signal auto``: the potential, then the reward) hands a run that
     stopped with no way on (FALLBACK_STOPS) to the task function it returns, from the pose the run
     went back to, for the servo steps left: one result, its moves and robot time over both."""
-    clock = RobotClock()
-    first = _run_phase(rig, task_function, settings, clock, 0, should_stop, on_move, warm_start)
+    clock, timer = RobotClock(), CycleTimer()  # one robot time and one set of cycle timings over both phases
+    first = _run_phase(rig, task_function, settings, clock, timer, 0, should_stop, on_move, warm_start)
     fallback = getattr(task_function, "fallback", None)
     rest = settings.max_steps - first.steps
     if fallback is None or first.stop_reason not in FALLBACK_STOPS or rest < 1 or should_stop():
@@ -396,7 +396,7 @@ def run_servo(
     if then is None:
         return first
     log.info("%s after %d steps: servoing on with the learned %s", first.stop_reason, first.steps, then.target)
-    second = _run_phase(rig, then, settings.model_copy(update={"max_steps": rest}), clock, first.moves,
+    second = _run_phase(rig, then, settings.model_copy(update={"max_steps": rest}), clock, timer, first.moves,
                         should_stop, on_move, None)
     return ServoResult(
         stop_reason=second.stop_reason, steps=first.steps + second.steps, moves=first.moves + second.moves,
@@ -411,10 +411,11 @@ def run_servo(
         warm_start=None)
 
 
-def _run_phase(rig: Rig, task_function: TaskFunction, settings: UVSSettings, clock: RobotClock, moves: int,
-               should_stop: Callable[[], bool], on_move: Callable[[UVS, StepRecord], None] | None,
+def _run_phase(rig: Rig, task_function: TaskFunction, settings: UVSSettings, clock: RobotClock, timer: CycleTimer,
+               moves: int, should_stop: Callable[[], bool], on_move: Callable[[UVS, StepRecord], None] | None,
                warm_start: WarmStart | None) -> ServoResult:
-    """One UVS run of `task_function` on `clock` (robot time so far), its moves numbered after `moves`."""
+    """One UVS run of `task_function` on `clock` (robot time so far) adding to `timer`, its moves numbered
+    after `moves`."""
     t_wall = time.perf_counter()
     desc = rig.robot()
     idx = desc.task_index
@@ -448,7 +449,6 @@ def _run_phase(rig: Rig, task_function: TaskFunction, settings: UVSSettings, clo
     j0: np.ndarray | None = None
     start = rig.truth()
     records: list[StepRecord] = []
-    timer = CycleTimer()
     while not should_stop():
         t0 = time.perf_counter()
         move = uvs.next_move()

@@ -189,6 +189,7 @@ def test_auto_goes_on_on_the_reward_where_the_potential_finds_no_way_on():
     assert [r.move for r in res.records] == list(range(1, res.moves + 1))
     assert all(b.robot_time_s >= a.robot_time_s for a, b in zip(res.records, res.records[1:], strict=False))
     assert res.summary().fallback_after == alone.steps
+    assert res.timings["command"]["n"] == res.moves  # the cycle timings cover both signals' moves
     # a run that ends at its goal on the potential needs no fallback
     on_level = learned_task_function("auto", level_tolerance=0.3, level_optimum=1.0)
     assert run_servo(LevelRig(), on_level, settings).fallback_after is None
