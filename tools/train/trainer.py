@@ -531,10 +531,11 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
         if pool.need_back:
             ok &= pool.back_ok[idx]
         if ok.any():
-            sel = torch.as_tensor(np.flatnonzero(ok), device=device)
+            ok_idx = np.flatnonzero(ok)
+            sel = torch.as_tensor(ok_idx, device=device)
             aa = a[ok]
             steps = [r_pos[sel]]
-            anchors = None if h_fwd is None else (fwd[0][torch.as_tensor(np.flatnonzero(ok))], h_fwd[0][sel])
+            anchors = None if h_fwd is None else (fwd[0][torch.as_tensor(ok_idx)], h_fwd[0][sel])
             for m in s.progress_gaps[1:]:
                 steps.append(_score(model, shift(pool.pair(aa, aa + pool.gap * m), ok), device, anchors)[0])
             if pool.need_back:
