@@ -198,9 +198,10 @@ def test_a_query_hurries_its_frames_and_the_stream_still_gets_every_vector():
     runner = _runner(1, "state", goal=True)
     rng = np.random.default_rng(1)
     imgs = [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(4)]
-    gate, order = threading.Event(), []
+    gate, entered, order = threading.Event(), threading.Event(), []
 
     def gated(jobs):  # holds the first batch back while the queue fills; records which frame ran when
+        entered.set()
         gate.wait(5)
         order.extend(next(s for s, img in enumerate(imgs, start=1) if np.array_equal(runner.prep(img), job[1]))
                      for job in jobs)
@@ -214,6 +215,7 @@ def test_a_query_hurries_its_frames_and_the_stream_still_gets_every_vector():
         for seq, img in enumerate(imgs, start=1):
             engine.add_frame("main", seq, img)
             plain.add_frame("main", seq, img)
+        assert entered.wait(5)  # frame 1's batch is in progress (on a loaded machine the worker may start late)
         engine.stream("main", 4, 2, lambda r: got.setdefault(4, r))  # needs frames 2 and 4
         query = threading.Thread(target=lambda: replies.append(
             engine.answer(RewardPairQuery(cameras=["main"], seq_a=[4], seq_b=[4]))))
