@@ -86,6 +86,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--level-optimum", type=float, default=ControllerSettings.model_fields["level_optimum"].default,
                    help="learned potential: where no step gains any more, converged when the best pose's error "
                         "norm is within this in every view, else no_progress (default %(default)s; 0: never)")
+    g.add_argument("--fold-undo", choices=["on", "off"], default="on" if UVSSettings.model_fields["fold_undo"].default
+                   else "off", help="error target (engineered, learned potential): a bad step's way back and the next "
+                   "step from the pose before it in one move (default %(default)s); off: undo, then step")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -100,7 +103,8 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        optimum_tolerance=args.optimum_tolerance,
                        use_goal_gap=args.goal_gap == "auto", step_to_gap=args.step_to_gap == "on",
                        gap_check=args.gap_check == "on", backtrack=args.backtrack == "on", escapes=args.escapes, escape_reach=args.escape_reach,
-                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps)
+                       min_object_share=args.min_object_share, unseen_steps=args.unseen_steps,
+                       fold_undo=args.fold_undo == "on")
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

@@ -43,7 +43,10 @@ the evidence allows:
 - **Broyden instead of re-probing**: every move with an observation updates J by the rank-1 secant
   rule J += alpha (r - J dq) dq^T / (dq^T dq), a bad step too (it tells where J is wrong). A bad
   step (progress under ``r_thres``) is undone (a ``"return"`` move) and the trust region halved;
-  a good step grows it back (times ``grow``, at most 1). For the error target, when even J's
+  a good step grows it back (times ``grow``, at most 1). For the error target (``fold_undo``) the
+  way back is no move of its own: e is additive, so the error where the bad step began is known and
+  the next step is planned from there and taken from where the robot stands, in one move (J also
+  learns the way back's secant, known without making it). For the error target, when even J's
   least-squares step would remove less than 10% of the error, J cannot reach the goal from here
   (it is wrong, or this is a local minimum): J0 is re-probed at the best pose instead of creeping.
 - **Re-probe only when a check fails, at the scale that failed**: with ``refine`` (reward target) a
@@ -260,6 +263,11 @@ class UVSSettings(BaseModel):
     reduce), converged when every view's error at the best pose seen is within this (feature units),
     after moving back there; 0 (the default): never, J0 is re-probed and the run ends no_progress. For
     errors with a floor at the goal, such as a learned potential's (``--learned-signal potential``)."""
+    fold_undo: bool = True
+    """Error target: a bad step is not undone by a move of its own; the next step, planned from the pose
+    before it (whose error the servo knows: e is additive), starts from where the robot stands, the way
+    back and the step in one move, where that move is within ``max_step`` (else the way back first).
+    Near the goal, where half the steps overshoot, this saves a move per bad step. False: undo, then step."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
     """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
@@ -421,6 +429,10 @@ class UVS:
         self._since_best = 0
         self._bad_run = 0
         self._unseen = 0  # servo steps that left a view (unseen())
+        # Error target: where the last servo step was planned from (joint offset, error there), and
+        # (fold_undo) the pose a bad step left to go back to, folded into the next step.
+        self._origin: tuple[np.ndarray, np.ndarray | None] = (np.zeros(n_joints), None)
+        self._undo: tuple[np.ndarray, np.ndarray | None] | None = None
         if warm_J is not None:
             J = np.asarray(warm_J, dtype=float)
             if J.shape != (d, n_joints) or not np.all(np.isfinite(J)):
@@ -568,7 +580,8 @@ class UVS:
             return
         self.step += 1
         self._bad_run += 1
-        self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(), anchor_score=self.accumulated_reward)
+        self._set_plan([(self._origin[0] - self.offset, "return")], "undo", lambda a, o: self._after_bad(),
+                       anchor_score=self.accumulated_reward)
 
     def stop(self, reason: StopReason = "stopped") -> None:
         """End the servo now (a stop goal); a pending move is forgotten."""
@@ -757,10 +770,12 @@ class UVS:
         assert self._desired is not None
         return np.linalg.norm(self._desired.reshape(self.views, -1), axis=1)
 
-    def _bounded_step(self) -> np.ndarray | None:
+    def _bounded_step(self, error: np.ndarray | None = None) -> np.ndarray | None:
+        """The next step within the trust region: for the error target toward ``error`` (default: the
+        current error)."""
         sized = self._gap_sized()
         # J dq = gap: the model's own estimate of the move to its goal level; never past the trust region.
-        dq = self.step_direction(np.repeat(self._gap, self.d // self.views) if sized else None)
+        dq = self.step_direction(np.repeat(self._gap, self.d // self.views) if sized else error)
         norm = float(np.linalg.norm(dq))
         if not np.all(np.isfinite(dq)) or norm < _MIN_MOVE:
             return None
@@ -799,6 +814,8 @@ class UVS:
             return self._stop_now("max_steps")
         if self._since_best >= s.patience:
             return self._stop_now("no_progress")
+        if self._undo is not None:
+            return self._fold_or_undo()
         dq = self._bounded_step()
         if dq is None:
             # J is (nearly) zero or blind to the desired change: fresh probes, or give up. A J that
@@ -819,13 +836,33 @@ class UVS:
             self.reestimates += 1
             self._return_to_best_then(lambda: self._start_j0(s.j0_scheme))
             return self.next_move()
+        self._origin = (self.offset.copy(), self._desired.copy() if s.target == "error" else None)
         return self._emit(dq, "step")
 
-    def _reachable_share(self) -> float:
-        """Error target: the share of ||e|| that the best move of the linear model (the least-squares
-        step J^+ e, whatever the step rule) removes; near 0 when e lies outside what J can change."""
-        assert self._desired is not None
-        e = self._desired
+    def _fold_or_undo(self) -> Move | None:
+        """fold_undo: the step from the pose a bad step left, taken from where the robot stands (one
+        move), when it is within max_step and the linear model can gain there; else the way back as a
+        move of its own, and the servo decides from there as without folding."""
+        back_to, e_back = self._undo
+        self._undo = None
+        back = back_to - self.offset
+        # What the way back would tell Broyden is known without making it: f(back) - f(here) = e - e_back.
+        self._broyden(back, self._desired - e_back)
+        dq = self._bounded_step(e_back)
+        if (dq is not None and self._reachable_share(e_back) >= _MIN_PREDICTED
+                and float(np.linalg.norm(back + dq)) <= self.settings.max_step + 1e-12):
+            self._origin = (back_to, e_back)
+            return self._emit(back + dq, "step")
+        self._set_plan([(back, "return")], "undo", lambda a, o: None)
+        self._plan.learn = False  # J has its lesson already
+        return self.next_move()
+
+    def _reachable_share(self, error: np.ndarray | None = None) -> float:
+        """Error target: the share of ||e|| (default: the current error) that the best move of the
+        linear model (the least-squares step J^+ e, whatever the step rule) removes; near 0 when e lies
+        outside what J can change."""
+        e = self._desired if error is None else error
+        assert e is not None
         n0 = float(np.linalg.norm(e))
         if n0 <= 0:
             return 1.0
@@ -835,7 +872,9 @@ class UVS:
         s = self.settings
         self.step += 1
         self._gap_checked = False
-        progress = self._progress(r, e_before)
+        origin, e_origin = self._origin
+        # Against the error where the step was planned from (a folded step left from another pose).
+        progress = self._progress(r, e_before) if e_origin is None else self._progress(e_origin - self._desired, e_origin)
         self.last_progress = progress
         backtrack = self._refining() and s.backtrack and progress <= s.r_thres and self._bad_run == 0
         if not backtrack:
@@ -846,8 +885,12 @@ class UVS:
             self._scale = min(1.0, s.grow * self._scale)
             return
         self._bad_run += 1
+        if s.target == "error" and s.fold_undo and self._scale / 2 >= s.min_scale - 1e-12:
+            self._scale /= 2  # go on with half the trust region, from the pose before (_fold_or_undo)
+            self._undo = (origin, e_origin)
+            return
         # A bad step: undo it, then go on with half the trust region, or check once it is too small.
-        self._set_plan([(-dq, "return")], "undo", lambda a, o: self._after_bad(),
+        self._set_plan([(origin - self.offset, "return")], "undo", lambda a, o: self._after_bad(),
                        anchor_score=self.accumulated_reward - float(r.mean()))
         self._plan.learn = not backtrack  # the way back along the same line: J stays as it was
 
@@ -966,6 +1009,7 @@ class UVS:
     def _stop_after_return(self, reason: StopReason, force_return: bool = False) -> None:
         """Stop at the next move: back to the best pose first (with return_to_best)."""
         self._stopping = reason
+        self._undo = None
         if self.settings.return_to_best or force_return:
             moves = self._return_moves()
             if moves:

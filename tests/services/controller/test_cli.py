@@ -67,3 +67,8 @@ def test_reprobe_after_defaults_to_the_servos_own_default():
     from services.controller.uvs import UVSSettings
 
     assert uvs_settings_from_args(parse()).reprobe_after == UVSSettings().reprobe_after
+
+
+def test_fold_undo_is_on_by_default_and_can_be_switched_off():
+    assert uvs_settings_from_args(parse()).fold_undo is True
+    assert uvs_settings_from_args(parse("--fold-undo", "off")).fold_undo is False

@@ -244,6 +244,90 @@ def test_a_bad_step_is_undone_and_halves_the_trust_region_without_probing():
     assert uvs.j0_moves == 4  # Broyden took the bad step's lesson: no probes
 
 
+def _error_servo_after_j0(fold: bool) -> tuple[UVS, np.ndarray]:
+    """An error-target UVS on f(q) = q after its J0 (back at the start, J = I), and its error there."""
+    e_start = np.array([0.3, 0.0, 0.0])
+    uvs = UVS(UVSSettings(target="error", tolerance=1e-3, max_reestimates=0, fold_undo=fold), n_joints=3, d=3)
+    uvs.set_desired(e_start)
+    while uvs.phase == "estimating":
+        m = uvs.next_move()
+        uvs.observe(m.dq, m.dq)
+        uvs.set_desired(e_start - uvs.offset)
+    return uvs, e_start
+
+
+def test_a_bad_error_step_is_folded_into_the_next_step_from_the_pose_before_it():
+    """fold_undo: no move of its own for the way back; the next step (half the trust region, planned
+    from the pose before the bad step, where the error is known) starts from where the robot stands,
+    judged against the error it was planned from. Without: undo, then step (one move more)."""
+    for fold in (True, False):
+        uvs, e_a = _error_servo_after_j0(fold)  # at the start A, where f = 0
+        step = uvs.next_move()
+        assert step.kind == "step" and np.linalg.norm(step.dq) == pytest.approx(0.05)
+        f = -0.2 * step.dq  # the world disagrees for once: the error grew by a fifth of the step
+        uvs.observe(step.dq, f)
+        uvs.set_desired(e_a - f)
+        kinds = []
+        while True:
+            m = uvs.next_move()
+            kinds.append(m.kind)
+            if m.kind == "step":
+                break
+            uvs.observe(m.dq, -f)  # the way back to A
+            f = np.zeros(3)
+            uvs.set_desired(e_a)
+        assert kinds == (["step"] if fold else ["return", "step"])
+        assert np.linalg.norm(m.dq) <= uvs.settings.max_step + 1e-12
+        there = uvs.offset + m.dq  # from here on f(q) = q
+        np.testing.assert_allclose(np.linalg.norm(there), 0.025, atol=1e-9)  # half the trust region from A
+        assert np.dot(there, e_a) > 0  # toward the goal
+        uvs.observe(m.dq, there - f)
+        uvs.set_desired(e_a - there)
+        assert uvs.last_progress > 0 and uvs.status()["scale"] == 1.0  # a good step restores the trust region
+        assert uvs.j0_moves == 4 and uvs.step == 2
+
+
+def test_a_folded_step_that_is_bad_too_goes_back_to_where_both_were_planned_from():
+    uvs, e_a = _error_servo_after_j0(True)
+    origin = uvs.offset.copy()
+    f = origin.copy()  # the features, as the servo was told them
+    scales = []
+    for _ in range(3):
+        m = uvs.next_move()
+        assert m.kind == "step"
+        scales.append(np.linalg.norm(uvs.offset + m.dq - origin))  # how far from the origin it steps
+        r = -0.2 * (uvs.offset + m.dq - origin) - (f - origin)  # every step from the origin makes it worse
+        uvs.observe(m.dq, r)
+        f = f + r
+        uvs.set_desired(e_a - (f - origin))
+    np.testing.assert_allclose(scales, [0.05, 0.025, 0.0125], atol=1e-9)
+    assert uvs.j0_moves == 4 and uvs.step == 3
+
+
+def test_folding_undos_saves_moves_on_a_rough_potential_and_ends_as_near():
+    """A learned potential's error: per camera, distance to the goal in its image plane plus a ripple
+    of a few millimetres, so about half the steps near the goal overshoot. Folding each undo into the
+    next step saves a move per bad step, and ends no further from the goal."""
+    planes = [np.array([[1.0, 0, 0], [0, 0, 1]]), np.array([[0, 1.0, 0], [0, 0, 1]])]
+
+    def err(q: np.ndarray) -> np.ndarray:
+        x = fk(q) - X_GOAL
+        ripple = 0.3 * np.sin(300 * x[0]) * np.sin(250 * x[1] + 1) * np.sin(280 * x[2])
+        return np.array([20 * np.linalg.norm(p @ x) + ripple for p in planes])
+
+    moves, within = {}, {}
+    for fold in (False, True):
+        moves[fold], within[fold] = 0, 0
+        for q0 in starts(20, seed=3):
+            uvs = UVS(UVSSettings(target="error", tolerance=0.0, optimum_error=0.4, max_steps=60, fold_undo=fold), 3, 2)
+            trace = closed_loop(uvs, q0, lambda a, b: err(a) - err(b), error=err)
+            assert_bounded(trace, uvs.settings.max_step)
+            moves[fold] += len(trace.moves)
+            within[fold] += np.linalg.norm(fk(trace.q[-1]) - X_GOAL) < 0.01
+    assert moves[True] < 0.9 * moves[False], moves
+    assert within[True] >= within[False], within
+
+
 def test_backtrack_retries_a_bad_step_at_half_length_along_the_same_line_then_reprobes():
     """A step past the optimum says the step was long: with backtrack the retry is the same step
     halved (J untouched, no probes); only a second bad step in a row re-probes J (refine)."""
