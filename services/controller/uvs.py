@@ -430,9 +430,11 @@ class UVS:
         self._bad_run = 0
         self._unseen = 0  # servo steps that left a view (unseen())
         # Error target: where the last servo step was planned from (joint offset, error there), and
-        # (fold_undo) the pose a bad step left to go back to, folded into the next step.
+        # (fold_undo) a pose to go back to, folded into the next step: its offset, the feature change
+        # f(there) - f(here) of the way back, known from the observations since (e is additive), and
+        # what the way back is when made as a move of its own (a J0 staircase's is a probe).
         self._origin: tuple[np.ndarray, np.ndarray | None] = (np.zeros(n_joints), None)
-        self._undo: tuple[np.ndarray, np.ndarray | None] | None = None
+        self._undo: tuple[np.ndarray, np.ndarray, MoveKind] | None = None
         if warm_J is not None:
             J = np.asarray(warm_J, dtype=float)
             if J.shape != (d, n_joints) or not np.all(np.isfinite(J)):
@@ -653,8 +655,10 @@ class UVS:
         p = self.settings.probe * scale
         basis = self._basis(scheme)
         back = scheme != "one_sided" or self.settings.j0_return  # central probes end where they began
+        # error target: the staircase's way back is folded into the first step, like a bad step's (fold_undo)
+        fold = back and scheme == "one_sided" and self.settings.target == "error" and self.settings.fold_undo
         if scheme == "one_sided":
-            moves = one_sided_probes(basis, p, self.settings.max_step, back)
+            moves = one_sided_probes(basis, p, self.settings.max_step, back and not fold)
         else:
             moves = central_probes(basis, p)
         self._scale = scale
@@ -662,13 +666,15 @@ class UVS:
         central = scheme != "one_sided"
         self._j0_plans += 1
         self._set_plan([(m, "probe") for m in moves], "j0",
-                       lambda a, o: self._j0_done(a, o, central),
+                       lambda a, o: self._j0_done(a, o, central, fold),
                        # back where it began: that pose's score; ending elsewhere, the probes' rewards add up
                        anchor_score=self.accumulated_reward if back else None)
 
-    def _j0_done(self, applied: list[np.ndarray], obs: list[np.ndarray], central: bool) -> None:
+    def _j0_done(self, applied: list[np.ndarray], obs: list[np.ndarray], central: bool, fold: bool = False) -> None:
         self.J = fit_jacobian(np.array(applied), np.array(obs))
         self.phase = "servoing"
+        if fold:  # the first step is planned from where the staircase began
+            self._undo = (self.offset - np.sum(applied, axis=0), -np.sum(obs, axis=0), "probe")
         if central and self.settings.target == "reward" and not self._any_improves(obs):
             self._optimum()  # central probes around the start: it is an optimum already
 
@@ -843,19 +849,23 @@ class UVS:
         """fold_undo: the step from the pose a bad step left, taken from where the robot stands (one
         move), when it is within max_step and the linear model can gain there; else the way back as a
         move of its own, and the servo decides from there as without folding."""
-        back_to, e_back = self._undo
+        back_to, r_back, kind = self._undo
         self._undo = None
         back = back_to - self.offset
-        # What the way back would tell Broyden is known without making it: f(back) - f(here) = e - e_back.
-        self._broyden(back, self._desired - e_back)
+        e_back = self._desired - r_back  # e = f* - f
+        self._broyden(back, r_back)  # what the way back would tell Broyden is known without making it
         dq = self._bounded_step(e_back)
         if (dq is not None and self._reachable_share(e_back) >= _MIN_PREDICTED
                 and float(np.linalg.norm(back + dq)) <= self.settings.max_step + 1e-12):
             self._origin = (back_to, e_back)
             return self._emit(back + dq, "step")
-        self._set_plan([(back, "return")], "undo", lambda a, o: None)
+        # a staircase's way back is still probing (its robot time is J0 time), a bad step's an undo
+        self._set_plan([(back, kind)], "j0" if kind == "probe" else "undo", lambda a, o: self._resume())
         self._plan.learn = False  # J has its lesson already
         return self.next_move()
+
+    def _resume(self) -> None:
+        self.phase = "servoing"
 
     def _reachable_share(self, error: np.ndarray | None = None) -> float:
         """Error target: the share of ||e|| (default: the current error) that the best move of the
@@ -887,7 +897,7 @@ class UVS:
         self._bad_run += 1
         if s.target == "error" and s.fold_undo and self._scale / 2 >= s.min_scale - 1e-12:
             self._scale /= 2  # go on with half the trust region, from the pose before (_fold_or_undo)
-            self._undo = (origin, e_origin)
+            self._undo = (origin, self._desired - e_origin, "return")
             return
         # A bad step: undo it, then go on with half the trust region, or check once it is too small.
         self._set_plan([(origin - self.offset, "return")], "undo", lambda a, o: self._after_bad(),

@@ -73,9 +73,10 @@ def test_engineered_loop_shrinks_the_error(procs, goal_video):
         assert wait_for(lambda: "done" in log.phases(), 5), procs.log("controller")
     done = next(s for s in log.items if s.phase == "done")
     summary = done.summary
-    assert summary is not None and summary.j0_moves == 4  # one-sided J0: 3 joints + 1 move back
-    assert summary.move_kinds["probe"] == 4 and summary.moves == sum(summary.move_kinds.values())
-    assert summary.probe_kinds == {"j0": 4}  # carried through the status message
+    # one-sided J0: 3 joints, and the move back unless it was folded into the first step
+    assert summary is not None and summary.j0_moves in (3, 4)
+    assert summary.move_kinds["probe"] == summary.j0_moves and summary.moves == sum(summary.move_kinds.values())
+    assert summary.probe_kinds == {"j0": summary.j0_moves}  # carried through the status message
     assert summary.pixel_error < 0.5 * summary.start_pixel_error, summary
     if summary.stop_reason == "converged":  # a convergence claim is checked against the ground truth
         assert summary.pixel_error < SUCCESS_PX, summary

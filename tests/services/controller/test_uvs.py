@@ -245,15 +245,20 @@ def test_a_bad_step_is_undone_and_halves_the_trust_region_without_probing():
 
 
 def _error_servo_after_j0(fold: bool) -> tuple[UVS, np.ndarray]:
-    """An error-target UVS on f(q) = q after its J0 (back at the start, J = I), and its error there."""
+    """An error-target UVS on f(q) = q after its J0 (J = I) and its first step, a good one, from the
+    start (for fold, from the staircase's end with the way back folded in), and its error there."""
     e_start = np.array([0.3, 0.0, 0.0])
     uvs = UVS(UVSSettings(target="error", tolerance=1e-3, max_reestimates=0, fold_undo=fold), n_joints=3, d=3)
     uvs.set_desired(e_start)
-    while uvs.phase == "estimating":
+    kinds = []
+    while not kinds or kinds[-1] != "step":
         m = uvs.next_move()
+        kinds.append(m.kind)
         uvs.observe(m.dq, m.dq)
         uvs.set_desired(e_start - uvs.offset)
-    return uvs, e_start
+    assert kinds == ["probe"] * (3 if fold else 4) + ["step"]
+    np.testing.assert_allclose(uvs.offset, [0.05, 0, 0], atol=1e-12)  # the trust region from the start, toward the goal
+    return uvs, e_start - uvs.offset
 
 
 def test_a_bad_error_step_is_folded_into_the_next_step_from_the_pose_before_it():
@@ -261,47 +266,49 @@ def test_a_bad_error_step_is_folded_into_the_next_step_from_the_pose_before_it()
     from the pose before the bad step, where the error is known) starts from where the robot stands,
     judged against the error it was planned from. Without: undo, then step (one move more)."""
     for fold in (True, False):
-        uvs, e_a = _error_servo_after_j0(fold)  # at the start A, where f = 0
+        uvs, e_a = _error_servo_after_j0(fold)  # at A, where f(A) = A
+        a = uvs.offset.copy()
         step = uvs.next_move()
         assert step.kind == "step" and np.linalg.norm(step.dq) == pytest.approx(0.05)
-        f = -0.2 * step.dq  # the world disagrees for once: the error grew by a fifth of the step
-        uvs.observe(step.dq, f)
-        uvs.set_desired(e_a - f)
+        f = a - 0.2 * step.dq  # the world disagrees for once: the error grew by a fifth of the step
+        uvs.observe(step.dq, f - a)
+        uvs.set_desired(e_a - (f - a))
         kinds = []
         while True:
             m = uvs.next_move()
             kinds.append(m.kind)
             if m.kind == "step":
                 break
-            uvs.observe(m.dq, -f)  # the way back to A
-            f = np.zeros(3)
+            uvs.observe(m.dq, a - f)  # the way back to A
+            f = a
             uvs.set_desired(e_a)
         assert kinds == (["step"] if fold else ["return", "step"])
         assert np.linalg.norm(m.dq) <= uvs.settings.max_step + 1e-12
-        there = uvs.offset + m.dq  # from here on f(q) = q
-        np.testing.assert_allclose(np.linalg.norm(there), 0.025, atol=1e-9)  # half the trust region from A
-        assert np.dot(there, e_a) > 0  # toward the goal
+        there = uvs.offset + m.dq  # from here on f(q) = q again
+        np.testing.assert_allclose(np.linalg.norm(there - a), 0.025, atol=1e-9)  # half the trust region from A
+        assert np.dot(there - a, e_a) > 0  # toward the goal
         uvs.observe(m.dq, there - f)
-        uvs.set_desired(e_a - there)
+        uvs.set_desired(e_a - (there - a))
         assert uvs.last_progress > 0 and uvs.status()["scale"] == 1.0  # a good step restores the trust region
-        assert uvs.j0_moves == 4 and uvs.step == 2
+        assert uvs.j0_moves == (3 if fold else 4) and uvs.step == 3
 
 
 def test_a_folded_step_that_is_bad_too_goes_back_to_where_both_were_planned_from():
     uvs, e_a = _error_servo_after_j0(True)
     origin = uvs.offset.copy()
-    f = origin.copy()  # the features, as the servo was told them
+    f = origin.copy()  # the features (f(q) = q so far)
     scales = []
     for _ in range(3):
         m = uvs.next_move()
         assert m.kind == "step"
-        scales.append(np.linalg.norm(uvs.offset + m.dq - origin))  # how far from the origin it steps
-        r = -0.2 * (uvs.offset + m.dq - origin) - (f - origin)  # every step from the origin makes it worse
-        uvs.observe(m.dq, r)
-        f = f + r
+        there = uvs.offset + m.dq
+        scales.append(np.linalg.norm(there - origin))  # how far from the origin it steps
+        f_there = origin - 0.2 * (there - origin)  # every step from the origin makes it worse
+        uvs.observe(m.dq, f_there - f)
+        f = f_there
         uvs.set_desired(e_a - (f - origin))
     np.testing.assert_allclose(scales, [0.05, 0.025, 0.0125], atol=1e-9)
-    assert uvs.j0_moves == 4 and uvs.step == 3
+    assert uvs.j0_moves == 3 and uvs.step == 4
 
 
 def test_folding_undos_saves_moves_on_a_rough_potential_and_ends_as_near():
@@ -490,7 +497,7 @@ def test_zero_jacobian_error_target_reestimates_then_stops_singular():
     uvs = UVS(s, n_joints=3, d=2)
     trace = closed_loop(uvs, np.zeros(3), lambda a, b: np.zeros(2), error=lambda q: np.array([50.0, 0.0]))
     assert uvs.stop_reason == "singular_jacobian"
-    assert uvs.reestimates == 2 and uvs.j0_moves == 3 * 4  # one-sided J0: n + 1 moves each
+    assert uvs.reestimates == 2 and uvs.j0_moves == 3 * 4  # one-sided J0: n + 1 moves each (no step to fold into)
     assert uvs.step == 0
     assert_bounded(trace, s.max_step)
 
@@ -542,7 +549,7 @@ def test_calls_out_of_order_raise_protocol_errors():
     with pytest.raises(ProtocolError, match="target='error'"):
         uvs.set_desired([1.0, 2.0])
     e_uvs = UVS(UVSSettings(target="error"), 3, 2)
-    for _ in range(4):
+    for _ in range(3):  # the J0 staircase (its way back is folded into the first step)
         m = e_uvs.next_move()
         e_uvs.observe(m.dq, np.ones(2))
     with pytest.raises(ProtocolError, match="set_desired"):
@@ -668,9 +675,11 @@ def test_lost_view_from_the_caller_returns_to_the_best_pose():
     m = uvs.next_move()
     assert m.kind == "step"
     uvs.lost_view(m.dq)  # the features vanished after this step
+    q = q + m.dq
     back = uvs.next_move()
     assert back.kind == "return"
-    np.testing.assert_allclose(back.dq, -m.dq, atol=1e-12)
+    q = q + back.dq
+    np.testing.assert_allclose(q, 0.0, atol=1e-12)  # the start, the best pose seen
     uvs.observe(back.dq, -(A @ back.dq))
     assert uvs.next_move() is None and uvs.stop_reason == "lost_view"
 
