@@ -89,6 +89,9 @@ def add_uvs_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--fold-undo", choices=["on", "off"], default="on" if UVSSettings.model_fields["fold_undo"].default
                    else "off", help="error target (engineered, learned potential): a bad step's way back and the next "
                    "step from the pose before it in one move (default %(default)s); off: undo, then step")
+    g.add_argument("--fold-j0", choices=["on", "off"], default="on" if UVSSettings.model_fields["fold_j0"].default
+                   else "off", help="error target: a one-sided J0's way back folded into the first step the same way "
+                   "(n probes instead of n + 1; default %(default)s)")
     g.add_argument("--min-scale", type=float, default=0.125,
                    help="smallest trust-region scale: a bad step there checks for convergence (learned) or re-probes J0")
 
@@ -104,7 +107,7 @@ def uvs_settings_from_args(args: argparse.Namespace) -> UVSSettings:
                        use_goal_gap=args.goal_gap == "auto", step_to_gap=args.step_to_gap == "on",
                        gap_check=args.gap_check == "on", backtrack=args.backtrack == "on", escapes=args.escapes, escape_reach=args.escape_reach,
                        min_object_share=args.min_object_share, unseen_steps=args.unseen_steps,
-                       fold_undo=args.fold_undo == "on")
+                       fold_undo=args.fold_undo == "on", fold_j0=args.fold_j0 == "on")
 
 
 def rgb_arg(text: str) -> tuple[int, int, int]:

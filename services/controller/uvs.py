@@ -32,7 +32,7 @@ the evidence allows:
 
 - **J0** (``j0_scheme``): ``"one_sided"`` (default) moves +p along each joint axis in turn, a
   staircase, then back to the start in one move (n + 1 moves; n + 1 observations of n columns,
-  least squares): forward differences, the start is reached again (error target, ``fold_undo``:
+  least squares): forward differences, the start is reached again (error target, ``fold_j0``:
   the way back is folded into the first step, as a bad step's is below). ``"central"`` moves -p, +2p,
   -p along each axis (3n moves, the central difference), ``"random"`` the same along a seeded
   random orthonormal basis.
@@ -268,8 +268,11 @@ class UVSSettings(BaseModel):
     """Error target: a bad step is not undone by a move of its own; the next step, planned from the pose
     before it (whose error the servo knows: e is additive), starts from where the robot stands, the way
     back and the step in one move, where that move is within ``max_step`` (else the way back first).
-    Near the goal, where half the steps overshoot, this saves a move per bad step; a one-sided J0's way
-    back to its start is folded into the first step the same way. False: undo, then step."""
+    Near the goal, where half the steps overshoot, this saves a move per bad step. False: undo, then step."""
+    fold_j0: bool = False
+    """Error target: a one-sided J0's way back to its start folded into the first step the same way
+    (n probe moves instead of n + 1). Off by default: its n observations fit J without the least
+    squares' spare one, and on a learned potential it cost success for a few moves (reports/services21)."""
     warm_cos: float = Field(0.7, ge=-1.0, le=1.0)
     """A warm-start J is trusted when its check step makes progress and cos(r, J dq) >= this."""
     return_to_best: bool = True
@@ -658,7 +661,7 @@ class UVS:
         basis = self._basis(scheme)
         back = scheme != "one_sided" or self.settings.j0_return  # central probes end where they began
         # error target: the staircase's way back is folded into the first step, like a bad step's (fold_undo)
-        fold = back and scheme == "one_sided" and self.settings.target == "error" and self.settings.fold_undo
+        fold = back and scheme == "one_sided" and self.settings.target == "error" and self.settings.fold_j0
         if scheme == "one_sided":
             moves = one_sided_probes(basis, p, self.settings.max_step, back and not fold)
         else:

@@ -69,6 +69,8 @@ def test_reprobe_after_defaults_to_the_servos_own_default():
     assert uvs_settings_from_args(parse()).reprobe_after == UVSSettings().reprobe_after
 
 
-def test_fold_undo_is_on_by_default_and_can_be_switched_off():
+def test_fold_undo_is_on_and_fold_j0_off_by_default_and_both_can_be_switched():
     assert uvs_settings_from_args(parse()).fold_undo is True
     assert uvs_settings_from_args(parse("--fold-undo", "off")).fold_undo is False
+    assert uvs_settings_from_args(parse()).fold_j0 is False
+    assert uvs_settings_from_args(parse("--fold-j0", "on")).fold_j0 is True

@@ -246,9 +246,10 @@ def test_a_bad_step_is_undone_and_halves_the_trust_region_without_probing():
 
 def _error_servo_after_j0(fold: bool) -> tuple[UVS, np.ndarray]:
     """An error-target UVS on f(q) = q after its J0 (J = I) and its first step, a good one, from the
-    start (for fold, from the staircase's end with the way back folded in), and its error there."""
+    start (for fold, also fold_j0: from the staircase's end with the way back folded in), and its error there."""
     e_start = np.array([0.3, 0.0, 0.0])
-    uvs = UVS(UVSSettings(target="error", tolerance=1e-3, max_reestimates=0, fold_undo=fold), n_joints=3, d=3)
+    uvs = UVS(UVSSettings(target="error", tolerance=1e-3, max_reestimates=0, fold_undo=fold, fold_j0=fold),
+              n_joints=3, d=3)
     uvs.set_desired(e_start)
     kinds = []
     while not kinds or kinds[-1] != "step":
@@ -549,7 +550,7 @@ def test_calls_out_of_order_raise_protocol_errors():
     with pytest.raises(ProtocolError, match="target='error'"):
         uvs.set_desired([1.0, 2.0])
     e_uvs = UVS(UVSSettings(target="error"), 3, 2)
-    for _ in range(3):  # the J0 staircase (its way back is folded into the first step)
+    for _ in range(4):  # the J0 staircase and its way back
         m = e_uvs.next_move()
         e_uvs.observe(m.dq, np.ones(2))
     with pytest.raises(ProtocolError, match="set_desired"):
