@@ -900,7 +900,7 @@ class UVS:
             self._scale = min(1.0, s.grow * self._scale)
             return
         self._bad_run += 1
-        if s.target == "error" and s.fold_undo and self._scale / 2 >= s.min_scale - 1e-12:
+        if s.target == "error" and s.fold_undo and self._can_halve():
             self._scale /= 2  # go on with half the trust region, from the pose before (_fold_or_undo)
             self._undo = (origin, self._desired - e_origin, "return")
             return
@@ -909,9 +909,13 @@ class UVS:
                        anchor_score=self.accumulated_reward - float(r.mean()))
         self._plan.learn = not backtrack  # the way back along the same line: J stays as it was
 
+    def _can_halve(self) -> bool:
+        """The trust region can halve once more without falling under min_scale."""
+        return self._scale / 2 >= self.settings.min_scale - 1e-12
+
     def _after_bad(self) -> None:
         s = self.settings
-        if self._scale / 2 >= s.min_scale - 1e-12:
+        if self._can_halve():
             self._scale /= 2
             if self._refining() and self._bad_run >= max(s.reprobe_after, 2 if s.backtrack else 1):
                 # A saturating reward's J holds signs at the scale it was probed: re-measure it at
