@@ -157,7 +157,7 @@ COST_DEMO_S_PER_FRAME = 0.045  # one camera, 580 px, no shadows, incl. video enc
 COST_HIDDEN_DEMO_FACTOR = 1.6  # --hide-carrier renders a segmentation pass per frame as well
 COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking), 1 thread
 DEMO_FRAMES = 90  # a rendered demo's typical length: demos end when the task is done, before max_frames
-COST_TRIAL_S = {"engineered": 3.0, "learned": 8.0}  # per trial, 60 servo steps, one camera (cameras multiply it)
+COST_TRIAL_S = {"engineered": 1.1, "learned": 3.4}  # per trial and camera, at 60 max servo steps: rows' mean (moves vary)
 COST_ROW_START_S = 8.0
 COST_FIELD_ROW_S = 20.0  # a learned row's field check (two cameras, views rendered); serial, before the trials
 

@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("reports"), help="report folder (default reports/)")
     parser.add_argument("--demos", type=int, default=None, help="demos per model (default 11, the paper's; --quick 3)")
     parser.add_argument("--extra-demos", type=int, default=None,
-                        help="Table I extra stack_blocks row with this many demos (default 60; 0: none)")
+                        help="Table I extra stack_blocks row with this many demos, e.g. 60 (default: none)")
     parser.add_argument("--demo-counts", type=_ints, default=None, help="Table III demo counts (default 1,5,11)")
     parser.add_argument("--draws", type=int, default=None,
                         help="Table III: independent demo draws per count (default 3; --quick 1)")

@@ -100,13 +100,16 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
 
     Rows an earlier run of the same code finished (an interrupted run, say) are taken from the cache
     unless `rerun`. `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
-    from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare
+    from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, model_path, prepare
     from tools.eval.report import dump_results
     from tools.eval.runner import EvalError, RowCache, run_plan
 
     started = datetime.now(UTC).isoformat(timespec="seconds")
     code = code_version()  # at the start: a run that outlives a commit is still the code it started with
     t0 = time.perf_counter()
+    # what the cache already held: the run's time is only a from-scratch time when both are 0
+    reused_models = sum((model_path(cache, m).parent / "done.json").exists() for m in plan.models().values())
+    reused_demos = sum((demos_dir(cache, ds) / "done.json").exists() for ds, _, _ in plan.demo_needs().values())
     try:
         model_paths = prepare(plan, cache, jobs=jobs, progress=progress)
     except ArtifactError as e:
@@ -145,6 +148,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
         "machine": machine(jobs), "plan": plan_json(plan),
         "models": {k: model_info(p) for k, p in model_paths.items()},
         "fields": fields, "reused_rows": len(rows.reused),
+        "reused_models": reused_models, "reused_demo_sets": reused_demos, "demo_sets": len(plan.demo_needs()),
         "service_logs": str(cache / "logs" / run_id), "code": code,
         "trials": [t.to_json() for t in trials],
     }

@@ -243,8 +243,9 @@ class PlanSettings(BaseModel):
     trials: int = Field(10, ge=1, le=1000)
     seed: int = Field(0, ge=0, le=2**31 - 1000)
     demos: int = Field(11, ge=1, le=500, description="demos per model (the paper: 11)")
-    extra_demos: int | None = Field(60, ge=1, le=500,
-                                    description="Table I extra stack_blocks row with this many demos (None: none)")
+    extra_demos: int | None = Field(None, ge=1, le=500,
+                                    description="Table I extra stack_blocks row with this many demos (None: none). "
+                                                "Off by default: 60 demos cost the training of 11 models of 11 demos")
     demo_counts: tuple[int, ...] = (1, 5, 11)
     draws: int = Field(3, ge=1, le=50, description="Table III: independent demo draws per count (demo seeds 0..draws-1)")
     max_frames: int = Field(150, ge=20, le=600)

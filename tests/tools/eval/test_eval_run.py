@@ -79,7 +79,8 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
                            timeout=60)
     assert again.returncode == 0, again.stderr
     assert (out / "report.md").read_text() == md
-    assert res["reused_rows"] == 0
+    assert res["reused_rows"] == 0 and res["reused_models"] == 0 and res["reused_demo_sets"] == 0
+    assert "from an empty cache: every demo set and model made in this run" in md
 
     # run again on the same cache: both rows come from the first run (an interrupted run resumes so),
     # their trials and thumbnails as they were; --rerun runs them anew
@@ -90,7 +91,9 @@ def test_tiny_eval_writes_a_consistent_report(eyehand_cmd, tmp_path):
     res2 = json.loads((out2 / "results.json").read_text())
     assert res2["reused_rows"] == 2 and res2["trials"] == trials
     assert all((out2 / p).is_file() for t in res2["trials"] for p in t["frames"].values())
-    assert "2 rows taken as an earlier run of the same code finished them" in (out2 / "report.md").read_text()
+    md2 = (out2 / "report.md").read_text()
+    assert "2 rows taken as an earlier run of the same code finished them" in md2
+    assert res2["reused_models"] == len(res2["models"]) and "**not from an empty cache**" in md2
     fresh = subprocess.run([*eyehand_cmd, "eval", *TINY, "--out", str(out2), "--cache-dir", str(cache), "--rerun"],
                            capture_output=True, text=True, timeout=300)
     assert fresh.returncode == 0, fresh.stderr[-3000:]

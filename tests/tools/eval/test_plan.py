@@ -35,9 +35,10 @@ def test_full_plan_shares_rows_between_tables():
     assert by_label[("cameras", "hand, main+left")] == hand
     assert by_label[("III", "stack_blocks: hand, 11 demos, draw 0")] == hand
     assert by_label[("III", "plug_in: hand, 11 demos, draw 0")] == by_label[("I", "plug_in: hand")]
-    # 4 methods per task, and the extra-demos row on stack_blocks only
-    assert len(plan.tables["I"]) == 4 * 4 + 1 and ("I", "stack_blocks: hand, 60 demos") in by_label
-    assert not any("60 demos" in label for t, label in by_label if t == "I" and not label.startswith("stack_blocks"))
+    # 4 methods per task; the extra-demos row only when asked for, and on stack_blocks only
+    assert len(plan.tables["I"]) == 4 * 4 and not any("60 demos" in label for _, label in by_label)
+    extra = {label for t, label in entries_by_label(build_plan(PlanSettings(extra_demos=60)))}
+    assert "stack_blocks: hand, 60 demos" in extra and sum("60 demos" in label for label in extra) == 1
     assert len(plan.tables["II"]) == 7 * 2 and len(plan.tables["III"]) == 2 * 3 * 3
     assert plan.seeds == list(range(10))
     assert TABLES == tuple(plan.tables) and "carriers" not in TABLES
