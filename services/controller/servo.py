@@ -151,7 +151,7 @@ class LearnedPotentialTaskFunction:
 
     def __init__(self, tolerance: float, optimum_error: float) -> None:
         # the Gauss-Newton step J^+ e: sized by the error itself, so steps shorten near the goal (the
-        # gradient step J^T e of the same error stopped short more often: reports/services17)
+        # gradient step J^T e of the same error stopped short more often: reports/archive/services17)
         self.uvs_overrides = {"tolerance": tolerance, "optimum_error": optimum_error, "step_rule": "pinv"}
         self._error: dict[tuple[int, ...], np.ndarray] = {}
         self.start_norm: float | None = None
@@ -233,8 +233,8 @@ class AutoLearnedTaskFunction:
         """Where the potential found no way on (run_servo) and made less than half its way (the least
         error seen over FALLBACK_SHARE of the start's), the reward: far from the goal the least-squares
         step on every output of every view can stall where the reward still climbs (make demo's far
-        starts, reports/services19). A run that stopped at the error's floor near the goal stays
-        stopped: there the reward only spent the steps left on probes (plug_in, reports/services20).
+        starts, reports/archive/services19). A run that stopped at the error's floor near the goal stays
+        stopped: there the reward only spent the steps left on probes (plug_in, reports/archive/services20).
         None where the run was on the reward."""
         p = self._potential
         if self.chosen is not p or p.start_norm is None or p.best_norm <= FALLBACK_SHARE * p.start_norm:
@@ -434,7 +434,7 @@ def _run_phase(rig: Rig, task_function: TaskFunction, settings: UVSSettings, clo
     # Error target only: a feature Jacobian carries over between nearby starts. A learned reward's J0
     # is the direction to the goal from the pose it was probed at; from another start, one progressing
     # check move does not show it still points there: warm-started learned runs fell from 2/3 to 0-1/3
-    # (make demo's draw, reports/taskfn11).
+    # (make demo's draw, reports/archive/taskfn11).
     warm_J = (warm_start.J if warm_start is not None and warm_start.key == key and task_function.target == "error"
               else None)
     uvs = UVS(settings, n_joints=len(idx), d=d, clock=clock, views=len(a.seqs) if d % len(a.seqs) == 0 else 1,

@@ -252,7 +252,7 @@ class UVSSettings(BaseModel):
     pushed out of a camera's crop left its model scoring a view without it, and one such model scored
     that near the goal; a block half behind a finger keeps more. 0 (the default): never checked, as
     with 0.25 trials that leave a view on their way (escape excursions, long detours) and succeed
-    without the check stopped lost_view (reports/taskfn11)."""
+    without the check stopped lost_view (reports/archive/taskfn11)."""
     unseen_steps: int = Field(3, ge=0, le=100)
     """Servo steps that leave a view (``unseen``), each undone like a bad step, before the servo returns
     to the best pose and stops lost_view; near the goal a step past it can sink the block behind the

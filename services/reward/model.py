@@ -538,7 +538,7 @@ class EnsembleRunner:
     averaged over the members (each member keeps its own potential and goal level). Members must
     share their input settings, reward size and input kind, so every frame is prepared once. Two
     members trained with different goal-peak reaches beat either alone in closed loop, where two
-    seeds of one recipe did not (reports/taskfn11). The object share is the first member's."""
+    seeds of one recipe did not (reports/archive/taskfn11). The object share is the first member's."""
 
     def __init__(self, members: list[TaskFunctionRunner], metadata: dict[str, Any] | None = None):
         if len(members) < 2:

@@ -325,7 +325,7 @@ def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list
     """Occluder count: as given; None (the default) -> for bare-hand demos (every sidecar says carrier
     'hand') 4 when they hide their carrier (the robot's gray arm covers much more than a hand), 2 when
     object-centred; else 0. In the loop, occluders taught the hand models to ignore what covers the
-    object but cost the gripper-tool models precision (reports/taskfn11, reports/carriers)."""
+    object but cost the gripper-tool models precision (reports/archive/taskfn11, reports/archive/carriers)."""
     if erase is not None:
         return erase
     if (focus or hidden) and paths and all(sidecar_of(p).get("carrier") == "hand" for p in paths):
@@ -338,7 +338,7 @@ def resolve_erase(paths: list[Path], erase: int | None, focus: bool, notes: list
 
 HIDDEN_ERASE_SIZE = 0.35
 """Largest occluder side (share of the input side) for carrier-hidden demos: what the robot's gray
-arm covers in a camera (reports/taskfn11: plug_in)."""
+arm covers in a camera (reports/archive/taskfn11: plug_in)."""
 
 
 def resolve_erase_size(size: float | None, hidden: bool, notes: list[str]) -> float | None:
@@ -352,7 +352,7 @@ def resolve_erase_size(size: float | None, hidden: bool, notes: list[str]) -> fl
 GOAL_REACH = 0.35
 HIDDEN_GOAL_REACH = 0.5
 """Goal-peak reach (share of the input side): carrier-hidden whole frames change little far from the
-goal, so their goal peak's slopes reach further out, to where the servo starts (reports/taskfn11: plug_in)."""
+goal, so their goal peak's slopes reach further out, to where the servo starts (reports/archive/taskfn11: plug_in)."""
 
 
 def resolve_goal_reach(reach: float | None, hidden: bool, notes: list[str]) -> float:

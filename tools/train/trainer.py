@@ -152,7 +152,7 @@ class TrainSettings(BaseModel):
     default): two members, `goal_reach` and FAR_REACH, wherever the goal peak applies (else one task
     function). Measured through the services, a single model's loop depends on which of its random
     streams training drew; two members of different reaches averaged beat either alone
-    (reports/services15). Empty (--ensemble off): a single task function with `goal_reach`; one
+    (reports/archive/services15). Empty (--ensemble off): a single task function with `goal_reach`; one
     value: a single one with that reach. Where the goal peak does not apply the reach changes
     nothing and one task function is trained."""
     goal_scale: float = Field(1.4, ge=1.0, le=2.0)
@@ -173,14 +173,14 @@ class TrainSettings(BaseModel):
     not only at the goal (the goal peak's copies all start at the goal). Without them, far from the goal
     the learned field pointed away on 1-3 of 10 seeded starts, in both views (the field check's
     ``toward``). With focus colours on screw_driver they hurt, where the gray shaft is not in the input;
-    with its scene hidden they help (reports/services18)."""
+    with its scene hidden they help (reports/archive/services18)."""
     away_reach: float = Field(0.2, gt=0, le=1.0)
     """Away moves are up to this share of the input side long."""
     away_gone: float = Field(1.0, ge=0)
     """Weight of the away frames with their object taken out (its pixels the focus fill) ranked below
     the frame itself (0: off; needs the away negatives). Without it a view without the object scored
     above the far demo frames, so from far starts the servo climbed the reward by driving the object
-    out of a view (reports/services17)."""
+    out of a view (reports/archive/services17)."""
     goal_ratio: float = Field(2.0, gt=1.0, le=2.0)
     """A goal-peak far move is this many times the near one's length at least (drawn up to 2; 2: exactly
     twice): under 2 the ranking also orders places close to each other far out (tools.train.goal_peak)."""

@@ -197,7 +197,7 @@ def test_auto_goes_on_on_the_reward_where_the_potential_finds_no_way_on():
 
 class FloorRig(LevelRig):
     """LevelRig whose level gap keeps a floor of 2 at the goal, above --level-optimum: the potential
-    servo gets there and stops no_progress (plug_in's models score the robot's goal so, reports/services19)."""
+    servo gets there and stops no_progress (plug_in's models score the robot's goal so, reports/archive/services19)."""
 
     def reward(self, a: Capture, b: Capture) -> np.ndarray:
         r = super().reward(a, b)
