@@ -172,8 +172,10 @@ def _members(train_args: tuple[str, ...]) -> int:
     return 1
 
 
-def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
-    """A rough time estimate from per-unit costs measured here; cached demos and models cost nothing."""
+def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.0) -> dict[str, float]:
+    """A rough time estimate from per-unit costs measured here; cached demos, models and rows cost nothing."""
+    from tools.eval.runner import RowCache
+
     demos = 0.0
     for ds, n, cams in plan.demo_needs().values():  # each draw its own set; its counts share it
         done = demos_dir(cache, ds) / "done.json"
@@ -188,8 +190,11 @@ def estimate_s(plan: Plan, cache: Path, jobs: int) -> dict[str, float]:
                 * (_members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1)
                 for m in plan.models().values()
                 if not (model_path(cache, m).parent / "done.json").exists())
+    done = {k: model_path(cache, m) for k, m in plan.models().items() if (model_path(cache, m).parent / "done.json").exists()}
+    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, done)
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
-                 for r in plan.rows.values())
+                 for r in plan.rows.values()
+                 if not (all(m.key() in done for m in r.models) and (rows.folder(r) / "trials.json").exists()))
     par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
     fields = COST_FIELD_ROW_S * sum(r.controller == "learned" and bool(r.models) and not row_field_path(cache, r).exists()
                                     for r in plan.rows.values())

@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"eyehand eval: {bad}", file=sys.stderr)
         return 2
     cache = args.cache_dir or default_cache_dir()
-    est = estimate_s(plan, cache, args.jobs)
+    est = estimate_s(plan, cache, args.jobs, args.trial_timeout)
     n_trials = len(plan.rows) * len(plan.seeds)
     print(f"plan: {len(plan.rows)} rows x {len(plan.seeds)} trials = {n_trials} trials, {len(plan.models())} models, "
           f"{len(plan.demo_needs())} demo sets; estimate {sum(est.values()) / 60:.0f} min "

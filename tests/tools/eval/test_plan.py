@@ -218,6 +218,20 @@ def test_estimate_counts_cameras_and_draws(tmp_path):
     assert e2["trials_s"] > 1.8 * e1["trials_s"]
 
 
+def test_estimate_leaves_out_rows_the_cache_holds(tmp_path):
+    from tools.eval.artifacts import estimate_s
+    from tools.eval.runner import RowCache
+
+    plan = build_plan(PlanSettings(tables=("I",), tasks=("stack_blocks",), methods=("engineered",)))
+    (row,) = plan.rows.values()
+    assert estimate_s(plan, tmp_path, 1)["trials_s"] > 0
+    folder = RowCache(tmp_path / "rows", plan.seeds, 600.0).folder(row)
+    folder.mkdir(parents=True)
+    (folder / "trials.json").write_text("[]")
+    assert estimate_s(plan, tmp_path, 1)["trials_s"] == 0
+    assert estimate_s(plan, tmp_path, 1, trial_timeout_s=60.0)["trials_s"] > 0  # another timeout: other trials
+
+
 @pytest.mark.parametrize("field,value", [("tables", ("IV",)), ("tables", ("carriers",)), ("tasks", ("juggle",)),
                                          ("variations", ("fog",)), ("trials", 0), ("demo_counts", (0,))], ids=str)
 def test_bad_settings_name_the_value(field, value):
