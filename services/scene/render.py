@@ -48,7 +48,7 @@ class Renderer:
         self._r.update_scene(self.scene.data, camera)
         self._r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self._shadows
         img = self._r.render()
-        # np.where, not a boolean-mask assignment: a quarter of the time (a tenth of a hidden frame's)
+        # np.where, not a boolean-mask assignment, which cost a visible share of a hidden frame
         if hide_scene:
             return np.where(self._geom_mask(self.scene.task_geoms)[..., None], img, np.uint8(CARRIER_FILL))
         if hide_carrier:
