@@ -382,7 +382,8 @@ def build_plan(s: PlanSettings) -> Plan:
         add("ablation", "default (all improvements)", row(base_task, abl))
         add("ablation", "paper objective (no ranking, so no progress ranking either)",
             row(base_task, abl, train=switched(objective="paper", antisymmetric=True)))
-        add("ablation", "no antisymmetry", row(base_task, abl, train=switched(antisymmetric=False)))
+        # no "no antisymmetry" row: the state input g(b) - g(a) is antisymmetric by construction, so the
+        # switch trained the default's model again (its row repeated the default's trials exactly)
         add("ablation", "no progress ranking", row(base_task, abl, train=switched(progress=False)))
         add("ablation", "no input crop", row(base_task, abl, train=switched(crop=False)))
         add("ablation", "gray input", row(base_task, abl, train=switched(colour="gray")))
