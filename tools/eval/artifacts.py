@@ -91,6 +91,12 @@ def model_path(cache: Path, spec: ModelSpec) -> Path:
     return cache / "models" / f"{spec.key()}-{code_hash(SCENE_CODE + TRAIN_CODE)}" / "model.safetensors"
 
 
+def trained_models(plan: Plan, cache: Path) -> dict[str, Path]:
+    """Model key -> path of the plan's models the cache holds whole (their done.json written)."""
+    paths = {k: model_path(cache, m) for k, m in plan.models().items()}
+    return {k: p for k, p in paths.items() if (p.parent / "done.json").exists()}
+
+
 def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeout_s: float = 7200) -> Path:
     """The trained model of `spec` (its sidecar MODEL.json and MODEL.curve.png beside it)."""
     path = model_path(cache, spec)
@@ -184,17 +190,16 @@ def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.
             rendered = {"main"} | set(cams) | set(info["cameras"])  # ensure_demos always renders main
             demos += (max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
                       * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier or ds.hide_scene else 1.0))
+    trained = trained_models(plan, cache)
     # one model per camera (plan.models), each trained on its own camera's videos
     # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
     train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
                 * (_members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1)
-                for m in plan.models().values()
-                if not (model_path(cache, m).parent / "done.json").exists())
-    done = {k: model_path(cache, m) for k, m in plan.models().items() if (model_path(cache, m).parent / "done.json").exists()}
-    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, done)
+                for k, m in plan.models().items() if k not in trained)
+    rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, trained)
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values()
-                 if not (all(m.key() in done for m in r.models) and (rows.folder(r) / "trials.json").exists()))
+                 if not (all(m.key() in trained for m in r.models) and (rows.folder(r) / "trials.json").exists()))
     par = max(1.0, min(jobs, 2) * 0.75)  # two jobs on two cores: ~1.5x, not 2x
     fields = COST_FIELD_ROW_S * sum(r.controller == "learned" and bool(r.models) and not row_field_path(cache, r).exists()
                                     for r in plan.rows.values())

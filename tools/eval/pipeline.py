@@ -100,7 +100,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
 
     Rows an earlier run of the same code finished (an interrupted run, say) are taken from the cache
     unless `rerun`. `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
-    from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, model_path, prepare
+    from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare, trained_models
     from tools.eval.report import dump_results
     from tools.eval.runner import EvalError, RowCache, run_plan
 
@@ -108,7 +108,7 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
     code = code_version()  # at the start: a run that outlives a commit is still the code it started with
     t0 = time.perf_counter()
     # what the cache already held: the run's time is only a from-scratch time when both are 0
-    reused_models = sum((model_path(cache, m).parent / "done.json").exists() for m in plan.models().values())
+    reused_models = len(trained_models(plan, cache))
     reused_demos = sum((demos_dir(cache, ds) / "done.json").exists() for ds, _, _ in plan.demo_needs().values())
     try:
         model_paths = prepare(plan, cache, jobs=jobs, progress=progress)
