@@ -87,6 +87,9 @@ def build_spec(spec: SceneSpec) -> tuple[mujoco.MjSpec, BuildInfo]:
     s.visual.global_.offwidth = OFFSCREEN
     s.visual.global_.offheight = OFFSCREEN
     s.visual.quality.shadowsize = 1024
+    # no multisampling: a pixel is one sample, so a flat-coloured pass tells a hidden element's pixels
+    # exactly (services.scene.render), and software OpenGL renders a frame in about half the time
+    s.visual.quality.offsamples = 0
     s.visual.headlight.ambient = [0.28, 0.28, 0.28]
     s.visual.headlight.diffuse = [0.35, 0.35, 0.35]
     s.visual.headlight.specular = [0.05, 0.05, 0.05]

@@ -159,13 +159,12 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
 
 
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
-COST_DEMO_S_PER_FRAME = 0.045  # one camera, 580 px, no shadows, incl. video encoding
-COST_HIDDEN_DEMO_FACTOR = 1.6  # --hide-carrier renders a segmentation pass per frame as well
-COST_TRAIN_S_PER_FRAME_EPOCH = 0.015  # frames x epochs, trainer defaults (progress ranking), 1 thread
+COST_DEMO_S_PER_FRAME = 0.02  # one camera, 580 px, no shadows, incl. video encoding (a hidden carrier or scene alike)
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.017  # frames x epochs, trainer defaults (progress ranking), 1 thread
 DEMO_FRAMES = 90  # a rendered demo's typical length: demos end when the task is done, before max_frames
-COST_TRIAL_S = {"engineered": 1.1, "learned": 3.4}  # per trial and camera, at 60 max servo steps: rows' mean (moves vary)
+COST_TRIAL_S = {"engineered": 0.6, "learned": 2.3}  # per trial and camera, at 60 max servo steps: rows' mean (moves vary)
 COST_ROW_START_S = 8.0
-COST_FIELD_ROW_S = 20.0  # a learned row's field check (two cameras, views rendered); serial, before the trials
+COST_FIELD_ROW_S = 10.0  # a learned row's field check (two cameras; a scene's views rendered once); beside the trials
 
 
 def _members(train_args: tuple[str, ...]) -> int:
@@ -181,6 +180,7 @@ def _members(train_args: tuple[str, ...]) -> int:
 def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.0) -> dict[str, float]:
     """A rough time estimate from per-unit costs measured here; cached demos, models and rows cost nothing."""
     from tools.eval.runner import RowCache
+    from tools.train.trainer import DEFAULT_EPOCHS
 
     demos = 0.0
     for ds, n, cams in plan.demo_needs().values():  # each draw its own set; its counts share it
@@ -188,12 +188,11 @@ def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.
         info = json.loads(done.read_text()) if done.exists() else {"count": 0, "cameras": []}
         if info["count"] < n or not set(cams) <= set(info["cameras"]):  # then the whole set is rendered again
             rendered = {"main"} | set(cams) | set(info["cameras"])  # ensure_demos always renders main
-            demos += (max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
-                      * (COST_HIDDEN_DEMO_FACTOR if ds.hide_carrier or ds.hide_scene else 1.0))
+            demos += max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
     trained = trained_models(plan, cache)
     # one model per camera (plan.models), each trained on its own camera's videos
     # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
-    train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or 10) * COST_TRAIN_S_PER_FRAME_EPOCH
+    train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or DEFAULT_EPOCHS) * COST_TRAIN_S_PER_FRAME_EPOCH
                 * (_members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1)
                 for k, m in plan.models().items() if k not in trained)
     rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, trained)

@@ -104,3 +104,61 @@ def test_demo_hand_is_hidden_and_the_sidecar_says_so(tmp_path):
     assert side["scene_hidden"] is True and side["carrier_hidden"] is True
     c = read_video(scene)[-1].astype(int)
     assert (c == 128).all(-1).mean() > 0.5 and (c[changed] == 128).all()  # gray around it, the hand gone
+
+
+@pytest.mark.parametrize("task", ["stack_blocks", "plug_in"])
+def test_pixels_and_masks_are_mujocos_own(task):
+    """Our offscreen pipeline reads what mujoco.Renderer reads: the same colours, and geom masks equal
+    to its (id, type) segmentation (ours looks up only the geoms asked for, which is faster)."""
+    import mujoco
+
+    w = World(SceneSpec(robot="arm6", task=task, seed=5))
+    with Renderer(w.spec, 120, 100) as r:
+        ref = mujoco.Renderer(r.scene.model, 100, 120)
+        try:
+            for cam in CAMERAS:
+                img = r.render(w.snapshot(), camera=cam)
+                ref.update_scene(r.scene.data, cam)
+                ref.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # ours: off unless asked
+                assert np.array_equal(img, ref.render())
+                ref.enable_segmentation_rendering()
+                seg = ref.render()
+                ref.disable_segmentation_rendering()
+                for geoms in (r.scene.task_geoms, r.scene.carrier_geoms):
+                    expect = (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], geoms)
+                    assert expect.sum() > 10
+                    assert np.array_equal(r._geom_mask(geoms), expect)
+        finally:
+            ref.close()
+
+
+@pytest.mark.parametrize("robot,carrier", [("arm6", "robot"), ("gantry3", "robot"), ("arm6", "hand"), ("arm6", "gripper-tool")])
+def test_hidden_pixels_are_exactly_the_segmentation_passes(robot, carrier):
+    """One flat-coloured pass hides the carrier or the scene on exactly the pixels a segmentation
+    pass gives them, and leaves every other pixel as the plain render has it: every task, variation
+    and camera, at two states."""
+    from services.scene.render import CARRIER_FILL
+
+    for task in sorted(TASKS):
+        if robot == "gantry3" and TASKS[task].dof > 3:
+            continue
+        for var in [None, *VARIATIONS]:
+            spec = SceneSpec(robot=robot, task=task, variation=var, seed=2, carrier=carrier)
+            with Renderer(spec, 96, 80) as r:
+                for k in range(2):
+                    if carrier == "robot":
+                        w = World(spec)
+                        w.reset(2 + 7 * k)
+                        r.scene.apply(w.snapshot())
+                    else:  # a demonstrator's hand or tool holding the object at its goal, then off it
+                        pos = r.scene.goal_pos + np.array([0.03, -0.02, 0.04]) * k
+                        quat = np.array([1.0, 0.0, 0.0, 0.0])
+                        r.scene.set_carrier(r.scene.carrier_pose_for(pos, quat), quat)
+                    for cam in CAMERAS:
+                        plain = r.render(camera=cam)
+                        carrier_px, task_px = r.carrier_mask(), r._geom_mask(r.scene.task_geoms)
+                        assert carrier_px.any() or cam != "main", (task, var, cam)
+                        assert np.array_equal(r.render(camera=cam, hide_carrier=True),
+                                              np.where(carrier_px[..., None], np.uint8(CARRIER_FILL), plain))
+                        assert np.array_equal(r.render(camera=cam, hide_scene=True),
+                                              np.where(task_px[..., None], plain, np.uint8(CARRIER_FILL)))

@@ -215,7 +215,10 @@ def test_estimate_counts_cameras_and_draws(tmp_path):
     double = plan.model_copy(update={"rows": {"x": by_cams[("main", "left")]}})
     e1, e2 = estimate_s(single, tmp_path, 1), estimate_s(double, tmp_path, 1)
     assert e2["demos_s"] == pytest.approx(2 * e1["demos_s"]) and e2["train_s"] == pytest.approx(2 * e1["train_s"])
-    assert e2["trials_s"] > 1.8 * e1["trials_s"]
+    from tools.eval.artifacts import COST_ROW_START_S
+
+    # a row's start once, its trials per camera (one job: no parallel factor)
+    assert e2["trials_s"] - COST_ROW_START_S == pytest.approx(2 * (e1["trials_s"] - COST_ROW_START_S))
 
 
 def test_estimate_leaves_out_rows_the_cache_holds(tmp_path):
