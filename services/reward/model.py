@@ -242,8 +242,8 @@ class TaskFunction(nn.Module):
 
 
 def _unit(x: torch.Tensor) -> torch.Tensor:
-    """uint8 frames (N, C, H, W) -> float in [0, 1], stored channels-last: the convolutions run
-    ~1.7x faster on CPU that way (`eyehand bench train --no-train`), with the same results."""
+    """uint8 frames (N, C, H, W) -> float in [0, 1], stored channels-last, which CPU convolutions
+    run faster on (`eyehand bench train --no-train`), with the same values."""
     return x.contiguous(memory_format=torch.channels_last).float().div_(255.0)
 
 

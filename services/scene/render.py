@@ -42,7 +42,7 @@ class Renderer:
         """Render `snapshot` (default: the scene's current state) from `camera` (main or side).
 
         hide_carrier: what carries the object (the robot, or a demonstrator's hand) turns
-        CARRIER_FILL gray (exactly its pixels: see _Offscreen.colour_flat), so a task function learned from
+        CARRIER_FILL gray (exactly its pixels: see _Offscreen.colour_covered), so a task function learned from
         people never sees the arm that servos and the arm is not the hand it learned from.
         hide_scene: everything but the task's object and target turns CARRIER_FILL (the carrier
         too): object-centred input for any colours, where the focus colours need saturated hues
@@ -51,13 +51,12 @@ class Renderer:
             raise SnapshotMismatch(f"camera {camera!r} is not one of {sorted(CAMERAS)}")
         if snapshot is not None:
             self.scene.apply(snapshot)
-        task, carrier = self._task, self._carrier
         self._gl.update(self.scene.data, camera, self._shadows)
         if not (hide_scene or hide_carrier):
             return self._gl.colour()
         if hide_scene:  # everything but the task's geoms, whatever kind of scene element
-            return self._gl.colour_covered(lambda objtype, objid: objtype != _GEOM or objid not in task, CARRIER_FILL)
-        return self._gl.colour_covered(lambda objtype, objid: objtype == _GEOM and objid in carrier, CARRIER_FILL)
+            return self._gl.colour_covered(lambda objtype, objid: objtype != _GEOM or objid not in self._task)
+        return self._gl.colour_covered(lambda objtype, objid: objtype == _GEOM and objid in self._carrier)
 
     def carrier_mask(self) -> np.ndarray:
         """(H, W) bool: the carrier's pixels in the last rendered view (a segmentation pass of the same scene)."""
@@ -94,7 +93,7 @@ class _Offscreen:
         self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.ctx)
         self._rgb = np.empty((height, width, 3), np.uint8)
-        self._fill: np.ndarray | None = None
+        self._fill = np.full_like(self._rgb, CARRIER_FILL)
 
     def update(self, data: mujoco.MjData, camera: str, shadows: bool) -> None:
         self.cam.fixedcamid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
@@ -115,9 +114,9 @@ class _Offscreen:
     def colour(self) -> np.ndarray:
         return self._pass(False).copy()
 
-    def colour_covered(self, covers, fill: int) -> np.ndarray:
-        """The colour image with every scene element with ``covers(objtype, objid)`` turned ``fill``
-        gray, in one pass: those elements are drawn in flat FLAT_RGB, whose pixels are exactly what a
+    def colour_covered(self, covers) -> np.ndarray:
+        """The colour image with every scene element with ``covers(objtype, objid)`` turned
+        CARRIER_FILL gray, in one pass: those elements are drawn in flat FLAT_RGB, whose pixels are exactly what a
         segmentation pass gives them (a test checks it on every task, variation and camera), where
         segmentation is a second pass as dear as the colour one. Background (no element) keeps
         the clear colour, where segmentation would count it as not an element: no camera of our
@@ -132,8 +131,6 @@ class _Offscreen:
         img = np.ascontiguousarray(self._pass(False))
         # OpenCV: one pass over the frame, far cheaper than numpy's per-channel comparisons
         covered = cv2.inRange(img, FLAT_RGB, FLAT_RGB)
-        if self._fill is None or self._fill[0, 0, 0] != fill:
-            self._fill = np.full_like(img, fill)
         cv2.copyTo(self._fill, covered, img)
         return img
 
@@ -145,7 +142,7 @@ class _Offscreen:
         lut = np.zeros(self.scn.ngeom + 2, bool)
         for i in range(self.scn.ngeom):
             g = self.scn.geoms[i]
-            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in wanted:
+            if g.segid >= 0 and g.objtype == _GEOM and g.objid in wanted:
                 lut[g.segid + 1] = True
         return lut[np.minimum(ids, len(lut) - 1)]
 
