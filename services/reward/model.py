@@ -35,6 +35,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from safetensors import SafetensorError
@@ -244,7 +245,14 @@ class TaskFunction(nn.Module):
 def _unit(x: torch.Tensor) -> torch.Tensor:
     """uint8 frames (N, C, H, W) -> float in [0, 1], stored channels-last, which CPU convolutions
     run faster on (`eyehand bench train --no-train`), with the same values."""
-    return x.contiguous(memory_format=torch.channels_last).float().div_(255.0)
+    if x.device.type != "cpu" or x.shape[1] == 1:  # one channel: channels-last is the plain layout
+        return x.contiguous(memory_format=torch.channels_last).float().div_(255.0)
+    # on the CPU, OpenCV interleaves uint8 planes much faster than torch's strided copy does
+    planes = x.numpy()
+    hwc = np.empty((planes.shape[0], *planes.shape[2:], planes.shape[1]), np.uint8)
+    for frame, out in zip(planes, hwc, strict=True):
+        cv2.merge(list(np.ascontiguousarray(frame)), dst=out)
+    return torch.from_numpy(hwc).float().div_(255.0).permute(0, 3, 1, 2)
 
 
 def drop_small_changes(ds: torch.Tensor, floor: int) -> torch.Tensor:

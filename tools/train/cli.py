@@ -94,6 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--cross-demo", type=float, default=0.5, metavar="MARGIN",
                    help="state input: also rank frames of different demos when one is MARGIN further through its "
                         "demo (all demos end at the same goal; default 0.5; 0: off)")
+    o.add_argument("--regulariser-share", type=float, default=1.0, metavar="SHARE",
+                   help="the goal peak, away negatives and cross-demo pairs each draw this share of a minibatch's size "
+                        "(default 1; under 1 trains faster on fewer of their draws)")
     o.add_argument("--goal-peak", type=float, default=1.0, metavar="WEIGHT",
                    help="object-centred RGB input: the last frames of each demo with the object moved a few pixels "
                         "out of its goal must score lower, twice as far lower again, so the reward peaks at the goal "
@@ -196,6 +199,7 @@ def settings_from_args(args: argparse.Namespace):
         goal_ratio=args.goal_ratio, goal_gone=args.goal_gone, goal_behind=args.goal_behind, away=args.away,
         away_reach=args.away_reach, away_gone=args.away_gone, head=args.head,
         sigma0_sq=args.sigma0_sq, confidence=args.confidence, epochs=args.epochs, batch_size=args.batch_size,
+        regulariser_share=args.regulariser_share,
         lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout, noise_floor=args.noise_floor, shift=args.shift, erase=args.erase, erase_independent=args.erase_independent,
         erase_size=args.erase_size,
         seed=args.seed, time_budget=args.time_budget or None, holdout=args.holdout,

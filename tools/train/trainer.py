@@ -115,6 +115,10 @@ class TrainSettings(BaseModel):
     same epochs shared among an ensemble's members (5 each for two), so an ensemble trains in about
     one model's time."""
     batch_size: int = 32
+    regulariser_share: float = Field(1.0, gt=0, le=1)
+    """The goal peak, the away negatives and the cross-demo pairs each draw this share of a minibatch's
+    size in samples (each term's mean weight is kept): they are most of the frames the network runs
+    on per minibatch, so a share under 1 trains faster on fewer regulariser draws."""
     lr: float = 1e-3
     weight_decay: float | None = None
     """Adam's L2 term; None: 1e-3 for the change input, 0 for the state input (there the scored
@@ -450,24 +454,30 @@ def _with_erasing(shift, n: int, boxes: int, rng: np.random.Generator, occlude: 
     share = size_share or (0.1 if occlude else 0.25)
 
     def paint(x: torch.Tensor, p: np.ndarray, kept_of: torch.Tensor) -> None:
-        size = x.shape[-1]
-        fill = torch.full((x.shape[1], 1, 1), FOCUS_FILL, dtype=torch.uint8)
-        for i in range(x.shape[0]):
-            kept = torch.nonzero((kept_of[i] != FOCUS_FILL).any(0)) if occlude else None
+        # numpy views of the tensors: a box is one slice assignment, which numpy does in a fraction of
+        # torch's per-call time (two boxes per frame, a dozen frame sets per batch)
+        xn, size = x.numpy(), x.shape[-1]
+        if occlude:
+            # every sample's kept pixels in one pass, in the row-major order torch.nonzero gives per sample
+            # (flat indices: np.nonzero of a 3-d mask is several times slower)
+            flat = np.flatnonzero((kept_of.numpy() != FOCUS_FILL).any(1))
+            at, ys, xs = np.unravel_index(flat, (len(xn), *xn.shape[2:]))
+            count = np.bincount(at, minlength=len(xn))
+            first = np.concatenate([[0], np.cumsum(count)[:-1]])
+        for i in range(len(xn)):
             for x0, y0, w, h, r, g, bl in p[i]:
+                w, h = 1 + int(w * size * share), 1 + int(h * size * share)
                 if occlude:
-                    if not len(kept):
+                    if not count[i]:
                         break
-                    w, h = 1 + int(w * size * share), 1 + int(h * size * share)
-                    cy, cx = kept[int(r * len(kept))].tolist()
+                    k = first[i] + int(r * count[i])
+                    cy, cx = int(ys[k]), int(xs[k])
                     x0, y0 = max(0, cx - w // 2), max(0, cy - h // 2)
-                    colour = fill
+                    colour = FOCUS_FILL
                 else:
-                    w, h = 1 + int(w * size * share), 1 + int(h * size * share)
                     x0, y0 = int(x0 * (size - w)), int(y0 * (size - h))
-                    colour = torch.tensor([r, g, bl][: x.shape[1]], dtype=torch.float32).mul(255).to(torch.uint8)
-                    colour = colour[:, None, None]
-                x[i, :, y0:y0 + h, x0:x0 + w] = colour
+                    colour = (np.array([r, g, bl][: xn.shape[1]], np.float32) * np.float32(255)).astype(np.uint8)[:, None, None]
+                xn[i, :, y0:y0 + h, x0:x0 + w] = colour
 
     def erase(pair, sel=None):
         a, b = (t.clone() for t in shift(pair, sel))
@@ -546,15 +556,16 @@ def _batch_loss(model: TaskFunction, pool: _Pool, idx: np.ndarray, s: TrainSetti
                 r_back = -steps[0]
             p = obj.progress_loss(steps, r_back, s.tau)
             loss = loss + s.progress_weight * p.sum() / len(idx)
+    n_reg = max(1, round(len(idx) * s.regulariser_share))
     if s.goal_peak > 0 and len(pool.goal_idx):
-        loss = loss + s.goal_peak * _goal_peak_loss(model, pool, len(idx), s, device, rng)
+        loss = loss + s.goal_peak * _goal_peak_loss(model, pool, n_reg, s, device, rng)
     if s.away > 0 and len(pool.away_idx):
-        loss = loss + s.away * _away_loss(model, pool, len(idx), s, device, rng)
+        loss = loss + s.away * _away_loss(model, pool, n_reg, s, device, rng)
     if s.cross_demo > 0 and model.input == "state":
-        ea, eb = pool.cross_pairs(len(idx), s.cross_demo, rng)
+        ea, eb = pool.cross_pairs(n_reg, s.cross_demo, rng)
         if len(ea):
             r_cross = _score(model, shift(pool.pair(ea, eb), np.arange(len(ea))), device)[0]
-            loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / len(idx)
+            loss = loss + obj.ranking_loss(r_cross, s.tau).sum() / n_reg
     return loss, float(loss.detach()), hits
 
 
@@ -982,6 +993,7 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
             "epochs": epochs_done,
             "epochs_total": epochs_before + epochs_done,
             "batch_size": s.batch_size,
+            "regulariser_share": s.regulariser_share,
             "lr": s.lr,
             "weight_decay": s.effective_weight_decay,
             "dropout": model.dropout,

@@ -269,3 +269,14 @@ def test_goal_gap_is_the_reward_of_going_to_the_goal_level(tmp_path):
         TaskFunctionRunner(m, _meta() | {"goal_level": [0.0, 1.0]}, device="cpu")
     with pytest.raises(TypeError, match="state-input"):
         TaskFunction(3, 3, 32).potential(goal)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_network_input_is_the_frames_scaled_to_unit_range_channels_last(channels):
+    from services.reward.model import _unit
+
+    x = torch.randint(0, 256, (5, channels, 24, 24), dtype=torch.uint8)
+    u = _unit(x)
+    assert torch.equal(u, x.float() / 255.0)  # the same values, bit for bit
+    assert u.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(_unit(x[:, :, 2:20, 2:20]), x[:, :, 2:20, 2:20].float() / 255.0)  # a strided view

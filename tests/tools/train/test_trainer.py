@@ -374,3 +374,54 @@ def test_a_frame_that_two_pairs_share_runs_the_network_once():
     assert h[1] is h_a  # on either side of the pair
     _, h = _score(model, (b, c), "cpu", known=(a, h_a))
     assert h[0] is not h_a and h[1] is not h_a  # other frames (another augmentation) run the network
+
+
+def test_occluders_centre_on_each_samples_own_kept_pixels():
+    """The kept pixels of a whole batch are found at once: each sample's boxes still centre on its own."""
+    import numpy as np
+    import torch
+
+    from services.reward.preprocess import FOCUS_FILL
+    from tools.train.trainer import _with_erasing
+
+    b = torch.full((3, 3, 64, 64), FOCUS_FILL, dtype=torch.uint8)
+    places = [(10, 50), (40, 8), None]  # one kept pixel per sample; the third keeps none
+    for i, p in enumerate(places):
+        if p:
+            b[i, 1, p[0], p[1]] = 250
+    a = b.clone()
+    oa, ob = _with_erasing(lambda pair, sel=None: pair, 3, 2, np.random.default_rng(0), occlude=True,
+                           size_share=0.05)((a, b))
+    for i, p in enumerate(places):
+        covered = torch.nonzero((ob[i] != b[i]).any(0))  # gray on gray shows only where the box hides p
+        if p is None:
+            assert torch.equal(oa[i], a[i]) and torch.equal(ob[i], b[i])  # nothing to occlude
+            continue
+        assert covered.tolist() == [list(p)]  # a box centred on this sample's own kept pixel covers it
+
+
+def test_regulariser_share_draws_fewer_regulariser_samples(tmp_path, monkeypatch):
+    """A share under 1 runs the network on fewer frames per minibatch and says so in the sidecar."""
+    import json
+
+    from services.reward import model as model_mod
+    from services.scene.demos import generate_demos
+
+    paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
+                           codec="lossless")
+    frames = {}
+    real = model_mod.TaskFunction.hidden_of
+
+    def counting(self, x):
+        if self.training:  # the diagnostics after training run the same for both
+            frames[share] = frames.get(share, 0) + len(x)
+        return real(self, x)
+
+    monkeypatch.setattr(model_mod.TaskFunction, "hidden_of", counting)
+    for share in (1.0, 0.5):
+        res = train(paths, tmp_path / f"m{share}.safetensors",
+                    tiny(tmp_path, input="state", epochs=1, holdout=0, regulariser_share=share))
+        meta = json.loads(res.sidecar_path.read_text())
+        assert meta["training"]["regulariser_share"] == share and meta["training"]["goal_peak_used"]
+    # the anchors' own forward and progress frames stay; the goal peak's, the away and cross-demo frames halve
+    assert frames[0.5] < 0.8 * frames[1.0], frames
