@@ -37,41 +37,42 @@ def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
     pixels and scaled by `scales` (N,) about its centre; the object's old place turns the focus fill,
     the moved object covers what is there, or, where `behind` (N,) is true, is covered by it: the
     object moved behind the target, as a camera sees it when the block passes beyond the target."""
-    out = frames.clone()
-    bases = without_object(frames, masks)
+    # numpy, not torch: a few small operations per frame, where torch's per-call cost dominated
+    src, obj = frames.numpy(), masks.numpy()
+    out = np.where(obj[:, None], np.uint8(FOCUS_FILL), src)  # without the object
     for i, (dy, dx) in enumerate(np.asarray(offsets, float)):
-        m, base = masks[i], bases[i]
+        m, frame = obj[i], src[i]
         k = 1.0 if scales is None else float(scales[i])
         if k == 1.0 and float(dy).is_integer() and float(dx).is_integer():
-            moved_m, moved = _shift(m, int(dy), int(dx)), _shift(frames[i], int(dy), int(dx))
+            moved_m, moved = _shift(m, int(dy), int(dx)), _shift(frame, int(dy), int(dx))
         else:
-            moved_m, moved = _warp(m, frames[i], dy, dx, k)
+            moved_m, moved = _warp(m, frame, dy, dx, k)
         if behind is not None and behind[i]:
-            fill_px = (base.to(torch.int16) - FOCUS_FILL).abs() <= KEPT_MIN_DIFF
+            fill_px = np.abs(out[i].astype(np.int16) - FOCUS_FILL) <= KEPT_MIN_DIFF
             moved_m = moved_m & fill_px.all(0)  # only where nothing else is kept (the target stays in front)
-        out[i] = torch.where(moved_m, moved, base)
-    return out
+        np.copyto(out[i], moved, where=moved_m[None])
+    return torch.from_numpy(out)
 
 
-def _warp(mask: torch.Tensor, frame: torch.Tensor, dy: float, dx: float, k: float):
+def _warp(mask: np.ndarray, frame: np.ndarray, dy: float, dx: float, k: float) -> tuple[np.ndarray, np.ndarray]:
     """The object layer scaled by k about the mask's centroid, then moved by (dy, dx) (nearest pixels)."""
-    ys, xs = torch.nonzero(mask, as_tuple=True)
+    ys, xs = np.nonzero(mask)
     if not len(ys):
         return mask, frame
-    cy, cx = float(ys.float().mean()), float(xs.float().mean())
+    # float32 centroids: the sums of pixel indices are exact in float32, so this is the value torch gave
+    cy, cx = (float(np.float32(v.sum()) / np.float32(len(v))) for v in (ys, xs))
     a = np.array([[k, 0, (1 - k) * cx + dx], [0, k, (1 - k) * cy + dy]], np.float32)
     h, w = mask.shape
-    img = np.ascontiguousarray(frame.numpy().transpose(1, 2, 0))
-    warped = cv2.warpAffine(img, a, (w, h), flags=cv2.INTER_NEAREST)
-    wm = cv2.warpAffine(mask.numpy().astype(np.uint8), a, (w, h), flags=cv2.INTER_NEAREST) > 0
+    warped = cv2.warpAffine(np.ascontiguousarray(frame.transpose(1, 2, 0)), a, (w, h), flags=cv2.INTER_NEAREST)
+    wm = cv2.warpAffine(mask.astype(np.uint8), a, (w, h), flags=cv2.INTER_NEAREST) > 0
     if warped.ndim == 2:
         warped = warped[..., None]
-    return torch.from_numpy(wm), torch.from_numpy(np.ascontiguousarray(warped.transpose(2, 0, 1)))
+    return wm, warped.transpose(2, 0, 1)
 
 
-def _shift(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
+def _shift(x: np.ndarray, dy: int, dx: int) -> np.ndarray:
     """x shifted by (dy, dx) on its last two axes, zero-filled (no wrap-around)."""
-    out = torch.zeros_like(x)
+    out = np.zeros_like(x)
     h, w = x.shape[-2:]
     ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
     xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
