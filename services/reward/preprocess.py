@@ -49,13 +49,28 @@ def focus_refs(colours) -> list[tuple[float, float]]:
 def focus_mask(img_rgb: np.ndarray, refs: list[tuple[float, float]]) -> np.ndarray:
     """(H, W) bool: pixels whose hue and saturation match one of `refs` (from focus_refs)."""
     hsv = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2HSV)
-    h, s, v = (hsv[..., i].astype(np.int16) for i in range(3))
-    keep = np.zeros(img_rgb.shape[:2], bool)
+    h, s, v = cv2.split(hsv)
+    # The tests per channel value as 256-entry tables (the same comparisons, on every uint8 value):
+    # a table lookup per pixel instead of a dozen whole-image numpy passes, on the reward service's
+    # hot path (every frame of every camera).
+    keep = np.zeros(img_rgb.shape[:2], np.uint8)
+    for hue_ok, sat_ok in _focus_tables(refs):
+        keep |= cv2.LUT(h, hue_ok) & cv2.LUT(s, sat_ok)
+    return (keep & cv2.LUT(v, _VALUE_OK)).view(bool)
+
+
+def _focus_tables(refs: list[tuple[float, float]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per ref, (hue matches, saturation matches) as uint8 0/1 tables over the channel's 256 values."""
+    values = np.arange(256, dtype=np.int16)
+    out = []
     for ref_h, ref_s in refs:
-        dh = np.abs(h - ref_h)
+        dh = np.abs(values - ref_h)
         dh = np.minimum(dh, 180 - dh)  # hue is circular
-        keep |= (dh <= FOCUS_HUE_TOL) & (np.abs(s - ref_s) <= FOCUS_SAT_TOL)
-    return keep & (v >= FOCUS_MIN_VALUE)
+        out.append(((dh <= FOCUS_HUE_TOL).astype(np.uint8), (np.abs(values - ref_s) <= FOCUS_SAT_TOL).astype(np.uint8)))
+    return out
+
+
+_VALUE_OK = (np.arange(256) >= FOCUS_MIN_VALUE).astype(np.uint8)  # darker pixels have no reliable hue
 
 
 KEPT_MIN_DIFF = 12
@@ -236,7 +251,7 @@ class Preprocess:
             img = img[y0:y1, x0:x1]
         if s.focus:
             # At source resolution, before the resize, so the mask follows the object's edges.
-            img = np.where(focus_mask(img, self._focus_refs)[..., None], img, np.uint8(FOCUS_FILL))
+            img = cv2.copyTo(img, focus_mask(img, self._focus_refs).view(np.uint8), np.full_like(img, FOCUS_FILL))
         # INTER_AREA averages the covered source pixels: no aliasing of the fine texture of a
         # 580 px frame, and it is the fastest good-quality downscale in OpenCV.
         img = cv2.resize(img, (s.size, s.size), interpolation=cv2.INTER_AREA)

@@ -149,7 +149,9 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
         for fut in [pool.submit(ensure_demos, cache, ds, n, cams, render_jobs=render_jobs) for ds, n, cams in needs.values()]:
             fut.result()
             bar.update()
-        futs = {k: pool.submit(ensure_model, cache, m, threads) for k, m in models.items()}
+        # the longest first, so that the last models to finish are short ones and no core idles long
+        by_cost = sorted(models.items(), key=lambda km: -train_cost_s(km[1]))
+        futs = {k: pool.submit(ensure_model, cache, m, threads) for k, m in by_cost}
         out = {}
         for k, fut in futs.items():
             out[k] = fut.result()
@@ -177,10 +179,19 @@ def _members(train_args: tuple[str, ...]) -> int:
     return 1
 
 
+def train_cost_s(m: ModelSpec) -> float:
+    """A model's rough training time on one core (frames x epochs at the measured cost per frame and epoch)."""
+    from tools.train.trainer import DEFAULT_EPOCHS
+
+    # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
+    members = _members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1
+    return (m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or DEFAULT_EPOCHS)
+            * COST_TRAIN_S_PER_FRAME_EPOCH * members)
+
+
 def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.0) -> dict[str, float]:
     """A rough time estimate from per-unit costs measured here; cached demos, models and rows cost nothing."""
     from tools.eval.runner import RowCache
-    from tools.train.trainer import DEFAULT_EPOCHS
 
     demos = 0.0
     for ds, n, cams in plan.demo_needs().values():  # each draw its own set; its counts share it
@@ -191,10 +202,7 @@ def estimate_s(plan: Plan, cache: Path, jobs: int, trial_timeout_s: float = 600.
             demos += max(n, info["count"]) * len(rendered) * min(ds.max_frames, DEMO_FRAMES) * COST_DEMO_S_PER_FRAME
     trained = trained_models(plan, cache)
     # one model per camera (plan.models), each trained on its own camera's videos
-    # default epochs are shared among an ensemble's members: about one model's time; explicit ones are per member
-    train = sum(m.count * min(m.demos.max_frames, DEMO_FRAMES) * (m.train.epochs or DEFAULT_EPOCHS) * COST_TRAIN_S_PER_FRAME_EPOCH
-                * (_members(m.train.extra) if m.train.epochs or "--epochs" in " ".join(m.train.extra) else 1)
-                for k, m in plan.models().items() if k not in trained)
+    train = sum(train_cost_s(m) for k, m in plan.models().items() if k not in trained)
     rows = RowCache(cache / "rows", plan.seeds, trial_timeout_s, trained)
     trials = sum(COST_ROW_START_S + len(plan.seeds) * COST_TRIAL_S[r.controller] * len(r.cameras) * r.max_steps / 60
                  for r in plan.rows.values()

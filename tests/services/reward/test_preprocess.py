@@ -103,3 +103,29 @@ def test_focus_colour_too_pale_is_refused():
         PreprocessSettings(focus=((0.93, 0.93, 0.90),))
     with pytest.raises(ValidationError, match="0..1"):
         PreprocessSettings(focus=((1.5, 0.0, 0.0),))
+
+
+def test_focus_mask_is_the_hue_saturation_and_value_rule_on_every_pixel():
+    """Every pixel of a random image (and of a crop, a strided view) is kept exactly when its OpenCV HSV
+    hue is within the tolerance of a focus colour's (circularly), its saturation too, and it is not dark."""
+    import cv2
+
+    from services.reward.preprocess import (
+        FOCUS_HUE_TOL,
+        FOCUS_MIN_VALUE,
+        FOCUS_SAT_TOL,
+        focus_mask,
+        focus_refs,
+    )
+
+    img = np.random.default_rng(0).integers(0, 256, (120, 150, 3), dtype=np.uint8)
+    refs = focus_refs([(0.9, 0.2, 0.1), (0.1, 0.3, 0.8), (0.95, 0.1, 0.3)])  # the last hue wraps past 180
+    for view in (img, img[10:100, 20:140]):
+        hsv = cv2.cvtColor(np.ascontiguousarray(view), cv2.COLOR_RGB2HSV).astype(float)
+        want = np.zeros(view.shape[:2], bool)
+        for ref_h, ref_s in refs:
+            dh = np.abs(hsv[..., 0] - ref_h)
+            want |= (np.minimum(dh, 180 - dh) <= FOCUS_HUE_TOL) & (np.abs(hsv[..., 1] - ref_s) <= FOCUS_SAT_TOL)
+        want &= hsv[..., 2] >= FOCUS_MIN_VALUE
+        got = focus_mask(view, refs)
+        assert got.dtype == bool and want.any() and np.array_equal(got, want)
