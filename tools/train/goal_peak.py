@@ -39,7 +39,7 @@ def displace(frames: torch.Tensor, masks: torch.Tensor, offsets: np.ndarray,
     object moved behind the target, as a camera sees it when the block passes beyond the target."""
     # numpy, not torch: a few small operations per frame, where torch's per-call cost dominated
     src, obj = frames.numpy(), masks.numpy()
-    out = np.where(obj[:, None], np.uint8(FOCUS_FILL), src)  # without the object
+    out = without_object(frames, masks).numpy()  # a new tensor: written in place below
     for i, (dy, dx) in enumerate(np.asarray(offsets, float)):
         m, frame = obj[i], src[i]
         k = 1.0 if scales is None else float(scales[i])
