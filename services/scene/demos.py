@@ -19,7 +19,7 @@ from tqdm import tqdm
 from .cameras import CAMERAS, ERROR_IMAGE_SIZE, project
 from .carriers import sample_hand_look
 from .geom import mat_to_quat, quat_axis_angle, quat_mul
-from .render import Renderer
+from .render import Renderer, render_on_one_core
 from .scene import goal_positions, workspace_box
 from .spec import HandLook, SceneSpec
 from .tasks import TASKS, sample_start_offset, sample_start_rotation
@@ -103,6 +103,7 @@ def generate_demos(task: str, count: int, out_dir: str | Path, seed: int = 0,
                 paths.append(job.render(i))
                 bar.update()
             return paths
+        render_on_one_core()  # the jobs fill the cores already (the spawned workers inherit it)
         # spawn, not fork: a forked child would share the parent's threads' locks (tqdm, OpenGL)
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(jobs, count), mp_context=ctx) as pool:

@@ -24,6 +24,15 @@ CARRIER_FILL = 128
 carrier-hiding input read a covered pixel alike (a test keeps the two equal)."""
 
 
+def render_on_one_core() -> None:
+    """Have Mesa's software renderer (llvmpipe) draw in the rendering thread itself, in this process
+    and the ones it starts, where renderers run side by side to fill the cores (demos rendered in
+    parallel, evaluation rows two at a time): its default, a thread per core for each renderer, then
+    only adds switching and copies. The pixels are the same; a GPU driver ignores the variable. Call
+    it before the first render (Mesa reads it when the context is made); a value already set wins."""
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+
 class Renderer:
     """Deterministic offscreen rendering of a scene (HxWx3 uint8 RGB). Shadows are off by default:
     with software OpenGL they cost several times the frame time."""

@@ -100,10 +100,13 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
 
     Rows an earlier run of the same code finished (an interrupted run, say) are taken from the cache
     unless `rerun`. `meta` (command, settings, quick, notes, ...) goes into results.json as it is."""
+    from services.scene.render import render_on_one_core
     from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare, trained_models
     from tools.eval.report import dump_results
     from tools.eval.runner import EvalError, RowCache, run_plan
 
+    # demo sets, rows (two cameras each) and field checks render side by side, `jobs` at a time
+    render_on_one_core()
     started = datetime.now(UTC).isoformat(timespec="seconds")
     code = code_version()  # at the start: a run that outlives a commit is still the code it started with
     t0 = time.perf_counter()

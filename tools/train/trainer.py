@@ -772,8 +772,37 @@ def resolve_defaults(demo_paths, s: TrainSettings) -> TrainSettings:
     return s.model_copy(update=update) if update else s
 
 
-def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None) -> TrainResult:
-    """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve."""
+def _made_once(store: dict | None, key: tuple, make):
+    """make(), or what an earlier member of the same ensemble made under `key` (store: that ensemble's,
+    kept for the run; None: nothing shared)."""
+    if store is None:
+        return make()
+    if key not in store:
+        store[key] = make()
+    return store[key]
+
+
+def _training_pool(train_demos: list[Demo], pre: PreprocessSettings, s: TrainSettings, need_back: bool, occlude: bool,
+                   obj_rgb) -> tuple[_Pool, list[str]]:
+    """The frames and anchors of the training demos, with the goal-peak and away frames and their object
+    masks where they apply; and the notes that says how the object's pixels were found."""
+    notes: list[str] = []
+    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=need_back, focus=occlude)
+    if s.goal_peak > 0 and s.objective == "ranking":
+        masks_of = _object_masks(pool, pre, obj_rgb, notes)
+        if masks_of is not None:
+            pool.set_goal_frames(train_demos, s.goal_frames, masks_of)
+            if s.away > 0 and pre.object_centred:
+                pool.set_away_frames(masks_of(np.arange(len(pool.frames))))
+    return pool, notes
+
+
+def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = None, *,
+          _shared: dict | None = None) -> TrainResult:
+    """Train (or, with settings.resume, continue training) a task function; write model, sidecar, curve.
+
+    _shared: _train_ensemble's store, so that its members, which differ only in their goal reach,
+    decode the demos and find the object's pixels once (the same frames and masks for each)."""
     s = resolve_defaults(demo_paths, settings or TrainSettings())
     if s.resume:
         if "ensemble" in s.model_fields_set and len(s.ensemble) > 1:
@@ -844,9 +873,12 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
         focus = resolve_focus(paths + eval_paths, s.focus, notes, hidden)
         pre = PreprocessSettings(size=s.size, colour=s.colour, crop=crop, gap=s.gap, focus=focus, carrier_hidden=hidden,
                                  scene_hidden=resolve_scene_hidden(paths + eval_paths))
-        demos = _load_inputs(paths, pre, cache_dir, s.progress_bar)
+        loaded = pre.model_dump_json(), str(cache_dir)
+        demos = _made_once(_shared, ("demos", *map(str, paths), *loaded),
+                           lambda: _load_inputs(paths, pre, cache_dir, s.progress_bar))
         if eval_paths:
-            train_demos, hold_demos = demos, _load_inputs(eval_paths, pre, cache_dir, s.progress_bar)
+            train_demos, hold_demos = demos, _made_once(_shared, ("holdout", *map(str, eval_paths), *loaded),
+                                                        lambda: _load_inputs(eval_paths, pre, cache_dir, s.progress_bar))
         elif s.holdout and len(demos) > s.holdout:
             pick = set(rng.choice(len(demos), size=s.holdout, replace=False).tolist())
             train_demos = [d for i, d in enumerate(demos) if i not in pick]
@@ -876,14 +908,14 @@ def train(demo_paths, out_path: str | Path, settings: TrainSettings | None = Non
                              "erase_size": resolve_erase_size(s.erase_size, whole_hidden, notes),
                              "goal_reach": resolve_goal_reach(s.goal_reach, whole_hidden, notes)})
     model.to(device).train()
-    pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=not model.exactly_antisymmetric, focus=occlude)
     obj_rgb = object_colour(paths + eval_paths) if pre.carrier_hidden and pre.colour == "rgb" else None
-    if s.goal_peak > 0 and s.objective == "ranking":
-        masks_of = _object_masks(pool, pre, obj_rgb, notes)
-        if masks_of is not None:
-            pool.set_goal_frames(train_demos, s.goal_frames, masks_of)
-            if s.away > 0 and pre.object_centred:
-                pool.set_away_frames(masks_of(np.arange(len(pool.frames))))
+    need_back = not model.exactly_antisymmetric
+    # everything the pool depends on: a member that would build another pool builds its own
+    pool_key = ("pool", *(d.sha256 for d in train_demos), pre.model_dump_json(), tuple(s.progress_gaps), need_back, occlude,
+                None if obj_rgb is None else tuple(obj_rgb), s.goal_peak > 0, s.objective, s.goal_frames, s.away > 0)
+    pool, pool_notes = _made_once(_shared, pool_key,
+                                  lambda: _training_pool(train_demos, pre, s, need_back, occlude, obj_rgb))
+    notes += pool_notes
     if s.away > 0 and not len(pool.away_idx):
         notes.append("away negatives: off (object-centred input only: in whole frames the object's old place "
                      "shows as a gray patch, which the ranking could learn instead of the distance)")
@@ -1056,10 +1088,12 @@ def _train_ensemble(demo_paths, out_path: Path, s: TrainSettings) -> TrainResult
 
     stem = out_path.name.removesuffix(".safetensors")
     results: list[TrainResult] = []
+    shared: dict = {}  # the decoded demos and the training pool, made by the first member
     for i, reach in enumerate(s.ensemble):
         _log(f"ensemble member {i + 1}/{len(s.ensemble)}: goal reach {reach}")
         part = out_path.with_name(f"{stem}.member{i}.safetensors")
-        results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False})))
+        results.append(train(demo_paths, part, s.model_copy(update={"ensemble": (), "goal_reach": reach, "field": False}),
+                             _shared=shared))
         if i == 0 and not json.loads(results[0].sidecar_path.read_text())["training"]["goal_peak_used"]:
             _log("ensemble: the goal peak does not apply to these demos, so one task function (the reach changes nothing)")
             return _single(results[0], out_path, s)

@@ -162,3 +162,34 @@ def test_hidden_pixels_are_exactly_the_segmentation_passes(robot, carrier):
                                               np.where(carrier_px[..., None], np.uint8(CARRIER_FILL), plain))
                         assert np.array_equal(r.render(camera=cam, hide_scene=True),
                                               np.where(task_px[..., None], plain, np.uint8(CARRIER_FILL)))
+
+
+_RENDER_DIGEST = """
+import hashlib, sys
+from services.scene import Renderer, SceneSpec
+from services.scene.render import render_on_one_core
+render_on_one_core()
+with Renderer(SceneSpec(task="stack_blocks", variation="background1", seed=3), 160, 160) as r:
+    print(hashlib.sha256(r.render(camera="main").tobytes() + r.render(camera="left", hide_carrier=True).tobytes()).hexdigest())
+"""
+
+
+def test_rendering_on_one_core_gives_the_same_pixels():
+    """render_on_one_core (evaluation rows and parallel demo jobs) must not change a pixel: the
+    renderer's threads only split the frame between them. Each count in its own process (Mesa reads
+    it once); LP_NUM_THREADS unset is render_on_one_core's own setting."""
+    import os
+    import subprocess
+    import sys
+
+    from tools.processes import ROOT
+
+    digests = {}
+    for threads in (None, "1", "2", "4"):
+        env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+        if threads:
+            env["LP_NUM_THREADS"] = threads
+        out = subprocess.run([sys.executable, "-c", _RENDER_DIGEST], cwd=ROOT, env=env, capture_output=True,
+                             text=True, timeout=120, check=True)
+        digests[threads] = out.stdout.split()[-1]
+    assert len(set(digests.values())) == 1, digests

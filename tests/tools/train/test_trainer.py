@@ -292,18 +292,31 @@ def test_a_model_knows_how_much_of_its_object_the_input_shows(tmp_path):
         TaskFunctionRunner(runner.model, {**meta, "goal_object": {"rule": "focus", "goal_px": -1}}, device="cpu")
 
 
-def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos, tmp_path):
+def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos, tmp_path, monkeypatch):
     """Object-centred stack_blocks demos (where the goal peak applies): one member per reach in one
-    file. Square demos (no goal peak, the reach would change nothing): one task function."""
+    file, the demos decoded and the training pool built once for both. Square demos (no goal peak,
+    the reach would change nothing): one task function."""
     import numpy as np
 
     from services.reward.model import EnsembleRunner, open_runner
     from services.scene.demos import generate_demos
+    from tools.train import trainer
 
     paths = generate_demos("stack_blocks", 3, tmp_path / "demos", seed=0, size=96, max_frames=24, progress=False,
                            codec="lossless")
     quick = dict(input="state", epochs=1, holdout=0)
+    calls = {"_load_inputs": 0, "_training_pool": 0}
+
+    def counted(name, real):  # the real function, its calls counted
+        def call(*a, **kw):
+            calls[name] += 1
+            return real(*a, **kw)
+        return call
+
+    for name in calls:
+        monkeypatch.setattr(trainer, name, counted(name, getattr(trainer, name)))
     res = train(paths, tmp_path / "e.safetensors", tiny(tmp_path, ensemble=(0.2, 0.4), **quick))
+    assert calls == {"_load_inputs": 1, "_training_pool": 1}
     ens = open_runner(res.model_path, device="cpu")
     assert isinstance(ens, EnsembleRunner) and len(ens.members) == 2
     assert [m.metadata["objective"]["goal_reach"] for m in ens.members] == [0.2, 0.4]
@@ -316,6 +329,12 @@ def test_an_ensemble_trains_one_member_per_goal_reach_into_one_file(square_demos
     pa, pb = (rng.integers(0, 256, (4, 3, 32, 32), dtype=np.uint8) for _ in range(2))
     np.testing.assert_allclose(ens.members[0].rewards_prepped(pa, pb), alone.rewards_prepped(pa, pb), atol=1e-6)
     assert not np.allclose(ens.members[1].rewards_prepped(pa, pb), alone.rewards_prepped(pa, pb), atol=1e-4)
+    # and member 1, trained on the pool member 0 built, is the run its reach makes alone, bit for bit
+    alone1 = train(paths, tmp_path / "a1.safetensors", tiny(tmp_path, goal_reach=0.4, **quick))
+    assert calls == {"_load_inputs": 3, "_training_pool": 3}  # the runs alone: one each
+    import torch
+    for p_ens, p_alone in zip(ens.members[1].model.parameters(), load_model(alone1.model_path)[0].parameters(), strict=True):
+        assert torch.equal(p_ens, p_alone)
     np.testing.assert_allclose(ens.rewards_prepped(pa, pb), np.mean([m.rewards_prepped(pa, pb) for m in ens.members], 0),
                                atol=1e-6)
     with pytest.raises(TrainError, match="not an ensemble"):
