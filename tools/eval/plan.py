@@ -87,7 +87,9 @@ class TrainOptions(BaseModel):
     progress: bool = True
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
-    size: int = 160
+    size: int = 128
+    """train's default (TrainSettings.size and `eyehand train --size`; a test keeps them equal): the plan module
+    does not load torch."""
     focus: str | None = None
     """Object-centred input (`eyehand train --focus`): off, auto (the sidecars' colours) or #rrggbb,...;
     None: train's default, which follows the demo sidecars."""

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=11, help="demos to generate (default 11, as the paper)")
     parser.add_argument("--task", default="stack_blocks", help="task of the generated demos")
     parser.add_argument("--carrier", default="hand", help="carrier of generated demos (hand|gripper-tool; default hand)")
-    parser.add_argument("--size", type=int, default=None, help="network input size (default: train's, 160)")
+    parser.add_argument("--size", type=int, default=None, help="network input size (default: train's)")
     parser.add_argument("--focus", default=None, help="train's --focus (default: train's, auto for generated demos)")
     parser.add_argument("--erase", type=int, default=None, help="train's --erase (default: train's, 2 for bare-hand demos)")
     parser.add_argument("--colour", choices=("gray", "rgb"), default="rgb")

@@ -78,7 +78,8 @@ class TrainSettings(BaseModel):
 
     task: str | None = None  # None: the demo sidecars' task
     d: int = Field(3, description="task DOF: length of the reward vector")
-    size: int = 160
+    size: int = 128
+    """Network input side in pixels (of the workspace crop)."""
     colour: Literal["gray", "rgb"] = "rgb"
     crop: bool = True
     """Use the fixed workspace crop from the demo sidecars (or crop_box) when there is one."""

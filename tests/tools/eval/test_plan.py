@@ -92,6 +92,17 @@ def test_train_options_pass_only_what_a_row_sets():
     assert args[args.index("--goal-peak") + 1] == "0"
 
 
+def test_the_input_size_is_trains_default_in_every_place_that_names_it():
+    import argparse
+
+    from tools.train.cli import add_arguments
+    from tools.train.trainer import TrainSettings
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.get_default("size") == TrainSettings().size == TrainOptions().size
+
+
 def test_demo_sets_hide_the_carrier_in_demos_generate(tmp_path):
     from tools.eval.artifacts import demos_args
 
