@@ -16,6 +16,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+KEEP_FREED_MEMORY = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
+                     "MALLOC_TOP_PAD_": str(256 << 20)}
+"""glibc malloc settings: blocks up to 32 MB come from the heap, and freed memory stays there (up to 1 GB)."""
+
+
+def keep_freed_memory() -> None:
+    """Have the children started from now on keep the memory they free (KEEP_FREED_MEMORY; values set
+    already win). glibc hands a freed block of a few megabytes back to the kernel at once, and a
+    training step (like a service's per-frame tensors) allocates such blocks every time, so every
+    step faulted fresh zeroed pages in again: system time a large share of a training process's
+    CPU. The numbers are the same; glibc reads the settings when a process starts."""
+    for name, value in KEEP_FREED_MEMORY.items():
+        os.environ.setdefault(name, value)
+
+
 def child_env(**extra: str) -> dict[str, str]:
     """This process's environment for a child: headless MuJoCo (EGL unless set) plus `extra`."""
     return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **extra}

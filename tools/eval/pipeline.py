@@ -104,9 +104,11 @@ def execute(plan: Plan, cache: Path, out: Path, *, jobs: int = 1, progress: bool
     from tools.eval.artifacts import ArtifactError, demo_video, demos_dir, model_info, prepare, trained_models
     from tools.eval.report import dump_results
     from tools.eval.runner import EvalError, RowCache, run_plan
+    from tools.processes import keep_freed_memory
 
     # demo sets, rows (two cameras each) and field checks render side by side, `jobs` at a time
     render_on_one_core()
+    keep_freed_memory()  # for the trainings and the services this run starts
     started = datetime.now(UTC).isoformat(timespec="seconds")
     code = code_version()  # at the start: a run that outlives a commit is still the code it started with
     t0 = time.perf_counter()
