@@ -786,7 +786,7 @@ def _made_once(store: dict | None, key: tuple, make):
 def _training_pool(train_demos: list[Demo], pre: PreprocessSettings, s: TrainSettings, need_back: bool, occlude: bool,
                    obj_rgb) -> tuple[_Pool, list[str]]:
     """The frames and anchors of the training demos, with the goal-peak and away frames and their object
-    masks where they apply; and the notes that says how the object's pixels were found."""
+    masks where they apply; and the notes that say how the object's pixels were found."""
     notes: list[str] = []
     pool = _Pool(train_demos, pre.gap, s.progress_gaps, need_back=need_back, focus=occlude)
     if s.goal_peak > 0 and s.objective == "ranking":
