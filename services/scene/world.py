@@ -19,6 +19,13 @@ from .spec import SceneSpec
 from .tasks import controlled_joints, sample_start_offset, sample_start_rotation
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """The same selection as a slice where `index` counts up one by one (a slice is cheaper to index by), else itself."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 class World(Scene):
     """Robot + task scene with physics. Build one per process; not thread-safe."""
 
@@ -101,12 +108,17 @@ class World(Scene):
     def settle(self, max_time: float = 2.0, tol: float = 2e-4, vel_tol: float = 5e-3) -> float:
         """Step until every joint is within `tol` of its target and slower than `vel_tol`, or
         `max_time` simulated seconds passed; returns the simulated seconds it took."""
-        t0 = self.data.time
-        dt = self.model.opt.timestep
-        while self.data.time - t0 < max_time - 0.5 * dt:
-            if (np.max(np.abs(self.q - self.target)) < tol and np.max(np.abs(self.qd)) < vel_tol):
+        m, d = self.model, self.data
+        t0 = d.time
+        until = max_time - 0.5 * m.opt.timestep
+        # the arrays once, outside the loop: the check runs every physics step, and the property
+        # copies and np.max's dispatch cost more than the step itself (same comparisons, same values)
+        qpos, qvel, qadr, dadr = d.qpos, d.qvel, _as_slice(self._qadr), _as_slice(self._dadr)
+        target = self.target  # the targets hold while the joints settle
+        while d.time - t0 < until:
+            if np.abs(qpos[qadr] - target).max() < tol and np.abs(qvel[dadr]).max() < vel_tol:
                 break
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step(m, d)
         self._kinematics()
         return float(self.data.time - t0)
 

@@ -100,3 +100,39 @@ def test_workspace_box_holds_starts_and_goal(arm):
         e = arm.errors()
         for u, v in (e.object_px, e.goal_px):
             assert u0 <= u <= u1 and v0 <= v <= v1
+
+
+def _settle_by_properties(w: World, max_time: float, tol: float, vel_tol: float) -> float:
+    """settle() as it read before its loop bound the arrays once: the reference for its exactness."""
+    import mujoco
+
+    t0 = w.data.time
+    while w.data.time - t0 < max_time - 0.5 * w.model.opt.timestep:
+        if np.max(np.abs(w.q - w.target)) < tol and np.max(np.abs(w.qd)) < vel_tol:
+            break
+        mujoco.mj_step(w.model, w.data)
+    return float(w.data.time - t0)
+
+
+@pytest.mark.parametrize("robot", ["arm6", "gantry3"])
+def test_settle_stops_on_the_same_physics_step_as_the_plain_check(robot):
+    a, b = (World(SceneSpec(robot=robot, task="stack_blocks", seed=3)) for _ in range(2))
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        q = a.q + rng.normal(0, 0.02, a.dof)
+        a.set_target(q)
+        b.set_target(q)
+        # a short bound on some moves: a settle cut off by time must stop at the same step too
+        limit = 0.05 if i % 3 == 0 else 2.0
+        assert a.settle(limit, 2e-4, 5e-3) == _settle_by_properties(b, limit, 2e-4, 5e-3)
+        assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.qvel, b.data.qvel)
+
+
+def test_a_joint_selection_reads_alike_as_a_slice_or_an_index():
+    from services.scene.world import _as_slice
+
+    x = np.arange(10.0)
+    for index in ([0, 1, 2, 3], [2, 3, 4], [0, 2, 3], [5, 4], [7]):
+        sel = _as_slice(np.array(index))
+        assert np.array_equal(x[sel], x[np.array(index)])
+    assert isinstance(_as_slice(np.array([2, 3, 4])), slice) and not isinstance(_as_slice(np.array([0, 2])), slice)
