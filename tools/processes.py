@@ -1,16 +1,18 @@
 """eyehand's own CLI as child processes, with logs, and their clean stop: the one place that does it.
 
 The trial runner starts a row's services with it (`eyehand run <service> --port P --rig R`), the
-artifact cache its one-shot `eyehand demos generate` and `eyehand train`, and the process tests
-their services. A stop sends SIGTERM to every child first and then waits for each (10 s, then
+artifact cache its one-shot `eyehand demos generate` and `eyehand train` (trainings forked from a
+server that imported torch once), and the process tests their services. A stop sends SIGTERM to every child first and then waits for each (10 s, then
 SIGKILL), so a stack of services shuts down in parallel.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,6 +49,52 @@ def run_cli(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
     with open(log, "w") as f:
         return subprocess.run(cli_argv(*args), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=child_env(**env),
                               timeout=timeout_s).returncode
+
+
+TRAIN_PRELOAD = ("tools.cli", "tools.train.cli", "tools.train.trainer", "tools.train.curves", "torch._dynamo")
+"""What every `eyehand train` imports (torch, the trainer, matplotlib, and torch._dynamo, which the
+optimizer's first step imports): about 5 s of CPU each time. None of them starts a thread."""
+
+_fork_lock = threading.Lock()
+
+
+def _forks(preload: tuple[str, ...]):
+    """multiprocessing's fork server, started once with `preload` imported (MuJoCo headless, as child_env has it)."""
+    ctx = multiprocessing.get_context("forkserver")
+    with _fork_lock:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco picks its OpenGL when it is imported
+        ctx.set_forkserver_preload(list(preload))  # a no-op once the server runs
+    return ctx
+
+
+def _cli_child(args: list[str], log: str, env: dict[str, str]) -> None:
+    """A forked child's `eyehand ARGS`, its output in `log`, exiting with the command's code."""
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    os.chdir(ROOT)
+    os.environ.clear()
+    os.environ.update(env)
+    from tools.cli import main
+
+    sys.exit(main(args))
+
+
+def run_cli_forked(args: list[str], log: Path, timeout_s: float, preload: tuple[str, ...] = TRAIN_PRELOAD,
+                   **env: str) -> int:
+    """run_cli, in a child forked from a server that imported `preload` once: a process of its own as
+    before (its crash, memory and exit code its own), without paying the imports every time. glibc's
+    MALLOC_* settings and LP_NUM_THREADS are those the server started with (the first call's)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    child = _forks(preload).Process(target=_cli_child, args=(list(args), str(log), child_env(**env)))
+    child.start()
+    child.join(timeout_s)
+    if child.exitcode is None:
+        child.kill()
+        child.join()
+        raise subprocess.TimeoutExpired(cli_argv(*args), timeout_s)
+    return child.exitcode
 
 
 class Processes:

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tools.eval.plan import DemoSet, ModelSpec, Plan, RowSpec
-from tools.processes import run_cli
+from tools.processes import run_cli, run_cli_forked
 from tools.provenance import code_hash, digest
 
 
@@ -36,9 +36,9 @@ def default_cache_dir() -> Path:
     return (Path(base) if base else Path.home() / ".cache" / "eyehand") / "eval"
 
 
-def _cli(args: list[str], log: Path, timeout_s: float) -> None:
+def _cli(args: list[str], log: Path, timeout_s: float, run=run_cli) -> None:
     try:
-        code = run_cli(args, log, timeout_s)
+        code = run(args, log, timeout_s)
     except subprocess.TimeoutExpired as exc:
         raise ArtifactError(f"`eyehand {' '.join(args[:2])}` ran over {timeout_s:.0f} s; log: {log}") from exc
     if code != 0:
@@ -111,7 +111,8 @@ def ensure_model(cache: Path, spec: ModelSpec, threads: int | None = None, timeo
             "--holdout", "0", "--no-probe", "--no-field", "--no-progress-bar", *spec.train.cli_args()]
     if threads:
         args += ["--threads", str(threads)]
-    _cli(args, path.parent / "train.log", timeout_s)
+    # forked from a server that imported torch and the trainer once: a few seconds less per model
+    _cli(args, path.parent / "train.log", timeout_s, run=run_cli_forked)
     (path.parent / "done.json").write_text(json.dumps({"spec": spec.model_dump(mode="json")}))
     return path
 
