@@ -145,8 +145,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(0.9876 gives 0.16)")
     t = parser.add_argument_group("optimisation")
     t.add_argument("--epochs", type=int, default=None,
-                   help="epochs over all samples per task function (default 10, shared among an ensemble's "
-                        "members: 5 each for two)")
+                   help="epochs over all samples per task function (default 8, shared among an ensemble's "
+                        "members: 4 each for two)")
     t.add_argument("--batch-size", type=int, default=32, help="minibatch size (default 32)")
     t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     t.add_argument("--weight-decay", type=float, default=None,

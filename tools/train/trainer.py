@@ -113,7 +113,7 @@ class TrainSettings(BaseModel):
     tau: float = 0.2
     epochs: int | None = None
     """Epochs over all samples per task function. None: DEFAULT_EPOCHS for one task function, and the
-    same epochs shared among an ensemble's members (5 each for two), so an ensemble trains in about
+    same epochs shared among an ensemble's members (4 each for two), so an ensemble trains in about
     one model's time."""
     batch_size: int = 32
     regulariser_share: float = Field(1.0, gt=0, le=1)
@@ -739,7 +739,7 @@ def _runner_field_check(runner, s: TrainSettings, notes: list[str]) -> dict | No
     return None if check is None else _run_diagnostic("field check", *check, runner, notes)
 
 
-DEFAULT_EPOCHS = 10
+DEFAULT_EPOCHS = 8
 FAR_REACH = 0.8
 """The default ensemble's second member reaches this share of the input side, the first `goal_reach`."""
 

@@ -36,3 +36,15 @@ def test_cli_bad_value_is_reported(tmp_path, square_demos):
         capture_output=True, text=True, timeout=60,
     )
     assert proc.returncode == 2 and "size 4" in proc.stderr
+
+
+def test_the_epochs_help_names_the_trainers_default():
+    import argparse
+
+    from tools.train.cli import add_arguments
+    from tools.train.trainer import DEFAULT_EPOCHS
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    text = next(a.help for a in parser._actions if "--epochs" in a.option_strings)
+    assert f"default {DEFAULT_EPOCHS}," in text and f"{-(-DEFAULT_EPOCHS // 2)} each for two" in text
