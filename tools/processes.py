@@ -51,19 +51,22 @@ def run_cli(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
                               timeout=timeout_s).returncode
 
 
-TRAIN_PRELOAD = ("tools.cli", "tools.train.cli", "tools.train.trainer", "tools.train.curves", "torch._dynamo")
-"""What every `eyehand train` imports (torch, the trainer, matplotlib, and torch._dynamo, which the
-optimizer's first step imports): about 5 s of CPU each time. None of them starts a thread."""
+FORK_PRELOAD = ("tools.cli", "tools.train.cli", "tools.train.trainer", "tools.train.curves", "torch._dynamo",
+                "tools.run", "services.reward.node", "services.camera.node", "services.robot_sim.node",
+                "services.controller.node", "services.scene.render", "zenoh")
+"""What `eyehand train` and the services import (torch, the trainer, matplotlib, torch._dynamo, which
+the optimizer's first step imports, MuJoCo, Zenoh): seconds of CPU for every process that imports
+them itself. None of them starts a thread or opens a context (EGL and Zenoh start on first use)."""
 
 _fork_lock = threading.Lock()
 
 
-def _forks(preload: tuple[str, ...]):
-    """multiprocessing's fork server, started once with `preload` imported (MuJoCo headless, as child_env has it)."""
+def _forks():
+    """multiprocessing's fork server, started once with FORK_PRELOAD imported (MuJoCo headless, as child_env has it)."""
     ctx = multiprocessing.get_context("forkserver")
     with _fork_lock:
         os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco picks its OpenGL when it is imported
-        ctx.set_forkserver_preload(list(preload))  # a no-op once the server runs
+        ctx.set_forkserver_preload(list(FORK_PRELOAD))  # a no-op once the server runs
     return ctx
 
 
@@ -76,19 +79,28 @@ def _cli_child(args: list[str], log: str, env: dict[str, str]) -> None:
     os.chdir(ROOT)
     os.environ.clear()
     os.environ.update(env)
+    if env.get("OMP_NUM_THREADS", "").isdigit():  # torch read the variable when the server imported it
+        import torch
+
+        torch.set_num_threads(int(env["OMP_NUM_THREADS"]))
     from tools.cli import main
 
     sys.exit(main(args))
 
 
-def run_cli_forked(args: list[str], log: Path, timeout_s: float, preload: tuple[str, ...] = TRAIN_PRELOAD,
-                   **env: str) -> int:
-    """run_cli, in a child forked from a server that imported `preload` once: a process of its own as
-    before (its crash, memory and exit code its own), without paying the imports every time. glibc's
-    MALLOC_* settings and LP_NUM_THREADS are those the server started with (the first call's)."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    child = _forks(preload).Process(target=_cli_child, args=(list(args), str(log), child_env(**env)))
+def _fork_cli(args: list[str], log: Path, env: dict[str, str]):
+    """A started child of the fork server running `eyehand ARGS` (a multiprocessing.Process)."""
+    child = _forks().Process(target=_cli_child, args=(list(args), str(log), env))
     child.start()
+    return child
+
+
+def run_cli_forked(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
+    """run_cli, in a child forked from a server that imported FORK_PRELOAD once: a process of its own
+    as before (its crash, memory and exit code its own), without paying the imports every time.
+    glibc's MALLOC_* settings and LP_NUM_THREADS are those the server started with (the first call's)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    child = _fork_cli(args, log, child_env(**env))
     child.join(timeout_s)
     if child.exitcode is None:
         child.kill()
@@ -97,16 +109,47 @@ def run_cli_forked(args: list[str], log: Path, timeout_s: float, preload: tuple[
     return child.exitcode
 
 
+class _Forked:
+    """A fork server's child as Processes handles a subprocess.Popen (poll, terminate, kill, wait)."""
+
+    def __init__(self, child, args: list[str]):
+        self.child, self.pid, self.args = child, child.pid, args
+
+    def poll(self) -> int | None:
+        return self.child.exitcode
+
+    def terminate(self) -> None:
+        self.child.terminate()
+
+    def kill(self) -> None:
+        self.child.kill()
+
+    def wait(self, timeout: float | None = None) -> int:
+        self.child.join(timeout)
+        if self.child.exitcode is None:
+            raise subprocess.TimeoutExpired(cli_argv(*self.args), timeout)
+        return self.child.exitcode
+
+
 class Processes:
-    """Named `eyehand` child processes on one bus (`--port`, `--rig` added when given), logs `log_dir/<name>.log`."""
+    """Named `eyehand` child processes on one bus (`--port`, `--rig` added when given), logs `log_dir/<name>.log`.
 
-    def __init__(self, log_dir: Path, port: int | None = None, rig: str | None = None, **env: str):
-        self.log_dir, self.port, self.rig, self.env = Path(log_dir), port, rig, env
+    forked: children of the fork server (run_cli_forked), which start without importing torch, MuJoCo
+    and Zenoh each time (the evaluation starts five services for each of its rows)."""
+
+    def __init__(self, log_dir: Path, port: int | None = None, rig: str | None = None, forked: bool = False,
+                 **env: str):
+        self.log_dir, self.port, self.rig, self.env, self.forked = Path(log_dir), port, rig, env, forked
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen | _Forked] = {}
 
-    def start(self, name: str, *args: str) -> subprocess.Popen:
+    def start(self, name: str, *args: str) -> subprocess.Popen | _Forked:
         bus = [*(["--port", str(self.port)] if self.port else []), *(["--rig", self.rig] if self.rig else [])]
+        if self.forked:
+            argv = [*args, *bus]
+            proc = _Forked(_fork_cli(argv, self.log_dir / f"{name}.log", child_env(**self.env)), argv)
+            self.procs[name] = proc
+            return proc
         with open(self.log_dir / f"{name}.log", "w") as out:
             proc = subprocess.Popen(cli_argv(*args, *bus), stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
                                     env=child_env(**self.env))

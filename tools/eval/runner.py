@@ -126,7 +126,7 @@ class RowRig:
         self.row, self.goal_images, self.clock = row, list(goal_images), clock
         self.port = port or free_loopback_port()
         self.rig = rig or f"eval{self.port}"
-        self.services = Processes(log_dir, port=self.port, rig=self.rig, OMP_NUM_THREADS="1")
+        self.services = Processes(log_dir, port=self.port, rig=self.rig, forked=True, OMP_NUM_THREADS="1")
         self.models, self.seed, self.ready_timeout_s = models, seed, ready_timeout_s
         self.cond = threading.Condition()
         self.world: WorldState | None = None
