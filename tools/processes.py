@@ -72,7 +72,7 @@ def _forks():
 
 def _cli_child(args: list[str], log: str, env: dict[str, str]) -> None:
     """A forked child's `eyehand ARGS`, its output in `log`, exiting with the command's code."""
-    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    fd = os.open(log, os.O_WRONLY | os.O_APPEND)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
@@ -89,7 +89,9 @@ def _cli_child(args: list[str], log: str, env: dict[str, str]) -> None:
 
 
 def _fork_cli(args: list[str], log: Path, env: dict[str, str]):
-    """A started child of the fork server running `eyehand ARGS` (a multiprocessing.Process)."""
+    """A started child of the fork server running `eyehand ARGS` (a multiprocessing.Process); `log` is
+    made empty here, so that it is there (as a Popen child's) as soon as this returns."""
+    log.write_text("")
     child = _forks().Process(target=_cli_child, args=(list(args), str(log), env))
     child.start()
     return child

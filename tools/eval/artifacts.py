@@ -1,8 +1,9 @@
 """Demo sets and trained models for a plan, made once and cached by a hash of what decides them.
 
 Both are made by the product's own CLIs (`eyehand demos generate`, `eyehand train`) in child
-processes: the evaluation treats them as black boxes, exactly as a user would run them, and a
-crash or a memory spike there cannot take the harness down. A folder counts as made only once
+processes (the trainings forked from a server that imported torch once): the evaluation treats
+them as black boxes, exactly as a user would run them, and a crash or a memory spike there cannot
+take the harness down. A folder counts as made only once
 its `done.json` is written, so an interrupted run never leaves a half set that looks complete.
 """
 
