@@ -281,7 +281,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=int, default=580, help="frame side in pixels (default: %(default)s)")
     parser.add_argument("--model", type=Path, default=None,
                         help="task-function file to serve (default: an untrained one of --model-size px, same cost)")
-    parser.add_argument("--model-size", type=int, default=128,
+    parser.add_argument("--model-size", type=int, default=112,
                         help="input side of the default model (default: %(default)s, eyehand train's default)")
     parser.add_argument("--model-input", choices=("state", "change"), default="state",
                         help="input of the default model (default: %(default)s, eyehand train's default)")

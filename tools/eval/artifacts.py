@@ -164,9 +164,10 @@ def prepare(plan: Plan, cache: Path, jobs: int = 1, progress: bool = True) -> di
 
 # Measured on the 2-core development machine (see the report's timing line); used by --dry-run.
 COST_DEMO_S_PER_FRAME = 0.011  # one camera, 580 px, no shadows, incl. video encoding (a hidden carrier or scene alike)
-COST_TRAIN_S_PER_FRAME_EPOCH = 0.0071  # frames x epochs, trainer defaults (128 px, progress ranking), 1 thread
+COST_TRAIN_S_PER_FRAME_EPOCH = 0.0059  # frames x epochs, trainer defaults (112 px, progress ranking), 1 thread, two at a time
 DEMO_FRAMES = 90  # a rendered demo's typical length: demos end when the task is done, before max_frames
-COST_TRIAL_S = {"engineered": 0.4, "learned": 1.3}  # per trial and camera, at 60 max servo steps: rows' mean (moves vary)
+# per trial and camera at 60 max servo steps, two rows and the field checks at a time: the rows' mean (moves vary)
+COST_TRIAL_S = {"engineered": 0.6, "learned": 2.0}
 COST_ROW_START_S = 5.0
 COST_FIELD_ROW_S = 6.0  # a learned row's field check (two cameras; a scene's views rendered once); beside the trials
 

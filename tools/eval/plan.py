@@ -87,7 +87,7 @@ class TrainOptions(BaseModel):
     progress: bool = True
     crop: bool = True
     colour: Literal["gray", "rgb"] = "rgb"
-    size: int = 128
+    size: int = 112
     """train's default (TrainSettings.size and `eyehand train --size`; a test keeps them equal): the plan module
     does not load torch."""
     focus: str | None = None

@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="model file to write, e.g. runs/stack.safetensors")
     parser.add_argument("--d", type=int, default=3, help="task DOF d: length of the reward vector (default 3)")
     g = parser.add_argument_group("input")
-    g.add_argument("--size", type=int, default=128,  # TrainSettings.size (a test keeps them equal)
+    g.add_argument("--size", type=int, default=112,  # TrainSettings.size (a test keeps them equal)
                    help="network input side in pixels, of the workspace crop (default %(default)s)")
     g.add_argument("--colour", "--color", choices=("gray", "rgb"), default="rgb", help="input colour (default rgb)")
     g.add_argument("--crop", dest="crop", action="store_true", default=True,

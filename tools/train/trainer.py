@@ -78,7 +78,7 @@ class TrainSettings(BaseModel):
 
     task: str | None = None  # None: the demo sidecars' task
     d: int = Field(3, description="task DOF: length of the reward vector")
-    size: int = 128
+    size: int = 112
     """Network input side in pixels (of the workspace crop)."""
     colour: Literal["gray", "rgb"] = "rgb"
     crop: bool = True
