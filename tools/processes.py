@@ -1,9 +1,10 @@
 """eyehand's own CLI as child processes, with logs, and their clean stop: the one place that does it.
 
 The trial runner starts a row's services with it (`eyehand run <service> --port P --rig R`), the
-artifact cache its one-shot `eyehand demos generate` and `eyehand train` (trainings forked from a
-server that imported torch once), and the process tests their services. A stop sends SIGTERM to every child first and then waits for each (10 s, then
-SIGKILL), so a stack of services shuts down in parallel.
+artifact cache its one-shot `eyehand demos generate` and `eyehand train`, and the process tests
+their services; the evaluation's services and trainings fork from one server that imported torch,
+MuJoCo and Zenoh once. A stop sends SIGTERM to every child first and then waits for each (10 s,
+then SIGKILL), so a stack of services shuts down in parallel.
 """
 
 from __future__ import annotations
@@ -88,34 +89,17 @@ def _cli_child(args: list[str], log: str, env: dict[str, str]) -> None:
     sys.exit(main(args))
 
 
-def _fork_cli(args: list[str], log: Path, env: dict[str, str]):
-    """A started child of the fork server running `eyehand ARGS` (a multiprocessing.Process); `log` is
-    made empty here, so that it is there (as a Popen child's) as soon as this returns."""
-    log.write_text("")
-    child = _forks().Process(target=_cli_child, args=(list(args), str(log), env))
-    child.start()
-    return child
-
-
-def run_cli_forked(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
-    """run_cli, in a child forked from a server that imported FORK_PRELOAD once: a process of its own
-    as before (its crash, memory and exit code its own), without paying the imports every time.
-    glibc's MALLOC_* settings and LP_NUM_THREADS are those the server started with (the first call's)."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    child = _fork_cli(args, log, child_env(**env))
-    child.join(timeout_s)
-    if child.exitcode is None:
-        child.kill()
-        child.join()
-        raise subprocess.TimeoutExpired(cli_argv(*args), timeout_s)
-    return child.exitcode
-
-
 class _Forked:
-    """A fork server's child as Processes handles a subprocess.Popen (poll, terminate, kill, wait)."""
+    """A fork server's child running `eyehand ARGS`, handled as Processes handles a subprocess.Popen
+    (poll, terminate, kill, wait). `log` is made empty before the child starts, so that it is there
+    (as a Popen child's) as soon as the child is."""
 
-    def __init__(self, child, args: list[str]):
-        self.child, self.pid, self.args = child, child.pid, args
+    def __init__(self, args: list[str], log: Path, env: dict[str, str]):
+        log.write_text("")
+        self.args = list(args)
+        self.child = _forks().Process(target=_cli_child, args=(self.args, str(log), env))
+        self.child.start()
+        self.pid = self.child.pid
 
     def poll(self) -> int | None:
         return self.child.exitcode
@@ -133,6 +117,20 @@ class _Forked:
         return self.child.exitcode
 
 
+def run_cli_forked(args: list[str], log: Path, timeout_s: float, **env: str) -> int:
+    """run_cli, in a child forked from a server that imported FORK_PRELOAD once: a process of its own
+    as before (its crash, memory and exit code its own), without paying the imports every time.
+    glibc's MALLOC_* settings and LP_NUM_THREADS are those the server started with (the first call's)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    child = _Forked(args, log, child_env(**env))
+    try:
+        return child.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.wait()
+        raise
+
+
 class Processes:
     """Named `eyehand` child processes on one bus (`--port`, `--rig` added when given), logs `log_dir/<name>.log`.
 
@@ -147,14 +145,13 @@ class Processes:
 
     def start(self, name: str, *args: str) -> subprocess.Popen | _Forked:
         bus = [*(["--port", str(self.port)] if self.port else []), *(["--rig", self.rig] if self.rig else [])]
+        log = self.log_dir / f"{name}.log"
         if self.forked:
-            argv = [*args, *bus]
-            proc = _Forked(_fork_cli(argv, self.log_dir / f"{name}.log", child_env(**self.env)), argv)
-            self.procs[name] = proc
-            return proc
-        with open(self.log_dir / f"{name}.log", "w") as out:
-            proc = subprocess.Popen(cli_argv(*args, *bus), stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
-                                    env=child_env(**self.env))
+            proc = _Forked([*args, *bus], log, child_env(**self.env))
+        else:
+            with open(log, "w") as out:
+                proc = subprocess.Popen(cli_argv(*args, *bus), stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
+                                        env=child_env(**self.env))
         self.procs[name] = proc
         return proc
 

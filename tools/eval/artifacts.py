@@ -3,8 +3,8 @@
 Both are made by the product's own CLIs (`eyehand demos generate`, `eyehand train`) in child
 processes (the trainings forked from a server that imported torch once): the evaluation treats
 them as black boxes, exactly as a user would run them, and a crash or a memory spike there cannot
-take the harness down. A folder counts as made only once
-its `done.json` is written, so an interrupted run never leaves a half set that looks complete.
+take the harness down. A folder counts as made only once its `done.json` is written, so an
+interrupted run never leaves a half set that looks complete.
 """
 
 from __future__ import annotations
